@@ -1,0 +1,124 @@
+"""Closed-form inverse kinematics and inverse Jacobian, batched and differentiable (torch).
+
+For a pose ``T`` the platform anchors are ``P_g = t + R P_i`` and their pose Jacobian is
+``dP_g/dT = [I, -[R P_i]x E(rpy)]`` (``E`` maps Euler rates to angular velocity). Then
+per leg family (see :mod:`pkpmp.kinematics.legs`):
+
+- length leg: ``q_a = |P_g - B|``; ``dq_a/dP_g = u^T`` with ``u`` the unit leg vector,
+  so the row is ``[u^T, ((R P_i) x u)^T E]``.
+- rotary leg: the elbow ``E(th) = C + cos(th) r0 + sin(th) (n x r0)`` and
+  ``|P_g - E(th)| = l_f``; with ``d = P_g - C``, ``A cos th + B sin th = c`` where
+  ``A = 2 d.r0``, ``B = 2 d.(n x r0)``, ``c = |d|^2 + |r0|^2 - l_f^2``, so
+  ``th = atan2(B, A) + s acos(c / hypot(A, B))`` (``s`` the working branch) and, by the
+  implicit function theorem, ``dth/dP_g = w^T / (w . E'(th))`` with ``w = P_g - E``.
+
+Unreachable poses give NaN (``acos`` of a value beyond 1); kernels do not branch on
+values, callers check with :func:`pkpmp.kinematics.limits.stroke_violations`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pkpmp.kinematics.legs import LegGeometry, leg_geometry
+from pkpmp.kinematics.pose import euler_rate_to_angular_velocity, split_pose
+from pkpmp.robot.description import Robot
+
+__all__ = ["ClosedFormKinematics"]
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1),
+                        torch.stack([-y, x, o], -1)], -2)
+
+
+class ClosedFormKinematics:
+    """Batched closed-form ``q_a(T)`` and ``J_inv(T) = dq_a/dT`` of a robot.
+
+    Args:
+        robot: a loaded robot whose legs all have a closed form.
+
+    Raises:
+        KinematicsError: a leg has no closed form (the message names it).
+    """
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.geometry: tuple[LegGeometry, ...] = tuple(leg_geometry(robot, leg) for leg in robot.legs)
+        g = self.geometry
+        self._np = {
+            "anchor": np.stack([x.anchor for x in g]),
+            "pivot": np.stack([x.pivot for x in g]),
+            "rotary": np.array([x.kind == "rotary" for x in g]),
+            "axis": np.stack([x.motor_axis if x.motor_axis is not None else np.zeros(3) for x in g]),
+            "arm": np.stack([x.arm if x.arm is not None else np.zeros(3) for x in g]),
+            "forearm": np.array([x.forearm for x in g]),
+            "branch": np.array([x.branch for x in g]),
+            "offset": robot.actuator_offsets,
+        }
+        self._buffers: dict = {}
+
+    def _buf(self, ref: torch.Tensor) -> dict[str, torch.Tensor]:
+        key = (ref.dtype, ref.device)
+        if key not in self._buffers:
+            self._buffers[key] = {k: torch.as_tensor(v, device=ref.device).to(
+                dtype=torch.bool if v.dtype == bool else ref.dtype) for k, v in self._np.items()}
+        return self._buffers[key]
+
+    def anchors_world(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Platform anchors ``P_g (..., n, 3)`` [m] and ``dP_g/dT (..., n, 3, n_pose)``."""
+        b = self._buf(pose)
+        t, R = split_pose(pose)
+        RP = torch.einsum("...ij,nj->...ni", R, b["anchor"])
+        P_g = RP + t.unsqueeze(-2)
+        eye = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(*RP.shape[:-1], 3, 3)
+        if pose.shape[-1] == 3:
+            return P_g, eye
+        E = euler_rate_to_angular_velocity(pose[..., 3:]).unsqueeze(-3)
+        dP_drot = -_skew(RP) @ E
+        return P_g, torch.cat([eye, dP_drot], -1)
+
+    def _evaluate(self, pose: torch.Tensor, need_jacobian: bool):
+        b = self._buf(pose)
+        P_g, dP = self.anchors_world(pose)
+        v = P_g - b["pivot"]
+        # length legs
+        length = torch.linalg.vector_norm(v, dim=-1)
+        u = v / length.unsqueeze(-1)
+        # rotary legs (computed for all legs, selected by mask; zeros elsewhere stay finite)
+        r0, n, lf = b["arm"], b["axis"], b["forearm"]
+        nxr = torch.linalg.cross(n, r0, dim=-1)
+        A = 2 * (v * r0).sum(-1)
+        B = 2 * (v * nxr).sum(-1)
+        c = (v * v).sum(-1) + (r0 * r0).sum(-1) - lf**2
+        rho = torch.sqrt(A * A + B * B)
+        rot = b["rotary"]
+        ratio = torch.where(rot, c / torch.where(rot, rho, torch.ones_like(rho)), torch.zeros_like(c))
+        theta = torch.atan2(B, A) + b["branch"] * torch.acos(ratio)
+        q_a = torch.where(rot, theta, length - b["offset"]) + b["offset"]
+        if not need_jacobian:
+            return q_a, None
+        ct, st = torch.cos(theta).unsqueeze(-1), torch.sin(theta).unsqueeze(-1)
+        elbow = b["pivot"] + ct * r0 + st * nxr
+        d_elbow = -st * r0 + ct * nxr
+        w = P_g - elbow
+        denom = (w * d_elbow).sum(-1, keepdim=True)
+        g_rot = w / torch.where(rot.unsqueeze(-1), denom, torch.ones_like(denom))
+        g = torch.where(rot.unsqueeze(-1), g_rot, u)  # dq_a / dP_g, (..., n, 3)
+        J = torch.einsum("...ni,...nij->...nj", g, dP)
+        return q_a, J
+
+    def q_a(self, pose: torch.Tensor) -> torch.Tensor:
+        """Actuator coordinates ``(..., n_act)`` [m or rad] of poses ``(..., n_pose)``."""
+        return self._evaluate(pose, need_jacobian=False)[0]
+
+    def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
+        """Inverse Jacobian ``dq_a/dT``, ``(..., n_act, n_pose)``."""
+        return self._evaluate(pose, need_jacobian=True)[1]
+
+    def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both at once (one evaluation of the anchors)."""
+        return self._evaluate(pose, need_jacobian=True)

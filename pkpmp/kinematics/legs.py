@@ -1,0 +1,141 @@
+"""Leg geometry read off the Pinocchio model (one source of truth for every backend).
+
+Two leg families have a closed form:
+
+- ``length``: revolute joints whose axes meet in one *pivot* point, then a prismatic
+  actuator along a line through the pivot, ending at the tip (U-P-S / S-P-S legs).
+  ``q_a = |P_anchor - B_pivot|``.
+- ``rotary``: a revolute motor first, then revolute joints meeting in one *elbow* point
+  (universal or spherical elbow), then a rigid forearm to the tip. ``q_a`` is the motor
+  angle; the elbow lies on a circle about the motor axis and the forearm length is fixed.
+
+Any other leg is still handled by the Pinocchio and CasADi backends, which need no
+closed form. Geometry is extracted at the neutral configuration of the leg joints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+from pkpmp.errors import KinematicsError, RobotDescriptionError
+from pkpmp.robot.description import Leg, Robot
+
+__all__ = ["LegGeometry", "joint_axis_local", "leg_geometry"]
+
+_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class LegGeometry:
+    """Closed-form parameters of one leg, base frame [m], platform frame for the anchor.
+
+    Attributes:
+        kind: ``"length"`` or ``"rotary"``.
+        anchor: platform anchor in the platform frame ``(3,)``.
+        pivot: base pivot (``length``) or motor centre (``rotary``) ``(3,)``.
+        motor_axis: unit motor axis (``rotary``), positive rotation direction ``(3,)``.
+        arm: vector motor centre -> elbow at motor joint zero, orthogonal to the axis (``rotary``).
+        forearm: elbow -> tip distance [m] (``rotary``).
+        elbow_joint_id: Pinocchio id of the first joint after the motor (``rotary``).
+        branch: +1 or -1, the sign of the ``acos`` term that gives the working mode (``rotary``).
+    """
+
+    kind: Literal["length", "rotary"]
+    anchor: np.ndarray
+    pivot: np.ndarray
+    motor_axis: np.ndarray | None = None
+    arm: np.ndarray | None = None
+    forearm: float = 0.0
+    elbow_joint_id: int = 0
+    branch: float = 1.0
+
+
+def joint_axis_local(model: pin.Model, jid: int) -> np.ndarray:
+    """Unit axis of a 1-DoF revolute or prismatic joint in its own frame."""
+    short = model.joints[jid].shortname()
+    named = {"X": [1.0, 0, 0], "Y": [0, 1.0, 0], "Z": [0, 0, 1.0]}
+    if short[-1] in named and short[:-1] in ("JointModelR", "JointModelP"):
+        return np.array(named[short[-1]])
+    if short in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
+        return np.asarray(model.joints[jid].extract().axis, dtype=float)
+    raise KinematicsError(f"joint {model.names[jid]!r} ({short}) is not a 1-DoF revolute or prismatic joint")
+
+
+def _is_revolute(model, jid) -> bool:
+    return model.joints[jid].shortname().startswith("JointModelR")
+
+
+def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
+    """Closed-form geometry of ``leg``.
+
+    Raises:
+        KinematicsError: the leg belongs to neither closed-form family.
+        RobotDescriptionError: the declared actuator offset contradicts the geometry.
+    """
+    cache = robot._cache.setdefault("leg_geometry", {})
+    if leg.closure.name in cache:
+        return cache[leg.closure.name]
+    model = robot.model
+    data = model.createData()
+    q0 = robot.neutral_configuration()
+    pin.forwardKinematics(model, data, q0)
+    pin.updateFramePlacements(model, data)
+    act = robot.actuators[leg.actuator]
+    act_id = model.getJointId(act.joint)
+    ids = list(leg.joint_ids)
+    k = ids.index(act_id)
+    tip = data.oMf[leg.tip_frame_id].translation
+    anchor = model.frames[leg.anchor_frame_id].placement.translation.copy()
+    name = leg.closure.name
+
+    def same_point(joint_ids) -> np.ndarray | None:
+        pts = [data.oMi[j].translation for j in joint_ids]
+        return pts[0].copy() if all(np.linalg.norm(p - pts[0]) < _TOL for p in pts) else None
+
+    if act.kind == "prismatic" and k == len(ids) - 1 and all(_is_revolute(model, j) for j in ids[:-1]):
+        pivot = same_point(ids[:-1]) if k > 0 else data.oMi[act_id].translation.copy()
+        axis = data.oMi[act_id].rotation @ joint_axis_local(model, act_id)
+        if pivot is not None:
+            d = tip - pivot
+            along = float(d @ axis)
+            if np.linalg.norm(d - along * axis) < _TOL and along > 0:
+                if abs(along - act.offset) > 1e-9:
+                    raise RobotDescriptionError(
+                        f"leg {name!r}: actuator {act.joint!r} offset {act.offset} m does not match the "
+                        f"geometry: the pivot-to-tip distance at zero extension is {along:.9f} m")
+                geo = LegGeometry("length", anchor, pivot)
+                cache[name] = geo
+                return geo
+    if act.kind == "revolute" and k == 0 and len(ids) > 1 and all(_is_revolute(model, j) for j in ids[1:]):
+        elbow = same_point(ids[1:])
+        if elbow is not None:
+            centre = data.oMi[act_id].translation.copy()
+            axis = data.oMi[act_id].rotation @ joint_axis_local(model, act_id)
+            arm = elbow - centre
+            if abs(arm @ axis) < _TOL:
+                forearm = float(np.linalg.norm(tip - elbow))
+                geo = LegGeometry("rotary", anchor, centre, axis, arm, forearm, ids[1], 1.0)
+                # Working mode: the acos branch nearest the URDF's zero configuration at home.
+                home = robot.home_pose
+                angles = [_rotary_angle(geo, home, s) for s in (1.0, -1.0)]
+                branch = 1.0 if abs(angles[0]) <= abs(angles[1]) else -1.0
+                geo = LegGeometry("rotary", anchor, centre, axis, arm, forearm, ids[1], branch)
+                cache[name] = geo
+                return geo
+    raise KinematicsError(
+        f"leg {name!r} has no closed form (neither a length leg: revolutes through one pivot then a "
+        "prismatic along a line through it, nor a rotary leg: motor then an elbow of revolutes "
+        "meeting in one point); use the Pinocchio or CasADi backends")
+
+
+def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:
+    R = pin.rpy.rpyToMatrix(*pose[3:]) if len(pose) == 6 else np.eye(3)
+    d = R @ geo.anchor + pose[:3] - geo.pivot
+    nxr = np.cross(geo.motor_axis, geo.arm)
+    A, B = 2 * d @ geo.arm, 2 * d @ nxr
+    C = d @ d + geo.arm @ geo.arm - geo.forearm**2
+    return float(np.arctan2(B, A) + branch * np.arccos(np.clip(C / np.hypot(A, B), -1, 1)))

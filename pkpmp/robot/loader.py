@@ -1,0 +1,303 @@
+"""Load and validate a robot description (URDF tree + ``pkpmp`` block).
+
+The XML is checked before Pinocchio sees it, because Pinocchio's URDF parser accepts
+things that make a corrupt model (a link with two parents builds silently) and ignores
+unknown tags (so it never looks at the ``pkpmp`` block). The block format is written up
+in ``docs/robot-format.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from pkpmp.errors import RobotDescriptionError, did_you_mean
+from pkpmp.robot import designs
+from pkpmp.robot.description import Actuator, Closure, Leg, Robot
+
+__all__ = ["load_robot", "parse_robot"]
+
+_POSE6 = ("x", "y", "z", "roll", "pitch", "yaw")
+_POSE3 = ("x", "y", "z")
+_CHAIN6 = ("x", "y", "z", "yaw", "pitch", "roll")
+_POSE_JOINT = {"x": "PX", "y": "PY", "z": "PZ", "roll": "RX", "pitch": "RY", "yaw": "RZ"}
+
+
+def load_robot(path_or_name: str | Path) -> Robot:
+    """Load a robot from a URDF file with a ``pkpmp`` block, or a bundled robot by name.
+
+    Args:
+        path_or_name: a path to a ``.urdf`` file, or one of
+            ``pkpmp.robot.designs.bundled_names()`` (e.g. ``"stewart_sim"``).
+
+    Returns:
+        The validated :class:`Robot`.
+
+    Raises:
+        RobotDescriptionError: the file is missing, is not URDF, or the description is
+            inconsistent; the message names the problem and what would be valid.
+    """
+    p = Path(path_or_name)
+    if p.is_file():
+        try:
+            text = p.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise RobotDescriptionError(f"cannot read {p}: {e}") from e
+        return parse_robot(text, source=str(p))
+    name = str(path_or_name)
+    if name in designs.BUNDLED:
+        return parse_robot(designs.bundled_urdf(name), source=f"bundled:{name}")
+    raise RobotDescriptionError(
+        f"no robot file {str(p)!r}; give a path to a .urdf file or a bundled robot: "
+        + ", ".join(designs.bundled_names()))
+
+
+def _num(el: ET.Element, attr: str, what: str) -> float:
+    raw = el.get(attr)
+    if raw is None:
+        raise RobotDescriptionError(f"{what}: missing attribute {attr!r}")
+    try:
+        v = float(raw)
+    except ValueError as e:
+        raise RobotDescriptionError(f"{what}: {attr}={raw!r} is not a number") from e
+    if not math.isfinite(v):
+        raise RobotDescriptionError(f"{what}: {attr}={raw!r} must be finite")
+    return v
+
+
+def _check_tree(root: ET.Element) -> tuple[set[str], dict[str, ET.Element]]:
+    """Links and joints of the URDF tree: unique names, one parent per link, known links."""
+    links: list[str] = [el.get("name", "") for el in root.findall("link")]
+    seen: set[str] = set()
+    for n in links:
+        if not n:
+            raise RobotDescriptionError("a <link> has no name")
+        if n in seen:
+            raise RobotDescriptionError(f"duplicate link name {n!r}: every link needs a unique name")
+        seen.add(n)
+    joints: dict[str, ET.Element] = {}
+    parent_of: dict[str, str] = {}
+    for el in root.findall("joint"):
+        n = el.get("name", "")
+        if not n:
+            raise RobotDescriptionError("a <joint> has no name")
+        if n in joints:
+            raise RobotDescriptionError(f"duplicate joint name {n!r}: every joint needs a unique name")
+        joints[n] = el
+        par, chi = el.find("parent"), el.find("child")
+        if par is None or chi is None:
+            raise RobotDescriptionError(f"joint {n!r} needs a <parent> and a <child>")
+        for tag, ln in (("parent", par.get("link")), ("child", chi.get("link"))):
+            if ln not in seen:
+                raise RobotDescriptionError(f"joint {n!r}: {tag} " + did_you_mean("link", str(ln), seen))
+        child = chi.get("link")
+        if child in parent_of:
+            raise RobotDescriptionError(
+                f"link {child!r} has two parent joints ({parent_of[child]!r} and {n!r}); URDF is a "
+                "tree: close the loop with a <closure tip=... anchor=...> in the pkpmp block instead")
+        parent_of[child] = n
+    roots = [n for n in seen if n not in parent_of]
+    if len(roots) != 1:
+        raise RobotDescriptionError(f"the URDF tree needs exactly one root link, found {sorted(roots)}")
+    return seen, joints
+
+
+def parse_robot(text: str, source: str = "<string>") -> Robot:
+    """Parse and validate URDF text with a ``pkpmp`` block (see :func:`load_robot`)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as e:
+        raise RobotDescriptionError(f"{source} is not a URDF file: XML parse error ({e})") from e
+    if root.tag != "robot":
+        raise RobotDescriptionError(
+            f"{source} is not a URDF file: root element is <{root.tag}>, expected <robot>")
+    links, joints = _check_tree(root)
+    block = root.find("pkpmp")
+    if block is None:
+        raise RobotDescriptionError(
+            f"{source} has no <pkpmp> block: a parallel robot needs its pose chain, closures and "
+            "actuators declared (see docs/robot-format.md)")
+    try:
+        model = pin.buildModelFromXML(text)
+    except Exception as e:  # Pinocchio raises bare RuntimeError / ValueError
+        raise RobotDescriptionError(f"Pinocchio could not build {source}: {e}") from e
+
+    pose_names, pose_joint_ids, platform, lower, upper, home = _parse_pose_chain(block, model, joints)
+    closures = _parse_closures(block, model, links)
+    actuators = _parse_actuators(block, model, joints)
+    n_pose = len(pose_names)
+    if len(closures) < n_pose:
+        raise RobotDescriptionError(
+            f"fewer closures than needed: {len(closures)} closures for a {n_pose}-DoF platform; "
+            f"each of the {n_pose} actuated legs needs a <closure> (3-D point constraint)")
+    if len(actuators) != n_pose:
+        raise RobotDescriptionError(
+            f"{len(actuators)} actuators for a {n_pose}-DoF pose; the robot needs exactly "
+            f"{n_pose} (one per pose coordinate)")
+    legs = _build_legs(model, closures, actuators, pose_joint_ids, platform)
+    # Mobility (Gruebler): with the pose fixed, the leg joints must be exactly determined by
+    # the 3 point constraints of each closure.
+    n_leg_dof = sum(model.joints[j].nv for leg in legs for j in leg.joint_ids)
+    if n_leg_dof != 3 * len(closures):
+        raise RobotDescriptionError(
+            f"{len(closures)} closures impose {3 * len(closures)} constraints but the legs have "
+            f"{n_leg_dof} joint DoF; with the pose fixed every leg must be exactly constrained "
+            "(3 joint DoF per closed leg, e.g. universal + prismatic, or motor + universal elbow)")
+    name = root.get("name") or Path(source).stem
+    return Robot(
+        name=name, source=source, urdf_xml=text, model=model, pose_names=pose_names,
+        pose_joint_ids=pose_joint_ids, platform=platform, closures=closures, actuators=actuators,
+        legs=legs, workspace_lower=lower, workspace_upper=upper, home_pose=home)
+
+
+def _parse_pose_chain(block, model, joints):
+    chain = block.find("pose_chain")
+    if chain is None:
+        raise RobotDescriptionError(
+            "the pkpmp block has no <pose_chain>: declare the virtual joints x, y, z[, roll, pitch, "
+            "yaw] that carry the platform (see docs/robot-format.md)")
+    coords = chain.findall("coordinate")
+    names = tuple(c.get("name", "") for c in coords)
+    if names not in (_POSE6, _POSE3):
+        raise RobotDescriptionError(
+            f"pose chain coordinates are {list(names)}; expected {list(_POSE6)} or {list(_POSE3)} "
+            "in that order")
+    platform = chain.get("platform")
+    if not platform or not model.existBodyName(platform):
+        raise RobotDescriptionError("pose_chain platform: " + did_you_mean(
+            "link", str(platform), (f.name for f in model.frames if f.type == pin.FrameType.BODY)))
+    ids, lo, hi, home = [], [], [], []
+    for c, n in zip(coords, names):
+        jn = c.get("joint", "")
+        if jn not in joints or not model.existJointName(jn):
+            raise RobotDescriptionError(f"pose coordinate {n!r}: " + did_you_mean("joint", jn, joints))
+        jid = model.getJointId(jn)
+        kind = model.joints[jid].shortname()
+        if kind != f"JointModel{_POSE_JOINT[n]}":
+            raise RobotDescriptionError(
+                f"pose coordinate {n!r}: joint {jn!r} is {kind}; it must be "
+                f"{'prismatic' if n in _POSE3 else 'revolute'} about the {_POSE_JOINT[n][1]} axis")
+        if not np.allclose(model.jointPlacements[jid].homogeneous, np.eye(4), atol=1e-12):
+            raise RobotDescriptionError(
+                f"pose joint {jn!r} has a non-identity <origin>; pose-chain joints must have "
+                "identity origins so that joint values equal pose coordinates")
+        what = f"pose coordinate {n!r}"
+        lo.append(_num(c, "min", what))
+        hi.append(_num(c, "max", what))
+        home.append(_num(c, "home", what))
+        if not hi[-1] > lo[-1]:
+            raise RobotDescriptionError(f"{what}: workspace max {hi[-1]} must exceed min {lo[-1]}")
+        if not lo[-1] <= home[-1] <= hi[-1]:
+            raise RobotDescriptionError(f"{what}: home {home[-1]} outside its workspace [{lo[-1]}, {hi[-1]}]")
+        ids.append(jid)
+    order = _CHAIN6 if len(names) == 6 else _POSE3
+    by_name = dict(zip(names, ids))
+    for a, b in zip(order, order[1:]):
+        if model.parents[by_name[b]] != by_name[a]:
+            raise RobotDescriptionError(
+                f"pose chain order: joint of {b!r} must be the child of the joint of {a!r}; the tree "
+                f"order must be {' -> '.join(order)} so that R = Rz(yaw) Ry(pitch) Rx(roll)")
+    if model.parents[by_name[order[0]]] != 0:
+        raise RobotDescriptionError("the pose chain must start at the root (base) link")
+    fid = model.getFrameId(platform, pin.FrameType.BODY)
+    if model.frames[fid].parentJoint != by_name[order[-1]] or not np.allclose(
+            model.frames[fid].placement.homogeneous, np.eye(4), atol=1e-12):
+        raise RobotDescriptionError(
+            f"platform link {platform!r} must be the child of the last pose joint "
+            f"({model.names[by_name[order[-1]]]!r}) with an identity origin")
+    return names, tuple(ids), platform, np.array(lo), np.array(hi), np.array(home)
+
+
+def _body_frames(model) -> list[str]:
+    return [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+
+
+def _parse_closures(block, model, links) -> tuple[Closure, ...]:
+    out: list[Closure] = []
+    for el in block.findall("closure"):
+        name = el.get("name", "")
+        if any(c.name == name for c in out):
+            raise RobotDescriptionError(f"duplicate closure name {name!r}")
+        tip, anchor = el.get("tip", ""), el.get("anchor", "")
+        for role, fr in (("tip", tip), ("anchor", anchor)):
+            if fr not in links or not model.existBodyName(fr):
+                raise RobotDescriptionError(f"closure {name!r} {role}: " + did_you_mean(
+                    "frame", fr, _body_frames(model)))
+        out.append(Closure(name, tip, anchor))
+    if not out:
+        raise RobotDescriptionError("the pkpmp block declares no <closure>; a parallel robot needs one per leg")
+    return tuple(out)
+
+
+def _parse_actuators(block, model, joints) -> tuple[Actuator, ...]:
+    out: list[Actuator] = []
+    for el in block.findall("actuator"):
+        jn = el.get("joint", "")
+        if jn not in joints or not model.existJointName(jn):
+            raise RobotDescriptionError("actuator: " + did_you_mean("joint", jn, joints))
+        if any(a.joint == jn for a in out):
+            raise RobotDescriptionError(f"joint {jn!r} is declared as an actuator twice")
+        jid = model.getJointId(jn)
+        short = model.joints[jid].shortname()
+        if short.startswith("JointModelP"):
+            kind = "prismatic"
+        elif short.startswith("JointModelR") and model.joints[jid].nq == 1:
+            kind = "revolute"
+        else:
+            raise RobotDescriptionError(
+                f"actuator joint {jn!r} is {short}; actuators must be prismatic or (bounded) revolute")
+        what = f"actuator {jn!r}"
+        lo, hi = _num(el, "min", what), _num(el, "max", what)
+        if not hi > lo:
+            raise RobotDescriptionError(
+                f"{what}: stroke max {hi} must be greater than min {lo} (non-positive stroke)")
+        if kind == "prismatic" and lo <= 0:
+            raise RobotDescriptionError(f"{what}: leg-length stroke min {lo} m must be positive")
+        out.append(Actuator(jn, kind, _num(el, "offset", what), lo, hi))
+    if not out:
+        raise RobotDescriptionError("the pkpmp block declares no <actuator>")
+    return tuple(out)
+
+
+def _build_legs(model, closures, actuators, pose_joint_ids, platform) -> tuple[Leg, ...]:
+    # The last joint of the chain in tree order carries the platform (roll for 6-DoF, z for 3).
+    platform_joint = model.frames[model.getFrameId(platform, pin.FrameType.BODY)].parentJoint
+    pose_set = set(pose_joint_ids)
+    act_ids = {model.getJointId(a.joint): i for i, a in enumerate(actuators)}
+    legs_by_act: dict[int, Leg] = {}
+    for c in closures:
+        tip_id = model.getFrameId(c.tip, pin.FrameType.BODY)
+        anc_id = model.getFrameId(c.anchor, pin.FrameType.BODY)
+        if model.frames[anc_id].parentJoint != platform_joint:
+            raise RobotDescriptionError(
+                f"closure {c.name!r}: anchor {c.anchor!r} must be fixed to the platform link {platform!r}")
+        support = [j for j in model.supports[model.frames[tip_id].parentJoint] if j != 0]
+        if not support or any(j in pose_set for j in support):
+            raise RobotDescriptionError(
+                f"closure {c.name!r}: tip {c.tip!r} must be on a leg that hangs from the base, not on "
+                "the platform or the pose chain")
+        acts = [act_ids[j] for j in support if j in act_ids]
+        if len(acts) != 1:
+            names = [actuators[i].joint for i in acts]
+            raise RobotDescriptionError(
+                f"closure {c.name!r}: its leg must contain exactly one actuator, found {names or 'none'}")
+        for j in support:
+            if model.joints[j].nq != 1 or model.joints[j].nv != 1:
+                raise RobotDescriptionError(
+                    f"leg joint {model.names[j]!r} is {model.joints[j].shortname()}; leg joints must be "
+                    "1-DoF revolute or prismatic (write a universal joint as two revolutes)")
+        if acts[0] in legs_by_act:
+            raise RobotDescriptionError(
+                f"actuator {actuators[acts[0]].joint!r} is in two closures "
+                f"({legs_by_act[acts[0]].closure.name!r}, {c.name!r})")
+        legs_by_act[acts[0]] = Leg(c, acts[0], tuple(support), tip_id, anc_id)
+    for i, a in enumerate(actuators):
+        if i not in legs_by_act:
+            raise RobotDescriptionError(
+                f"actuator {a.joint!r} is not in any loop: no closure's leg passes through it "
+                f"(closures: {', '.join(c.name for c in closures)})")
+    return tuple(legs_by_act[i] for i in range(len(actuators)))
