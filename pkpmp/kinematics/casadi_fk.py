@@ -159,9 +159,15 @@ class CasadiFK:
             X0 = np.broadcast_to(self._x_home, (N, len(self._x_home)))
         else:
             seed = np.asarray(seed, dtype=float)
-            if seed.shape[-1] != r.n_pose or not np.all(np.isfinite(seed)):
-                raise LimitError(f"seed must be finite poses of shape (..., {r.n_pose}), got {seed.shape}")
-            X0 = self.seed_from_pose(np.broadcast_to(seed, (*batch, r.n_pose)).reshape(N, r.n_pose))
+            nq = r.model.nq
+            if seed.shape[-1] not in (r.n_pose, nq) or not np.all(np.isfinite(seed)):
+                raise LimitError(f"seed must be finite poses (..., {r.n_pose}) or configurations "
+                                 f"(..., {nq}), got shape {seed.shape}")
+            if seed.shape[-1] == nq:
+                S = np.broadcast_to(seed, (*batch, nq)).reshape(N, nq)
+                X0 = np.concatenate([S[:, r.pose_idx_q], S[:, self._passive_q]], axis=1)
+            else:
+                X0 = self.seed_from_pose(np.broadcast_to(seed, (*batch, r.n_pose)).reshape(N, r.n_pose))
         P = Q - r.actuator_offsets
         mapped = N > 1 if mapped is None else mapped
         if mapped:
@@ -205,7 +211,9 @@ def solve_fk(robot: Robot, q_a: np.ndarray, seed: np.ndarray | None = None,
     Args:
         robot: a loaded robot.
         q_a: ``(..., n_act)`` actuator coordinates [m or rad], finite and inside the stroke.
-        seed: ``(..., n_pose)`` or ``(n_pose,)`` starting poses; default the home pose.
+        seed: starting poses ``(..., n_pose)`` (passive joints then come from a Pinocchio
+            assembly at that pose), or full Pinocchio configurations ``(..., nq)`` (e.g.
+            ``Assembly.q``) to choose the leg branches too; default the home assembly.
         mapped: solve the batch with one mapped CasADi call (fast, no iteration counts);
             default ``True`` for more than one target.
 

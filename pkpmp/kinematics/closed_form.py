@@ -91,13 +91,13 @@ class ClosedFormKinematics:
         # rotary legs (computed for all legs, selected by mask; zeros elsewhere stay finite)
         r0, n, lf = b["arm"], b["axis"], b["forearm"]
         nxr = torch.linalg.cross(n, r0, dim=-1)
-        A = 2 * (v * r0).sum(-1)
-        B = 2 * (v * nxr).sum(-1)
-        c = (v * v).sum(-1) + (r0 * r0).sum(-1) - lf**2
-        rho = torch.sqrt(A * A + B * B)
         rot = b["rotary"]
-        ratio = torch.where(rot, c / torch.where(rot, rho, torch.ones_like(rho)), torch.zeros_like(c))
-        theta = torch.atan2(B, A) + b["branch"] * torch.acos(ratio)
+        # Length legs get dummy A = 1, B = 0, c = 0 so that sqrt/atan2/acos and their
+        # gradients stay finite there (a NaN gradient would leak through torch.where).
+        A = torch.where(rot, 2 * (v * r0).sum(-1), torch.ones_like(length))
+        B = torch.where(rot, 2 * (v * nxr).sum(-1), torch.zeros_like(length))
+        c = torch.where(rot, (v * v).sum(-1) + (r0 * r0).sum(-1) - lf**2, torch.zeros_like(length))
+        theta = torch.atan2(B, A) + b["branch"] * torch.acos(c / torch.sqrt(A * A + B * B))
         q_a = torch.where(rot, theta, length - b["offset"]) + b["offset"]
         if not need_jacobian:
             return q_a, None

@@ -47,6 +47,8 @@ class Assembly:
         residual: ``(...,)`` largest closure gap [m].
         converged: ``(...,)`` residual below tolerance.
         iterations: ``(...,)`` Newton iterations used.
+        in_stroke: ``(...,)`` every actuator coordinate inside its stroke (a converged
+            assembly on another branch, e.g. a leg pointing backwards, is not).
     """
 
     q: np.ndarray
@@ -54,6 +56,7 @@ class Assembly:
     residual: np.ndarray
     converged: np.ndarray
     iterations: np.ndarray
+    in_stroke: np.ndarray
 
 
 class PinocchioKinematics:
@@ -139,7 +142,9 @@ class PinocchioKinematics:
         q = np.array(qs).reshape(*batch, self.model.nq)
         residual = np.array(res).reshape(batch)
         q_a = q[..., self._act_q] + self.robot.actuator_offsets
-        return Assembly(q, q_a, residual, residual < tol * 10, np.array(its).reshape(batch))
+        r = self.robot
+        in_stroke = np.all((q_a >= r.stroke_lower) & (q_a <= r.stroke_upper), axis=-1)
+        return Assembly(q, q_a, residual, residual < tol * 10, np.array(its).reshape(batch), in_stroke)
 
     def J_inv_constraints(self, q: np.ndarray) -> np.ndarray:
         """``dq_a/dT`` by the implicit function theorem on the constraint Jacobian.

@@ -268,6 +268,14 @@ def _build_legs(model, closures, actuators, pose_joint_ids, platform) -> tuple[L
     platform_joint = model.frames[model.getFrameId(platform, pin.FrameType.BODY)].parentJoint
     pose_set = set(pose_joint_ids)
     act_ids = {model.getJointId(a.joint): i for i, a in enumerate(actuators)}
+    supports = {c.name: {j for j in model.supports[model.frames[model.getFrameId(
+        c.tip, pin.FrameType.BODY)].parentJoint] if j != 0} for c in closures}
+    for a in actuators:
+        jid = model.getJointId(a.joint)
+        if not any(jid in s for s in supports.values()):
+            raise RobotDescriptionError(
+                f"actuator {a.joint!r} is not in any loop: no closure's leg passes through it "
+                f"(closures: {', '.join(c.name for c in closures)})")
     legs_by_act: dict[int, Leg] = {}
     for c in closures:
         tip_id = model.getFrameId(c.tip, pin.FrameType.BODY)
@@ -295,9 +303,4 @@ def _build_legs(model, closures, actuators, pose_joint_ids, platform) -> tuple[L
                 f"actuator {actuators[acts[0]].joint!r} is in two closures "
                 f"({legs_by_act[acts[0]].closure.name!r}, {c.name!r})")
         legs_by_act[acts[0]] = Leg(c, acts[0], tuple(support), tip_id, anc_id)
-    for i, a in enumerate(actuators):
-        if i not in legs_by_act:
-            raise RobotDescriptionError(
-                f"actuator {a.joint!r} is not in any loop: no closure's leg passes through it "
-                f"(closures: {', '.join(c.name for c in closures)})")
     return tuple(legs_by_act[i] for i in range(len(actuators)))

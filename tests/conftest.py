@@ -1,0 +1,53 @@
+"""Shared fixtures: the bundled robots and a Pinocchio reference computed once per robot."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import pkpmp  # noqa: E402
+from pkpmp.kinematics import PinocchioKinematics, sample_workspace  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOTS = ("stewart_sim", "sps6_prototype", "delta_kr3_legs", "delta_rotary")
+N_POSES = 1000
+
+
+@dataclass(frozen=True)
+class Reference:
+    robot: pkpmp.Robot
+    poses: np.ndarray  # (N, n_pose)
+    q: np.ndarray  # (N, nq) assembled configurations
+    q_a: np.ndarray  # (N, n_act) Pinocchio assembly
+    J_inv: np.ndarray  # (N, n_act, n_pose) Pinocchio constraints + IFT
+
+
+_REFS: dict[str, Reference] = {}
+
+
+def reference_for(name: str) -> Reference:
+    if name not in _REFS:
+        robot = pkpmp.load_robot(ROOT / "urdf" / f"{name}.urdf")
+        pk = PinocchioKinematics(robot)
+        poses = sample_workspace(robot, N_POSES, seed=1234)
+        asm = pk.assemble(poses)
+        assert asm.converged.all(), f"{name}: Pinocchio assembly failed on sampled poses"
+        _REFS[name] = Reference(robot, poses, asm.q, asm.q_a, pk.J_inv_constraints(asm.q))
+    return _REFS[name]
+
+
+@pytest.fixture(params=ROBOTS)
+def ref(request) -> Reference:
+    return reference_for(request.param)
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
