@@ -1,0 +1,28 @@
+"""The body-schema protocol: anything that maps poses to actuator coordinates and ``J_inv``.
+
+The PMP engine takes any object with these methods; the analytic schema is
+:class:`~pkpmp.kinematics.closed_form.ClosedFormKinematics` itself.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from pkpmp.robot.description import Robot
+
+__all__ = ["BodySchema"]
+
+
+@runtime_checkable
+class BodySchema(Protocol):
+    """``q_a(T)`` ``(..., n_act)`` and ``J_inv(T) = dq_a/dT`` ``(..., n_act, n_pose)``, batched torch."""
+
+    robot: Robot
+
+    def q_a(self, pose: torch.Tensor) -> torch.Tensor: ...
+
+    def J_inv(self, pose: torch.Tensor) -> torch.Tensor: ...
+
+    def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...

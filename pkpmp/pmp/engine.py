@@ -1,0 +1,299 @@
+"""The batched PMP engine: an actuator-space spring relaxed through ``J_inv`` into a pose trajectory.
+
+Per step ``k`` (DESIGN.md, "PMP engine")::
+
+    F_L     = K (q_ref - q) + D (dq_ref - dq)          actuator-space spring / damper
+    dT      = (I - B_Q) C M(J) F_L                      M = J^T | DLS | A J^T
+    T_k+1   = T_k + dT dt                               explicit Euler
+    q_k+1   = schema q_a(T_k+1) | q_k + J dT dt | measured(k, T_k+1)
+
+The damper acts on ``dq = J dT`` of the same step and is solved implicitly,
+``(I + G D J) dT = G (K e + D dq_ref)`` with ``G = (I - B_Q) C M``, so it cannot
+destabilise the step. Explicit Euler is stable while ``dt * max|eig(J G K)| < 2``;
+:func:`run_pmp` checks that at the start pose and refuses unstable gains unless told not to.
+A guard stops a diverging sample (non-finite values, actuator coordinates leaving the
+stroke, error growing without bound) while the rest of the batch goes on; its trajectory
+holds its last valid state, so a result never contains NaN set-points.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+
+from pkpmp.errors import LimitError, PkpmpError
+from pkpmp.kinematics.limits import check_stroke
+from pkpmp.kinematics.schema import BodySchema
+from pkpmp.pmp.references import constant_reference, min_jerk_reference
+
+__all__ = ["PMPConfig", "PMPResult", "UnstableGainError", "run_pmp", "stable_gain_limit"]
+
+
+class UnstableGainError(PkpmpError, ValueError):
+    """The explicit-Euler step would be unstable for the requested gains and time step."""
+
+
+@dataclass(frozen=True)
+class PMPConfig:
+    """Gains and settings of a PMP run (SI units).
+
+    Attributes:
+        dt: time step [s].
+        duration: horizon [s]; ``round(duration / dt)`` steps.
+        tau: duration of the minimum-jerk reference [s]; ``None`` for a constant target.
+        K: actuator stiffness [1/s for the normalised admittance], scalar or ``(n_act,)``.
+        D: actuator damping on the reference-velocity error, scalar or ``(n_act,)``.
+        mapping: ``"admittance"`` (``A J^T``), ``"transpose"`` (``J^T``) or ``"dls"``.
+        admittance: ``"metric"`` (``A = (J0^T J0)^-1`` at the start pose, so ``J0 A J0^T = I``),
+            ``"metric_updated"`` (the same metric re-evaluated every step: ``J A J^T = I`` along
+            the path; the default: the stability check at the start pose then holds along the
+            whole path), a scalar, or an ``(n_pose,)`` diagonal. With ``"metric"`` a far target
+            can leave the stable region at high K.
+        dls_lambda: damping of ``J^T (J J^T + lambda^2 I)^-1``.
+        B_Q: pose damping, ``(n_pose,)`` diagonal in ``[0, 1)`` or scalar.
+        C: participation of each pose coordinate, ``(n_pose,)`` diagonal or scalar.
+        feedback: ``"model"`` (schema ``q_a(T)``), ``"integrated"`` (``q += J dT dt``, the
+            paper's Step 5) or ``"measured"`` (the ``measure`` callback of :func:`run_pmp`).
+        check_stability: refuse gains for which explicit Euler is unstable at the start pose.
+        divergence_factor: a sample whose actuator error exceeds this many times its initial
+            error (plus 10 mm) is stopped as diverging.
+    """
+
+    dt: float = 0.004
+    duration: float = 6.0
+    tau: float | None = 1.5
+    K: float | tuple[float, ...] = 100.0
+    D: float | tuple[float, ...] = 0.0
+    mapping: Literal["admittance", "transpose", "dls"] = "admittance"
+    admittance: str | float | tuple[float, ...] = "metric_updated"
+    dls_lambda: float = 1e-3
+    B_Q: float | tuple[float, ...] = 0.0
+    C: float | tuple[float, ...] = 1.0
+    feedback: Literal["model", "integrated", "measured"] = "model"
+    check_stability: bool = True
+    divergence_factor: float = 10.0
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+@dataclass(frozen=True)
+class PMPResult:
+    """A batch of PMP trajectories (leading axis time, then batch).
+
+    Attributes:
+        time: ``(steps + 1,)`` [s].
+        pose: ``(steps + 1, B, n_pose)`` [m, rad].
+        q_a: ``(steps + 1, B, n_act)`` actuator state used by the loop.
+        q_ref: ``(steps + 1, B, n_act)`` reference.
+        force: ``(steps + 1, B, n_act)`` spring/damper force ``F_L`` (last row repeats).
+        pose_rate: ``(steps + 1, B, n_pose)`` ``dT`` [m/s, rad/s] (last row repeats).
+        q_target: ``(B, n_act)``.
+        status: ``(B,)`` ``"ok"`` or ``"diverged: <reason> at step k"``.
+        valid_steps: ``(B,)`` number of valid steps (``steps`` when ok).
+        step_time: mean wall-clock time of one batched step [s].
+    """
+
+    time: torch.Tensor
+    pose: torch.Tensor
+    q_a: torch.Tensor
+    q_ref: torch.Tensor
+    force: torch.Tensor
+    pose_rate: torch.Tensor
+    q_target: torch.Tensor
+    status: tuple[str, ...]
+    valid_steps: np.ndarray
+    step_time: float
+
+    @property
+    def ok(self) -> np.ndarray:
+        return np.array([s == "ok" for s in self.status])
+
+    @property
+    def final_pose(self) -> torch.Tensor:
+        return self.pose[-1]
+
+
+def _vec(v, n: int, like: torch.Tensor, name: str) -> torch.Tensor:
+    t = torch.as_tensor(v, dtype=like.dtype, device=like.device)
+    if t.dim() == 0:
+        t = t.expand(n)
+    if t.shape != (n,) or not torch.isfinite(t).all():
+        raise LimitError(f"{name} must be a finite scalar or {n} values, got {v!r}")
+    return t
+
+
+def _finite_or_zero(J: torch.Tensor) -> torch.Tensor:
+    """``J`` with the matrices of non-finite samples zeroed, so batched linear algebra (SVD,
+    eigenvalues) does not fail for the whole batch; the step itself still uses the true ``J``,
+    so such a sample goes non-finite and the guard stops it."""
+    ok = torch.isfinite(J).all(-1).all(-1)
+    return torch.where(ok[..., None, None], J, torch.zeros_like(J))
+
+
+def _metric(J: torch.Tensor) -> torch.Tensor:
+    Js = _finite_or_zero(J)
+    return torch.linalg.pinv(Js.transpose(-1, -2) @ Js)
+
+
+def _mapping(cfg: PMPConfig, J: torch.Tensor, A: torch.Tensor | None) -> torch.Tensor:
+    Jt = J.transpose(-1, -2)
+    if cfg.mapping == "transpose":
+        return Jt
+    if cfg.mapping == "dls":
+        eye = torch.eye(J.shape[-2], dtype=J.dtype, device=J.device)
+        return Jt @ torch.linalg.inv(J @ Jt + cfg.dls_lambda**2 * eye)
+    return A @ Jt
+
+
+def _admittance(cfg: PMPConfig, J0: torch.Tensor) -> torch.Tensor | None:
+    if cfg.mapping != "admittance":
+        return None
+    n_pose = J0.shape[-1]
+    if isinstance(cfg.admittance, str):
+        if cfg.admittance not in ("metric", "metric_updated"):
+            raise LimitError(f"admittance must be 'metric', 'metric_updated', a scalar or {n_pose} values, "
+                             f"got {cfg.admittance!r}")
+        return _metric(J0)
+    return torch.diag_embed(_vec(cfg.admittance, n_pose, J0, "admittance")).expand_as(
+        J0.transpose(-1, -2) @ J0)
+
+
+def stable_gain_limit(cfg: PMPConfig, J0: torch.Tensor, A: torch.Tensor | None, bq: torch.Tensor,
+                      c: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Per sample, the factor by which ``K`` may be scaled before explicit Euler is unstable.
+
+    ``dt * max|eig(J G diag(K))| < 2`` with ``G = (I - B_Q) C M(J)`` at the start pose.
+    """
+    J0 = _finite_or_zero(J0)
+    G = ((1 - bq) * c).unsqueeze(-1) * _mapping(cfg, J0, A)
+    lam = torch.linalg.eigvals(J0 @ G * K).abs().amax(-1).clamp_min(1e-300)
+    return 2.0 / (cfg.dt * lam)
+
+
+def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig = PMPConfig(),
+            measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None) -> PMPResult:
+    """Generate PMP trajectories from start poses towards target actuator coordinates.
+
+    Args:
+        schema: any body schema (analytic, Pinocchio, learned).
+        q_target: ``(B, n_act)`` or ``(n_act,)`` target actuator coordinates.
+        pose0: ``(B, n_pose)`` or ``(n_pose,)`` start poses (broadcast against the targets).
+        cfg: gains and settings.
+        measure: for ``feedback="measured"``: ``measure(k, pose_k+1) -> q (B, n_act)``.
+
+    Raises:
+        LimitError: non-finite or out-of-stroke targets, wrong shapes, bad gains.
+        UnstableGainError: explicit Euler unstable at the start pose (``check_stability``); the
+            message gives the largest stable gain for this ``dt``.
+    """
+    robot = schema.robot
+    n_act, n_pose = robot.n_act, robot.n_pose
+    q_target = torch.as_tensor(q_target)
+    pose0 = torch.as_tensor(pose0, dtype=q_target.dtype, device=q_target.device)
+    if q_target.shape[-1] != n_act or pose0.shape[-1] != n_pose:
+        raise LimitError(f"q_target must be (..., {n_act}) and pose0 (..., {n_pose}); got "
+                         f"{tuple(q_target.shape)} and {tuple(pose0.shape)}")
+    q_target, pose0 = q_target.reshape(-1, n_act), pose0.reshape(-1, n_pose)
+    if q_target.shape[0] != pose0.shape[0] and 1 not in (q_target.shape[0], pose0.shape[0]):
+        raise LimitError(f"{q_target.shape[0]} targets and {pose0.shape[0]} start poses do not broadcast")
+    B = max(q_target.shape[0], pose0.shape[0])
+    q_target = q_target.expand(B, n_act).clone()
+    pose0 = pose0.expand(B, n_pose).clone()
+    check_stroke(robot, q_target.detach().cpu().numpy())
+    if not torch.isfinite(pose0).all():
+        raise LimitError("start poses must be finite")
+    if not (cfg.dt > 0 and cfg.duration > 0):
+        raise LimitError(f"dt and duration must be positive, got dt={cfg.dt}, duration={cfg.duration}")
+    if cfg.feedback == "measured" and measure is None:
+        raise LimitError("feedback='measured' needs a measure(k, pose) callback")
+    if cfg.feedback not in ("model", "integrated", "measured"):
+        raise LimitError(f"feedback must be 'model', 'integrated' or 'measured', got {cfg.feedback!r}")
+    if cfg.mapping not in ("admittance", "transpose", "dls"):
+        raise LimitError(f"mapping must be 'admittance', 'transpose' or 'dls', got {cfg.mapping!r}")
+    K = _vec(cfg.K, n_act, q_target, "K")
+    D = _vec(cfg.D, n_act, q_target, "D")
+    bq = _vec(cfg.B_Q, n_pose, q_target, "B_Q")
+    c = _vec(cfg.C, n_pose, q_target, "C")
+    if (K < 0).any() or (D < 0).any() or (bq < 0).any() or (bq >= 1).any():
+        raise LimitError("K and D must be >= 0 and B_Q in [0, 1)")
+
+    with torch.no_grad():
+        q0, J0 = schema.q_a_and_J_inv(pose0)
+        A = _admittance(cfg, J0)
+        if cfg.check_stability:
+            limit = stable_gain_limit(cfg, J0, A, bq, c, K)
+            if (limit <= 1.0).any():
+                k = int(torch.argmin(limit))
+                kmax = float(K.max() * limit[k])
+                raise UnstableGainError(
+                    f"explicit Euler is unstable for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample {k}: "
+                    f"dt * K * lambda_max(J M) = {2.0 / float(limit[k]):.3f} >= 2); the largest stable gain "
+                    f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)")
+        steps = cfg.steps
+        t = torch.arange(steps + 1, dtype=q_target.dtype, device=q_target.device) * cfg.dt
+        if cfg.tau is None:
+            q_ref, dq_ref = constant_reference(q_target, t)
+        else:
+            q_ref, dq_ref = min_jerk_reference(q0, q_target, t, cfg.tau)
+        pose = torch.empty(steps + 1, B, n_pose, dtype=q0.dtype, device=q0.device)
+        qs = torch.empty(steps + 1, B, n_act, dtype=q0.dtype, device=q0.device)
+        force = torch.zeros_like(qs)
+        rate = torch.zeros_like(pose)
+        pose[0], qs[0] = pose0, q0
+        T, q = pose0.clone(), q0.clone()
+        alive = torch.ones(B, dtype=torch.bool, device=q0.device)
+        valid = np.full(B, steps)
+        status = ["ok"] * B
+        lo = torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device)
+        hi = torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device)
+        e0 = (q_target - q0).abs().amax(-1)
+        bound = cfg.divergence_factor * e0 + 0.01
+        eye = torch.eye(n_pose, dtype=q0.dtype, device=q0.device)
+        t_start = time.perf_counter()
+        for k in range(steps):
+            J = schema.J_inv(T)
+            if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
+                A = _metric(J)
+            G = ((1 - bq) * c).unsqueeze(-1) * _mapping(cfg, J, A)
+            e = q_ref[k] - q
+            F = K * e + D * dq_ref[k]
+            rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
+            if bool((D > 0).any()):
+                dT = torch.linalg.solve(eye + G @ (D.unsqueeze(-1) * J), rhs)
+                F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
+            else:
+                dT = rhs
+            T_new = T + dT * cfg.dt
+            if cfg.feedback == "model":
+                q_new = schema.q_a(T_new)
+            elif cfg.feedback == "integrated":
+                q_new = q + (J @ dT.unsqueeze(-1)).squeeze(-1) * cfg.dt
+            else:
+                q_new = torch.as_tensor(measure(k, T_new), dtype=q0.dtype, device=q0.device)
+            finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
+            in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
+            bounded = (q_target - q_new).abs().amax(-1) <= bound
+            bad = alive & ~(finite & in_stroke & bounded)
+            if bad.any():
+                for i in torch.nonzero(bad).flatten().tolist():
+                    reason = ("non-finite state" if not finite[i] else
+                              "actuator left its stroke" if not in_stroke[i] else "error growing without bound")
+                    status[i] = f"diverged: {reason} at step {k + 1}"
+                    valid[i] = k
+                alive = alive & ~bad
+            keep = alive.unsqueeze(-1)
+            T = torch.where(keep, T_new, T)
+            q = torch.where(keep, q_new, q)
+            pose[k + 1], qs[k + 1] = T, q
+            force[k] = torch.where(keep, F, torch.zeros_like(F))
+            rate[k] = torch.where(keep, dT, torch.zeros_like(dT))
+        step_time = (time.perf_counter() - t_start) / max(steps, 1)
+        force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
+    return PMPResult(t, pose, qs, q_ref, force, rate, q_target, tuple(status), valid, step_time)

@@ -1,0 +1,137 @@
+"""PMP engine: references, convergence, 1/K tracking, stability check, divergence guard, FK cross-check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pkpmp import load_robot, sample_workspace, solve_fk
+from pkpmp.kinematics import ClosedFormKinematics
+from pkpmp.pmp import PMPConfig, UnstableGainError, compute_metrics, min_jerk, run_pmp
+
+
+@pytest.fixture(scope="module")
+def sps6():
+    robot = load_robot("sps6_prototype")
+    cf = ClosedFormKinematics(robot)
+    # Targets in the central 20 % of the workspace box (moderate motions from home; far targets
+    # can leave the region where the start-pose metric admittance is stable at high K).
+    half = (robot.workspace_upper - robot.workspace_lower) / 2
+    poses = torch.as_tensor(sample_workspace(robot, 8, seed=11, margin=-0.8 * half))
+    return robot, cf, cf.q_a(poses), poses
+
+
+def test_min_jerk_endpoints_and_rate_by_differences():
+    t = torch.linspace(0, 2.0, 2001, dtype=torch.float64)
+    s, ds = min_jerk(t, 1.5)
+    assert s[0] == 0 and s[-1] == 1 and ds[-1] == 0
+    fd = torch.gradient(s, spacing=(t,))[0]
+    torch.testing.assert_close(ds[5:-5], fd[5:-5], atol=2e-5, rtol=0)
+    with pytest.raises(ValueError, match="tau must be positive"):
+        min_jerk(t, 0.0)
+
+
+@pytest.mark.parametrize("K", [20.0, 100.0, 300.0])
+def test_analytic_pmp_reaches_target_in_float64(sps6, K):
+    robot, cf, q_t, poses = sps6
+    res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=K))
+    assert res.ok.all(), res.status
+    m = compute_metrics(res, cf)
+    assert m.final_mad.max() < 1e-12  # metres: 1e-9 mm
+    torch.testing.assert_close(res.final_pose, poses, atol=1e-9, rtol=0)
+    assert torch.isfinite(res.pose).all() and torch.isfinite(res.q_a).all()
+
+
+def test_tracking_residual_falls_as_one_over_K(sps6):
+    robot, cf, q_t, _ = sps6
+    Ks = np.array([5.0, 20.0, 40.0, 100.0, 200.0, 300.0])
+    mae = []
+    for K in Ks:
+        res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=K, duration=1.5))
+        mae.append(compute_metrics(res, cf).tracking_mae.mean())
+    slope = np.polyfit(np.log(Ks), np.log(mae), 1)[0]
+    assert slope == pytest.approx(-1.0, abs=0.05)
+
+
+def test_unstable_gain_refused_with_largest_stable_gain(sps6):
+    robot, cf, q_t, _ = sps6
+    with pytest.raises(UnstableGainError, match=r"largest stable gain for this dt is K < 500"):
+        run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=600.0))
+    # With a smaller step the same gain is accepted.
+    res = run_pmp(cf, q_t[:2], torch.as_tensor(robot.home_pose), PMPConfig(K=600.0, dt=0.002, duration=3.0))
+    assert res.ok.all()
+
+
+class _BrokenForSample:
+    """A badly trained schema: correct except NaN Jacobian rows for batch index 1."""
+
+    def __init__(self, cf):
+        self.cf, self.robot = cf, cf.robot
+
+    def q_a(self, pose):
+        return self.cf.q_a(pose)
+
+    def J_inv(self, pose):
+        J = self.cf.J_inv(pose).clone()
+        J[1] = float("nan")
+        return J
+
+    def q_a_and_J_inv(self, pose):
+        return self.q_a(pose), self.J_inv(pose)
+
+
+def test_guard_stops_one_sample_and_keeps_the_others(sps6):
+    robot, cf, q_t, _ = sps6
+    res = run_pmp(_BrokenForSample(cf), q_t[:4], torch.as_tensor(robot.home_pose),
+                  PMPConfig(K=100.0, check_stability=False))
+    assert res.status[1].startswith("diverged: non-finite state at step 1")
+    assert [s for i, s in enumerate(res.status) if i != 1] == ["ok"] * 3
+    assert torch.isfinite(res.pose).all() and torch.isfinite(res.q_a).all()
+
+
+def test_unstable_run_never_produces_nan(sps6):
+    robot, cf, q_t, _ = sps6
+    res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=900.0, check_stability=False))
+    assert not res.ok.any()
+    assert all(s.startswith("diverged") for s in res.status)
+    assert torch.isfinite(res.pose).all() and torch.isfinite(res.q_a).all()
+
+
+def test_final_pose_agrees_with_casadi_fk(sps6):
+    robot, cf, q_t, _ = sps6
+    res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=100.0))
+    fk = solve_fk(robot, q_t.numpy())
+    assert fk.ok.all()
+    np.testing.assert_allclose(res.final_pose.numpy(), fk.pose, atol=1e-9, rtol=0)
+
+
+def test_damping_and_other_mappings_also_converge(sps6):
+    robot, cf, q_t, _ = sps6
+    for cfg in (PMPConfig(K=100.0, D=0.5, B_Q=0.1), PMPConfig(K=100.0, mapping="dls", dls_lambda=1e-4),
+                PMPConfig(K=100.0, admittance="metric")):
+        res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), cfg)
+        assert res.ok.all(), (cfg, res.status)
+        assert compute_metrics(res, cf).final_mad.max() < 1e-9
+
+
+def test_integrated_feedback_drifts_by_euler_error(sps6):
+    """The paper's Step 5 integrates q_a += J dT dt: q_a reaches the target, but the pose drifts
+    from it by the first-order integration error (micrometres at dt = 4 ms), unlike model feedback."""
+    robot, cf, q_t, _ = sps6
+    res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=100.0, feedback="integrated"))
+    assert res.ok.all()
+    m = compute_metrics(res, cf)
+    assert 1e-8 < m.final_mad.max() < 1e-5
+    torch.testing.assert_close(res.q_a[-1], q_t, atol=1e-12, rtol=0)
+
+
+def test_bad_targets_refused(sps6):
+    robot, cf, q_t, _ = sps6
+    bad = q_t[0].clone()
+    bad[2] = float("nan")
+    with pytest.raises(Exception, match="not finite"):
+        run_pmp(cf, bad, torch.as_tensor(robot.home_pose))
+    bad[2] = robot.actuators[2].upper + 0.05
+    with pytest.raises(Exception, match=r"leg3_actuator = .* outside"):
+        run_pmp(cf, bad, torch.as_tensor(robot.home_pose))
