@@ -28,7 +28,7 @@ def test_min_jerk_endpoints_and_rate_by_differences():
     assert s[0] == 0 and s[-1] == 1 and ds[-1] == 0
     fd = torch.gradient(s, spacing=(t,))[0]
     torch.testing.assert_close(ds[5:-5], fd[5:-5], atol=2e-5, rtol=0)
-    with pytest.raises(ValueError, match="tau must be positive"):
+    with pytest.raises(ValueError, match="tau must be a positive number"):
         min_jerk(t, 0.0)
 
 
@@ -135,3 +135,79 @@ def test_bad_targets_refused(sps6):
     bad[2] = robot.actuators[2].upper + 0.05
     with pytest.raises(Exception, match=r"leg3_actuator = .* outside"):
         run_pmp(cf, bad, torch.as_tensor(robot.home_pose))
+
+
+def test_terminal_attractor_time_base_and_vtgs_reach_target(sps6):
+    robot, cf, q_t, _ = sps6
+    for cfg in (PMPConfig(K=1.0, reference="constant", time_base="terminal_attractor"),
+                PMPConfig(K=100.0, reference="vtgs")):
+        res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), cfg)
+        assert res.ok.all(), (cfg, res.status)
+        assert compute_metrics(res, cf).final_mad.max() < 1e-9
+
+
+def test_explicit_pose_primitive_reference_is_tracked(sps6):
+    from pkpmp.pmp import pose_reference_to_actuator, primitive_sequence
+
+    robot, cf, _, _ = sps6
+    home = torch.as_tensor(robot.home_pose)
+    t, T_ref, dT_ref = primitive_sequence("CBA", home, 0.004, 1.0, {"A": (0.02, 0.05), "B": (0.02, 0.05),
+                                                                    "C": (0.03,)}, cycles=1.0)
+    q_ref, dq_ref = pose_reference_to_actuator(cf, T_ref, dT_ref)
+    cfg = PMPConfig(K=200.0, duration=float(t[-1]))
+    res = run_pmp(cf, q_ref[-1], home, cfg, reference=(q_ref, dq_ref))
+    assert res.ok.all()
+    # First-order lag: the pose follows the primitive within rate / K.
+    lag = (dT_ref[:, :3].norm(dim=-1).max() / 200.0).item()
+    assert (res.pose[:, 0, :3] - T_ref[:, :3]).norm(dim=-1).max() < 3 * lag + 1e-6
+
+
+def test_float32_run(sps6):
+    robot, cf, q_t, _ = sps6
+    res = run_pmp(cf, q_t.float(), torch.as_tensor(robot.home_pose).float(), PMPConfig(K=100.0))
+    assert res.pose.dtype == torch.float32 and res.ok.all()
+    # float32 resolution of ~1.3 m legs is ~1e-7 m.
+    assert compute_metrics(res, cf).final_mad.max() < 1e-6
+
+
+def test_learned_schema_metrics_against_independent_replay(sps6):
+    """A schema with a slightly wrong geometry: its deviation from the analytic replay is measured."""
+    from pkpmp.robot import designs, parse_robot
+
+    robot, cf, q_t, _ = sps6
+    d = designs.BUNDLED["sps6_prototype"]()
+    wrong = parse_robot(designs.LinearLegDesign(**{**d.__dict__, "platform_radius": d.platform_radius + 0.002}).urdf())
+    schema = ClosedFormKinematics(wrong)
+    res = run_pmp(schema, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=100.0))
+    m = compute_metrics(res, cf, schema=schema)
+    replay = (schema.q_a(res.pose) - cf.q_a(res.pose)).abs().amax(-1)
+    np.testing.assert_allclose(m.internal_deviation, replay.amax(0).numpy(), rtol=1e-12)
+    np.testing.assert_allclose(m.model_discrepancy, replay[-1].numpy(), rtol=1e-12)
+    assert (m.model_discrepancy > 1e-5).all()  # a 2 mm radius error is visible at every target
+    # The schema reached its own idea of the target, so the analytic final error is the discrepancy.
+    np.testing.assert_allclose(m.final_mad, m.model_discrepancy, rtol=1e-6, atol=1e-12)
+    assert (m.J_rel_error > 0).all() and (m.J_rel_error < 0.05).all()
+
+
+def test_fk_cross_check_and_exports(sps6, tmp_path):
+    from pkpmp.pmp import conditioning_along, fk_cross_check, write_csv, write_npz
+    from pkpmp.pmp.plots import plot_motion, plot_tracking
+
+    robot, cf, q_t, _ = sps6
+    res = run_pmp(cf, q_t[:3], torch.as_tensor(robot.home_pose), PMPConfig(K=100.0, duration=2.0))
+    x = fk_cross_check(robot, res)
+    assert x.fk_ok.all() and x.same_mode.all()
+    assert x.position_disagreement.max() < 1e-9 and x.rotation_disagreement.max() < 1e-9
+    cond = conditioning_along(res, cf)
+    assert cond.shape == (res.pose.shape[0], 3) and ((cond > 0) & (cond <= 1)).all()
+    csv = write_csv(res, robot, tmp_path / "traj.csv")
+    header = csv.read_text().splitlines()[0]
+    assert "units: t [s], sample [1], x [m]" in header and "roll [rad]" in header and "q1 [m]" in header
+    data = np.loadtxt(csv, delimiter=",")
+    np.testing.assert_allclose(data[data[:, 1] == 2][:, 2:8], res.pose[:, 2].numpy(), rtol=1e-10, atol=1e-12)
+    z = np.load(write_npz(res, robot, tmp_path / "traj.npz"))
+    np.testing.assert_array_equal(z["q_a"], res.q_a.numpy())
+    assert '"robot": "sps6_prototype"' in str(z["units"])
+    for p in (plot_motion(res, robot, tmp_path / "fig3.png"),
+              plot_tracking({"analytic": res}, robot, tmp_path / "fig5.png")):
+        assert p.read_bytes()[:4] == b"\x89PNG"

@@ -60,6 +60,7 @@ class ClosedFormKinematics:
             "offset": robot.actuator_offsets,
         }
         self._buffers: dict = {}
+        self._all_length = not self._np["rotary"].any()
 
     def _buf(self, ref: torch.Tensor) -> dict[str, torch.Tensor]:
         key = (ref.dtype, ref.device)
@@ -83,12 +84,27 @@ class ClosedFormKinematics:
 
     def _evaluate(self, pose: torch.Tensor, need_jacobian: bool):
         b = self._buf(pose)
-        P_g, dP = self.anchors_world(pose)
+        t, R = split_pose(pose)
+        RP = b["anchor"] @ R.transpose(-1, -2)  # (..., n, 3) anchors rotated into the base frame
+        P_g = RP + t.unsqueeze(-2)
         v = P_g - b["pivot"]
-        # length legs
         length = torch.linalg.vector_norm(v, dim=-1)
         u = v / length.unsqueeze(-1)
-        # rotary legs (computed for all legs, selected by mask; zeros elsewhere stay finite)
+        if self._all_length:
+            q_a, g = length, u  # q_a = |P_g - B|; the loader checked offset = pivot-tip distance
+        else:
+            q_a, g = self._rotary(b, P_g, v, length, u, need_jacobian)
+        if not need_jacobian:
+            return q_a, None
+        if pose.shape[-1] == 3:
+            return q_a, g  # dP_g/dT = I
+        # dq/d(rpy) = g . (omega x RP) / d(rpy) = (RP x g)^T E(rpy)
+        E = euler_rate_to_angular_velocity(pose[..., 3:])
+        J_rot = torch.linalg.cross(RP, g, dim=-1) @ E
+        return q_a, torch.cat([g, J_rot], -1)
+
+    def _rotary(self, b, P_g, v, length, u, need_jacobian):
+        """Rotary legs (computed for all legs, selected by mask)."""
         r0, n, lf = b["arm"], b["axis"], b["forearm"]
         nxr = torch.linalg.cross(n, r0, dim=-1)
         rot = b["rotary"]
@@ -107,9 +123,7 @@ class ClosedFormKinematics:
         w = P_g - elbow
         denom = (w * d_elbow).sum(-1, keepdim=True)
         g_rot = w / torch.where(rot.unsqueeze(-1), denom, torch.ones_like(denom))
-        g = torch.where(rot.unsqueeze(-1), g_rot, u)  # dq_a / dP_g, (..., n, 3)
-        J = torch.einsum("...ni,...nij->...nj", g, dP)
-        return q_a, J
+        return q_a, torch.where(rot.unsqueeze(-1), g_rot, u)  # dq_a / dP_g, (..., n, 3)
 
     def q_a(self, pose: torch.Tensor) -> torch.Tensor:
         """Actuator coordinates ``(..., n_act)`` [m or rad] of poses ``(..., n_pose)``."""

@@ -29,7 +29,12 @@ import torch
 from pkpmp.errors import LimitError, PkpmpError
 from pkpmp.kinematics.limits import check_stroke
 from pkpmp.kinematics.schema import BodySchema
-from pkpmp.pmp.references import constant_reference, min_jerk_reference
+from pkpmp.pmp.references import (
+    constant_reference,
+    min_jerk_reference,
+    terminal_attractor_gain,
+    vtgs_reference,
+)
 
 __all__ = ["PMPConfig", "PMPResult", "UnstableGainError", "run_pmp", "stable_gain_limit"]
 
@@ -45,7 +50,12 @@ class PMPConfig:
     Attributes:
         dt: time step [s].
         duration: horizon [s]; ``round(duration / dt)`` steps.
-        tau: duration of the minimum-jerk reference [s]; ``None`` for a constant target.
+        tau: duration of the reference / time base [s].
+        reference: ``"min_jerk"`` (the paper's), ``"vtgs"`` (virtual target pulled by the
+            terminal-attractor gain) or ``"constant"`` (the goal itself, no time base).
+        time_base: ``"none"``, or ``"terminal_attractor"``: the spring force is scaled by
+            Morasso's ``Gamma(t) = s'/(1 - s)``, capped so that ``dt K Gamma <= 1`` (the guard
+            of its singular end; without it the step diverges at dt = 4 ms for large K).
         K: actuator stiffness [1/s for the normalised admittance], scalar or ``(n_act,)``.
         D: actuator damping on the reference-velocity error, scalar or ``(n_act,)``.
         mapping: ``"admittance"`` (``A J^T``), ``"transpose"`` (``J^T``) or ``"dls"``.
@@ -60,13 +70,16 @@ class PMPConfig:
         feedback: ``"model"`` (schema ``q_a(T)``), ``"integrated"`` (``q += J dT dt``, the
             paper's Step 5) or ``"measured"`` (the ``measure`` callback of :func:`run_pmp`).
         check_stability: refuse gains for which explicit Euler is unstable at the start pose.
-        divergence_factor: a sample whose actuator error exceeds this many times its initial
-            error (plus 10 mm) is stopped as diverging.
+        divergence_factor: a sample whose actuator error exceeds this many times the largest
+            excursion its motion asks for (start error or reference excursion, plus 10 mm) is
+            stopped as diverging.
     """
 
     dt: float = 0.004
     duration: float = 6.0
-    tau: float | None = 1.5
+    tau: float = 1.5
+    reference: Literal["min_jerk", "vtgs", "constant"] = "min_jerk"
+    time_base: Literal["none", "terminal_attractor"] = "none"
     K: float | tuple[float, ...] = 100.0
     D: float | tuple[float, ...] = 0.0
     mapping: Literal["admittance", "transpose", "dls"] = "admittance"
@@ -137,6 +150,12 @@ def _finite_or_zero(J: torch.Tensor) -> torch.Tensor:
     return torch.where(ok[..., None, None], J, torch.zeros_like(J))
 
 
+def _nan_if_bad(J: torch.Tensor) -> torch.Tensor:
+    """NaN where a sample's ``J`` is non-finite, 0 elsewhere (added back after a safe solve)."""
+    ok = torch.isfinite(J).all(-1).all(-1)
+    return torch.where(ok, 0.0, float("nan")).to(J.dtype)[..., None, None].expand_as(J)
+
+
 def _metric(J: torch.Tensor) -> torch.Tensor:
     Js = _finite_or_zero(J)
     return torch.linalg.pinv(Js.transpose(-1, -2) @ Js)
@@ -178,7 +197,8 @@ def stable_gain_limit(cfg: PMPConfig, J0: torch.Tensor, A: torch.Tensor | None, 
 
 
 def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig = PMPConfig(),
-            measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None) -> PMPResult:
+            measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
+            reference: tuple[torch.Tensor, torch.Tensor] | None = None) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
     Args:
@@ -187,6 +207,8 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
         pose0: ``(B, n_pose)`` or ``(n_pose,)`` start poses (broadcast against the targets).
         cfg: gains and settings.
         measure: for ``feedback="measured"``: ``measure(k, pose_k+1) -> q (B, n_act)``.
+        reference: an explicit ``(q_ref, dq_ref)``, each ``(steps + 1, B, n_act)`` (e.g. from
+            :func:`~pkpmp.pmp.references.pose_reference_to_actuator`); overrides ``cfg.reference``.
 
     Raises:
         LimitError: non-finite or out-of-stroke targets, wrong shapes, bad gains.
@@ -224,11 +246,26 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
     if (K < 0).any() or (D < 0).any() or (bq < 0).any() or (bq >= 1).any():
         raise LimitError("K and D must be >= 0 and B_Q in [0, 1)")
 
+    if cfg.reference not in ("min_jerk", "vtgs", "constant") or cfg.time_base not in ("none", "terminal_attractor"):
+        raise LimitError(f"reference must be 'min_jerk', 'vtgs' or 'constant' and time_base 'none' or "
+                         f"'terminal_attractor'; got {cfg.reference!r}, {cfg.time_base!r}")
+    steps = cfg.steps
+    t = torch.arange(steps + 1, dtype=q_target.dtype, device=q_target.device) * cfg.dt
+    if cfg.time_base == "terminal_attractor":
+        gain = terminal_attractor_gain(t, cfg.tau, cfg.dt * float(K.max()))
+        K_peak = K * gain.max()
+    else:
+        gain, K_peak = None, K
+
     with torch.no_grad():
         q0, J0 = schema.q_a_and_J_inv(pose0)
+        try:
+            check_stroke(robot, q0.cpu().numpy())
+        except LimitError as e:
+            raise LimitError(f"start pose: the schema's actuator coordinates are not valid: {e}") from e
         A = _admittance(cfg, J0)
         if cfg.check_stability:
-            limit = stable_gain_limit(cfg, J0, A, bq, c, K)
+            limit = stable_gain_limit(cfg, J0, A, bq, c, K_peak)
             if (limit <= 1.0).any():
                 k = int(torch.argmin(limit))
                 kmax = float(K.max() * limit[k])
@@ -236,10 +273,19 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
                     f"explicit Euler is unstable for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample {k}: "
                     f"dt * K * lambda_max(J M) = {2.0 / float(limit[k]):.3f} >= 2); the largest stable gain "
                     f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)")
-        steps = cfg.steps
-        t = torch.arange(steps + 1, dtype=q_target.dtype, device=q_target.device) * cfg.dt
-        if cfg.tau is None:
+        if reference is not None:
+            q_ref, dq_ref = (x if x.dim() == 3 else x.unsqueeze(1) for x in
+                             (torch.as_tensor(r_, dtype=q0.dtype, device=q0.device) for r_ in reference))
+            if q_ref.shape[0] != steps + 1 or dq_ref.shape[0] != steps + 1:
+                raise LimitError(f"the explicit reference needs {steps + 1} time steps, got {q_ref.shape[0]}")
+            q_ref, dq_ref = q_ref.expand(steps + 1, B, n_act), dq_ref.expand(steps + 1, B, n_act)
+            if not (torch.isfinite(q_ref).all() and torch.isfinite(dq_ref).all()):
+                raise LimitError("the explicit reference contains non-finite values")
+            check_stroke(robot, q_ref.cpu().numpy())
+        elif cfg.reference == "constant":
             q_ref, dq_ref = constant_reference(q_target, t)
+        elif cfg.reference == "vtgs":
+            q_ref, dq_ref = vtgs_reference(q0, q_target, t, cfg.tau)
         else:
             q_ref, dq_ref = min_jerk_reference(q0, q_target, t, cfg.tau)
         pose = torch.empty(steps + 1, B, n_pose, dtype=q0.dtype, device=q0.device)
@@ -253,47 +299,71 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
         status = ["ok"] * B
         lo = torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device)
         hi = torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device)
-        e0 = (q_target - q0).abs().amax(-1)
+        # Largest excursion the motion itself asks for: start error and reference excursion.
+        e0 = torch.maximum((q_target - q0).abs().amax(-1), (q_ref - q_target).abs().amax(0).amax(-1))
         bound = cfg.divergence_factor * e0 + 0.01
         eye = torch.eye(n_pose, dtype=q0.dtype, device=q0.device)
         t_start = time.perf_counter()
+        S = (1 - bq) * c  # diagonal of (I - B_Q) C
+        damped = bool((D > 0).any())
+        # With the updated metric and a square J, M = (J^T J)^-1 J^T = J^-1: solve, don't invert.
+        exact_inverse = cfg.mapping == "admittance" and cfg.admittance == "metric_updated" and n_act == n_pose
+        J = J0
+        all_alive = True
         for k in range(steps):
-            J = schema.J_inv(T)
-            if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
-                A = _metric(J)
-            G = ((1 - bq) * c).unsqueeze(-1) * _mapping(cfg, J, A)
             e = q_ref[k] - q
-            F = K * e + D * dq_ref[k]
-            rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
-            if bool((D > 0).any()):
-                dT = torch.linalg.solve(eye + G @ (D.unsqueeze(-1) * J), rhs)
-                F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
+            F = (K if gain is None else K * gain[k]) * e + D * dq_ref[k]
+            if exact_inverse and not damped:
+                dT = S * torch.linalg.solve(_finite_or_zero(J) + _nan_if_bad(J), F)
             else:
-                dT = rhs
+                if exact_inverse:
+                    M = torch.linalg.inv(_finite_or_zero(J) + _nan_if_bad(J))
+                else:
+                    if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
+                        A = _metric(J)
+                    M = _mapping(cfg, J, A)
+                G = S.unsqueeze(-1) * M
+                rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
+                if damped:
+                    dT = torch.linalg.solve(eye + G @ (D.unsqueeze(-1) * J), rhs)
+                    F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
+                else:
+                    dT = rhs
             T_new = T + dT * cfg.dt
             if cfg.feedback == "model":
-                q_new = schema.q_a(T_new)
+                q_new, J_new = schema.q_a_and_J_inv(T_new)
             elif cfg.feedback == "integrated":
                 q_new = q + (J @ dT.unsqueeze(-1)).squeeze(-1) * cfg.dt
+                J_new = schema.J_inv(T_new)
             else:
                 q_new = torch.as_tensor(measure(k, T_new), dtype=q0.dtype, device=q0.device)
-            finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
-            in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
-            bounded = (q_target - q_new).abs().amax(-1) <= bound
-            bad = alive & ~(finite & in_stroke & bounded)
-            if bad.any():
+                J_new = schema.J_inv(T_new)
+            good = (torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
+                    & ((q_new >= lo) & (q_new <= hi)).all(-1)
+                    & ((q_target - q_new).abs().amax(-1) <= bound))
+            bad = alive & ~good
+            any_bad = bool(bad.any())
+            if any_bad:
+                finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
+                in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
                 for i in torch.nonzero(bad).flatten().tolist():
                     reason = ("non-finite state" if not finite[i] else
                               "actuator left its stroke" if not in_stroke[i] else "error growing without bound")
                     status[i] = f"diverged: {reason} at step {k + 1}"
                     valid[i] = k
                 alive = alive & ~bad
-            keep = alive.unsqueeze(-1)
-            T = torch.where(keep, T_new, T)
-            q = torch.where(keep, q_new, q)
+            if any_bad or not all_alive:
+                all_alive = False
+                keep = alive.unsqueeze(-1)
+                T = torch.where(keep, T_new, T)
+                q = torch.where(keep, q_new, q)
+                J = torch.where(keep.unsqueeze(-1), J_new, J)
+                F = torch.where(keep, F, torch.zeros_like(F))
+                dT = torch.where(keep, dT, torch.zeros_like(dT))
+            else:
+                T, q, J = T_new, q_new, J_new
             pose[k + 1], qs[k + 1] = T, q
-            force[k] = torch.where(keep, F, torch.zeros_like(F))
-            rate[k] = torch.where(keep, dT, torch.zeros_like(dT))
+            force[k], rate[k] = F, dT
         step_time = (time.perf_counter() - t_start) / max(steps, 1)
         force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
     return PMPResult(t, pose, qs, q_ref, force, rate, q_target, tuple(status), valid, step_time)

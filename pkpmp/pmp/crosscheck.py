@@ -1,0 +1,45 @@
+"""CasADi cross-check of PMP final poses: does FK of the target land where PMP did?"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pkpmp.kinematics.casadi_fk import solve_fk
+from pkpmp.pmp.engine import PMPResult
+from pkpmp.robot.description import Robot
+
+__all__ = ["FKCrossCheck", "fk_cross_check"]
+
+
+@dataclass(frozen=True)
+class FKCrossCheck:
+    """Per sample ``(B,)``.
+
+    Attributes:
+        fk_pose: CasADi FK of the target actuator coordinates (seeded at the home pose).
+        position_disagreement: ``|t_fk - t_pmp|`` [m].
+        rotation_disagreement: max ``|rpy_fk - rpy_pmp|`` [rad] (0 for translation-only robots).
+        fk_ok: FK converged in the working assembly mode.
+        same_mode: PMP's final pose is in the same assembly mode as the FK answer.
+    """
+
+    fk_pose: np.ndarray
+    position_disagreement: np.ndarray
+    rotation_disagreement: np.ndarray
+    fk_ok: np.ndarray
+    same_mode: np.ndarray
+
+
+def fk_cross_check(robot: Robot, result: PMPResult) -> FKCrossCheck:
+    """Solve FK from ``result.q_target`` (independently of PMP) and compare with the final poses."""
+    q_t = result.q_target.detach().cpu().numpy()
+    final = result.final_pose.detach().cpu().numpy()
+    fk = solve_fk(robot, q_t)
+    # PMP's own mode: FK seeded at PMP's final pose says which mode that pose is in.
+    own = solve_fk(robot, q_t, seed=final)
+    dpos = np.linalg.norm(fk.pose[..., :3] - final[..., :3], axis=-1)
+    drot = (np.abs(fk.pose[..., 3:] - final[..., 3:]).max(-1) if robot.n_pose == 6
+            else np.zeros(len(final)))
+    return FKCrossCheck(fk.pose, dpos, drot, fk.ok, own.working_mode == fk.working_mode)

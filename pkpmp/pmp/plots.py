@@ -1,0 +1,74 @@
+"""Plots like the paper's Fig. 3 (motion) and Fig. 5 (leg-space tracking), written as PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pkpmp.pmp.engine import PMPResult
+from pkpmp.robot.description import Robot
+
+__all__ = ["plot_motion", "plot_tracking"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _scale(robot: Robot) -> tuple[float, str]:
+    return (1e3, "mm") if robot.actuator_kind == "prismatic" else (180 / np.pi, "deg")
+
+
+def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int = 0) -> Path:
+    """Fig. 3: platform height and actuator coordinates over time, and the final error per actuator."""
+    plt = _plt()
+    s, unit = _scale(robot)
+    t = result.time.cpu().numpy()
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    ax[0].plot(t, result.pose[:, sample, 2].cpu().numpy() * 1e3)
+    ax[0].set(xlabel="t [s]", ylabel="platform z [mm]", title="platform height")
+    q = result.q_a[:, sample].cpu().numpy() * s
+    qr = result.q_ref[:, sample].cpu().numpy() * s
+    for i in range(robot.n_act):
+        ax[1].plot(t, q[:, i], label=f"q{i + 1}")
+        ax[1].plot(t, qr[:, i], "k:", lw=0.8)
+    ax[1].set(xlabel="t [s]", ylabel=f"actuator [{unit}]", title="actuators (dotted: reference)")
+    ax[1].legend(fontsize=7, ncol=2)
+    target = result.q_target[sample].cpu().numpy()
+    err = np.abs(target - result.q_a[-1, sample].cpu().numpy()) / np.abs(target) * 100
+    ax[2].bar(np.arange(1, robot.n_act + 1), err)
+    ax[2].set(xlabel="actuator", ylabel="|error| / target [%]", title="final error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_tracking(results: dict[str, PMPResult], robot: Robot, path: str | Path, band: float = 2e-5,
+                  actuator: int = 0, sample: int = 0, settling: dict[str, float] | None = None) -> Path:
+    """Fig. 5: one actuator against its reference for several schemas, with the settling band."""
+    plt = _plt()
+    s, unit = _scale(robot)
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    first = next(iter(results.values()))
+    t = first.time.cpu().numpy()
+    ax.plot(t, first.q_ref[:, sample, actuator].cpu().numpy() * s, "k:", label="reference")
+    target = float(first.q_target[sample, actuator]) * s
+    for label, res in results.items():
+        ax.plot(t, res.q_a[:, sample, actuator].cpu().numpy() * s, label=label)
+        if settling and np.isfinite(settling.get(label, np.inf)):
+            ax.axvline(settling[label], ls="--", lw=0.8)
+    for sign in (-1, 1):
+        ax.axhline(target + sign * band * s, color="0.6", ls=":", lw=0.8)
+    ax.set(xlabel="t [s]", ylabel=f"q{actuator + 1} [{unit}]", title=f"leg-space tracking (band +-{band * s:g} {unit})")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
