@@ -153,7 +153,8 @@ def pose_primitive(name: str, center: torch.Tensor, t: torch.Tensor, duration: f
     _check_tau(duration)
     need = {"A": 2, "B": 2, "C": 1, "D": 2}
     if name not in need:
-        raise ValueError(f"unknown primitive {name!r}; valid: " + ", ".join(f"{k} ({v})" for k, v in PRIMITIVES.items()))
+        valid = ", ".join(f"{k} ({v})" for k, v in PRIMITIVES.items())
+        raise ValueError(f"unknown primitive {name!r}; valid: {valid}")
     if len(amplitude) != need[name]:
         raise ValueError(f"primitive {name} needs {need[name]} amplitude(s), got {len(amplitude)}")
     omega = 2 * math.pi * cycles / duration
