@@ -31,6 +31,146 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 0 if agree else 1
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from pkpmp.learn import RECIPES, build_model, load_measured, save_schema, train_schema, write_curve
+    from pkpmp.robot.loader import load_robot
+
+    robot = load_robot(args.robot)
+    data = load_measured(robot, args.data) if args.data else None
+    recipe = RECIPES[args.recipe].with_overrides(epochs=args.epochs, n_samples=args.samples)
+    result = train_schema(robot, build_model(robot, args.model, seed=args.seed), recipe, data=data, seed=args.seed)
+    path = save_schema(result, args.out)
+    csv, png = write_curve(result, path.parent, stem=path.stem + "_curve")
+    scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
+    jrel = "n/a (measured data)" if result.J_rel_error is None else f"{result.J_rel_error:.2e}"
+    print(f"trained {args.model} on {result.data_source} in {result.seconds:.1f} s: validation RMSE "
+          f"{result.val_rmse * scale:.4f} {unit}, max {result.val_max * scale:.4f} {unit}, J_inv rel error {jrel}")
+    print(f"checkpoint {path}\ncurve      {csv}, {png}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from pkpmp.learn import evaluate_schema, load_schema
+    from pkpmp.robot.loader import load_robot
+
+    robot = load_robot(args.robot)
+    model = load_schema(args.checkpoint, robot)
+    scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
+    print(f"{model.kind} schema for {robot.name} ({args.checkpoint}); q_a errors in {unit}")
+    print("in workspace       " + evaluate_schema(robot, model, n=args.poses, seed=args.seed).row(scale))
+    out = evaluate_schema(robot, model, n=args.poses, seed=args.seed, band=args.band)
+    print(f"outside (+{args.band:.0%})    " + out.row(scale))
+    return 0
+
+
+def _schema_from_arg(robot, spec: str):
+    """``analytic`` or a checkpoint path."""
+    from pkpmp.kinematics.closed_form import ClosedFormKinematics
+    from pkpmp.learn import load_schema
+
+    return ClosedFormKinematics(robot) if spec == "analytic" else load_schema(spec, robot)
+
+
+def _cmd_move(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from pkpmp.errors import LimitError
+    from pkpmp.kinematics.casadi_fk import solve_fk
+    from pkpmp.kinematics.closed_form import ClosedFormKinematics
+    from pkpmp.kinematics.limits import check_stroke, workspace_violations
+    from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
+    from pkpmp.pmp.plots import plot_motion
+    from pkpmp.robot.loader import load_robot
+
+    robot = load_robot(args.robot)
+    analytic = ClosedFormKinematics(robot)
+    if args.target_pose is not None:
+        T = np.array(args.target_pose, dtype=float)
+        if len(T) != robot.n_pose:
+            raise LimitError(f"--target-pose needs {robot.n_pose} values {list(robot.pose_names)} "
+                             f"(m, and degrees for angles), got {len(T)}")
+        T[3:] = np.radians(T[3:])
+        outside = workspace_violations(robot, T)
+        q_t = analytic.q_a(torch.as_tensor(T)).numpy()
+        try:
+            check_stroke(robot, q_t)
+        except LimitError as e:
+            raise LimitError(f"target pose is unreachable: {e}") from e
+        for v in outside:
+            print(f"warning: target outside the training workspace: {v.describe()}")
+    else:
+        q_t = np.array(args.target_lengths, dtype=float)
+        if len(q_t) != robot.n_act:
+            raise LimitError(f"--target-lengths needs {robot.n_act} actuator values, got {len(q_t)}")
+        check_stroke(robot, q_t)
+        fk = solve_fk(robot, q_t)
+        if not fk.ok:
+            raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
+    schema = _schema_from_arg(robot, args.schema)
+    cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau,
+                    mapping=args.mapping)
+    res = run_pmp(schema, torch.as_tensor(q_t), torch.as_tensor(robot.home_pose), cfg)
+    m = compute_metrics(res, analytic, schema=None if args.schema == "analytic" else schema, tracking_window=args.tau)
+    x = fk_cross_check(robot, res)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(res, robot, out / "trajectory.csv")
+    write_npz(res, robot, out / "trajectory.npz")
+    plot_motion(res, robot, out / "motion.png")
+    s, u = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
+    print(f"schema {args.schema}, K {args.K:g}, dt {args.dt:g} s, status {res.status[0]}")
+    print(f"final    MAE {m.final_mae[0] * s:.3e} RMSE {m.final_rmse[0] * s:.3e} MAD {m.final_mad[0] * s:.3e} {u}")
+    print(f"tracking MAE {m.tracking_mae[0] * s:.4f} RMSE {m.tracking_rmse[0] * s:.4f} {u}; settling "
+          f"{m.settling_time[0]:.3f} s (band 0.02 mm)")
+    print(f"CasADi FK of the target: |dp| {x.position_disagreement[0] * 1e3:.2e} mm, same mode {x.same_mode[0]}")
+    if args.bus:
+        from pkpmp.bus.streamer import stream_result
+
+        log = stream_result(robot, res, interface=args.interface, channel=args.channel, clock="lockstep")
+        print(log.summary())
+    print(f"wrote {out}/trajectory.csv, trajectory.npz, motion.png")
+    return 0 if res.status[0] == "ok" else 1
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pkpmp import paper
+    from pkpmp.kinematics.closed_form import ClosedFormKinematics
+    from pkpmp.learn.cache import cached_schema
+    from pkpmp.pmp.plots import plot_tracking
+    from pkpmp.robot.loader import load_robot
+
+    robot = load_robot("sps6_prototype")
+    schemas = {}
+    for kind, ckpt in (("ann", args.ann), ("pinn", args.pinn)):
+        if args.analytic_only:
+            break
+        if ckpt:
+            schemas[kind.upper()] = _schema_from_arg(robot, ckpt)
+        else:
+            model, path, trained = cached_schema(robot, kind, args.recipe, seed=args.seed)
+            print(f"{kind.upper()} schema {'trained' if trained else 'from cache'}: {path}")
+            schemas[kind.upper()] = model
+    schemas["analytic"] = ClosedFormKinematics(robot)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.table == "table1":
+        rows = paper.table1(robot, schemas)
+        print(paper.format_table1(rows))
+        for K in paper.TABLE1_K:
+            res = {r.schema: r.result for r in rows if r.K == K and r.result is not None}
+            settle = {r.schema: float(r.metrics.settling_time[0]) for r in rows if r.K == K}
+            plot_tracking(res, robot, out / f"fig5_K{int(K)}.png", settling=settle)
+        print(f"wrote Fig. 5 panels to {out}/fig5_K*.png")
+    else:
+        print(paper.format_table2(paper.table2(robot, schemas)))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pkpmp", description="Physics-informed Passive Motion Paradigm for parallel robots.")
@@ -43,6 +183,66 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--poses", type=int, default=200, help="sampled workspace poses (default 200)")
     c.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     c.set_defaults(func=_cmd_check)
+
+    t = sub.add_parser("train", help="train a learned body schema (ANN, PINN, leg-wise)",
+                       description="Train a learned schema self-supervised from the description, or on measured "
+                       "(pose, actuator) pairs (--data, CSV or NPZ: see pkpmp.learn.data), and save a checkpoint "
+                       "with its training curve (CSV, PNG) next to it.")
+    t.add_argument("robot", help="path to a .urdf file, or a bundled robot name")
+    t.add_argument("--model", choices=["ann", "pinn", "legwise"], default="pinn")
+    t.add_argument("--recipe", choices=["paper", "default", "quick"], default="default")
+    t.add_argument("--data", help="measured pairs (.csv or .npz) instead of self-supervised labels")
+    t.add_argument("--epochs", type=int, help="override the recipe's epochs")
+    t.add_argument("--samples", type=int, help="override the recipe's number of poses")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, help="checkpoint path (.pt)")
+    t.set_defaults(func=_cmd_train)
+
+    e = sub.add_parser("evaluate", help="errors of a trained schema against the analytic one",
+                       description="RMSE, MAE, max error of q_a and median relative Frobenius error of J_inv, "
+                       "inside the training workspace and on a band outside it.")
+    e.add_argument("robot")
+    e.add_argument("checkpoint")
+    e.add_argument("--poses", type=int, default=20000)
+    e.add_argument("--band", type=float, default=0.2, help="outside band as a fraction of the half-range (0.2)")
+    e.add_argument("--seed", type=int, default=1)
+    e.set_defaults(func=_cmd_evaluate)
+
+    m = sub.add_parser("move", help="generate a PMP motion to a target and report its metrics",
+                       description="Run PMP from the home pose to a target pose or target actuator coordinates, "
+                       "print the metrics table, cross-check the final pose with CasADi FK, and write the "
+                       "trajectory (CSV, NPZ) and a plot.")
+    m.add_argument("robot")
+    g = m.add_mutually_exclusive_group(required=True)
+    g.add_argument("--target-pose", nargs="+", type=float, metavar="V",
+                   help="x y z [m] roll pitch yaw [deg] (x y z for a Delta)")
+    g.add_argument("--target-lengths", nargs="+", type=float, metavar="Q", help="actuator coordinates [m or rad]")
+    m.add_argument("--schema", default="analytic", help="'analytic' or a checkpoint path")
+    m.add_argument("--K", type=float, default=100.0, help="actuator stiffness (default 100)")
+    m.add_argument("--D", type=float, default=0.0, help="actuator damping (default 0)")
+    m.add_argument("--B-Q", dest="B_Q", type=float, default=0.02, help="pose damping (default 0.02)")
+    m.add_argument("--dt", type=float, default=0.004, help="time step [s] (default 0.004)")
+    m.add_argument("--tau", type=float, default=1.5, help="reference duration [s] (default 1.5)")
+    m.add_argument("--duration", type=float, default=6.0, help="horizon [s] (default 6)")
+    m.add_argument("--mapping", choices=["admittance", "transpose", "dls"], default="admittance")
+    m.add_argument("--bus", action="store_true", help="also stream the set-points to the fake-hardware bus")
+    m.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
+    m.add_argument("--channel", default="pkpmp", help="python-can channel (default pkpmp)")
+    m.add_argument("--out", default="pkpmp_move", help="output folder (default ./pkpmp_move)")
+    m.set_defaults(func=_cmd_move)
+
+    r = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II",
+                       description="Table I: K sweep on sps6_prototype with ANN-PMP, PINN-PMP and the analytic "
+                       "schema, plus the Fig. 5 panels. Table II: seven targets at K = 300. Learned schemas come "
+                       "from the cache (trained on first use) unless checkpoints are given.")
+    r.add_argument("table", choices=["table1", "table2"])
+    r.add_argument("--recipe", choices=["quick", "default", "paper"], default="default")
+    r.add_argument("--ann", help="ANN checkpoint (default: cached/trained)")
+    r.add_argument("--pinn", help="PINN checkpoint (default: cached/trained)")
+    r.add_argument("--analytic-only", action="store_true", help="skip the learned schemas")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", default="pkpmp_reproduce")
+    r.set_defaults(func=_cmd_reproduce)
     return p
 
 

@@ -27,3 +27,38 @@ def test_check_bad_robot_one_line_no_traceback(tmp_path):
     assert p.returncode == 2
     assert p.stderr.strip().count("\n") == 0
     assert "has no <pkpmp> block" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_move_good_and_bad(tmp_path, capsys):
+    out = tmp_path / "mv"
+    assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "2", "-3", "4",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "status ok" in text and "same mode True" in text
+    assert (out / "trajectory.csv").is_file() and (out / "motion.png").is_file()
+    assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "--out", str(out)]) == 2
+    assert "--target-pose needs 6 values" in capsys.readouterr().err
+    assert main(["move", "stewart_sim", "--target-lengths", "0.5", "0.5", "0.5", "0.5", "0.5", "0.9",
+                 "--out", str(out)]) == 2
+    assert "leg6_actuator = 900.0000 mm is outside" in capsys.readouterr().err
+    assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "2", "-3", "4", "--K", "900",
+                 "--out", str(out)]) == 2
+    assert "largest stable gain for this dt is K < " in capsys.readouterr().err
+
+
+def test_reproduce_table2_analytic_only(tmp_path, capsys):
+    assert main(["reproduce", "table2", "--analytic-only", "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "Table II" in text and text.count("\n7 ") == 1 and "unstable, 0.3574" in text
+
+
+def test_train_and_evaluate_commands(tmp_path, capsys):
+    ckpt = tmp_path / "d.pt"
+    assert main(["train", "delta_kr3_legs", "--model", "pinn", "--recipe", "quick", "--epochs", "2",
+                 "--samples", "3000", "--out", str(ckpt)]) == 0
+    assert ckpt.is_file() and (tmp_path / "d_curve.png").is_file() and (tmp_path / "d_curve.csv").is_file()
+    assert main(["evaluate", "delta_kr3_legs", str(ckpt), "--poses", "500"]) == 0
+    text = capsys.readouterr().out
+    assert "in workspace" in text and "outside (+20%)" in text
+    assert main(["evaluate", "stewart_sim", str(ckpt)]) == 2
+    assert "trained for robot 'delta_kr3_legs'" in capsys.readouterr().err

@@ -44,7 +44,7 @@ class PMPMetrics:
 
 
 def compute_metrics(result: PMPResult, analytic: BodySchema, schema: BodySchema | None = None,
-                    band: float = 2e-5) -> PMPMetrics:
+                    band: float = 2e-5, tracking_window: float | None = None) -> PMPMetrics:
     """Metrics of ``result``.
 
     Args:
@@ -52,10 +52,14 @@ def compute_metrics(result: PMPResult, analytic: BodySchema, schema: BodySchema 
         analytic: the reference geometry (closed form) that scores the final pose.
         schema: the schema that drove the run, if it is not ``analytic`` (a learned one).
         band: settling band around the target [m or rad] (the paper's +-0.02 mm).
+        tracking_window: average the tracking residual over ``t <= tracking_window`` [s] (the
+            paper's Table I uses the 1.5 s of the reference); ``None`` for the whole horizon.
     """
     with torch.no_grad():
         e_final = (result.q_target - analytic.q_a(result.final_pose)).cpu().numpy()
         r = (result.q_ref - result.q_a).cpu().numpy()
+        if tracking_window is not None:
+            r = r[: int(np.searchsorted(result.time.cpu().numpy(), tracking_window + 1e-12))]
         dist = (result.q_a - result.q_target).abs().amax(-1).cpu().numpy()  # (steps+1, B)
         extra = {}
         if schema is not None and schema is not analytic:

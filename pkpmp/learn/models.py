@@ -1,0 +1,205 @@
+"""Learned body schemas: the paper's ANN and PINN, and a structure-aware leg-wise network.
+
+Every model is a ``torch.nn.Module`` that is also a :class:`~pkpmp.kinematics.schema.BodySchema`:
+``q_a(T)`` by a forward pass and ``J_inv(T) = dq_a/dT`` by autodiff
+(``torch.autograd.grad(..., is_grads_batched=True)``, one batched backward for all rows;
+it works inside ``torch.no_grad()`` callers such as the PMP engine).
+
+- :class:`ANNSchema` -- pose (normalised to the workspace box) -> MLP -> ``q_a`` (linear
+  output, the paper's Eq. 9-10).
+- :class:`PINNSchema` -- pose -> :class:`~pkpmp.learn.transform.TransformLayer` -> global
+  anchors ``P_g`` (normalised) -> MLP (3 x 256, SiLU) -> Softplus -> ``q_a`` scaled to the
+  stroke (the paper's Fig. 1b / 2a).
+- :class:`LegwiseSchema` -- structure-aware (the paper's future work): one small network
+  shared by all legs, fed each leg's anchor vector ``P_g,i - B_i`` expressed in that leg's
+  mount frame and a one-hot leg identity, so every leg learns from every sample and
+  leg-specific deviations (calibration) stay learnable.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from pkpmp.errors import PkpmpError
+from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+from pkpmp.learn.transform import TransformLayer
+from pkpmp.robot.description import Robot
+
+__all__ = ["LearnedSchema", "ANNSchema", "PINNSchema", "LegwiseSchema", "MODELS", "build_model"]
+
+
+def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation=nn.SiLU) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(n_in, h), activation()]
+        n_in = h
+    layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class LearnedSchema(nn.Module):
+    """Base of the learned schemas: stroke scaling, dtype handling, autodiff ``J_inv``."""
+
+    kind: str = "learned"
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...]):
+        super().__init__()
+        self.robot = robot
+        self.hidden = tuple(int(h) for h in hidden)
+        lo, hi = robot.stroke_lower, robot.stroke_upper
+        self.register_buffer("q_lo", torch.as_tensor(lo, dtype=torch.float32))
+        self.register_buffer("q_span", torch.as_tensor(hi - lo, dtype=torch.float32))
+        # Softplus output base: one stroke below the stroke, never below 0 for a length, so the
+        # targets sit on the near-linear part of the Softplus ((q - base) / span in [1, 2]).
+        base = lo - (hi - lo)
+        base = np.where([a.kind == "prismatic" for a in robot.actuators], np.maximum(base, 0.0), base)
+        self.register_buffer("q_base", torch.as_tensor(base, dtype=torch.float32))
+        self.register_buffer("pose_lo", torch.as_tensor(robot.workspace_lower, dtype=torch.float32))
+        self.register_buffer("pose_span", torch.as_tensor(robot.workspace_upper - robot.workspace_lower,
+                                                          dtype=torch.float32))
+
+    @property
+    def architecture(self) -> dict:
+        return {"kind": self.kind, "hidden": list(self.hidden)}
+
+    def _pose_normalised(self, pose: torch.Tensor) -> torch.Tensor:
+        return 2 * (pose - self.pose_lo) / self.pose_span - 1
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # --- BodySchema -------------------------------------------------------------------------
+    def _model_dtype(self) -> torch.dtype:
+        return self.q_lo.dtype
+
+    def q_a(self, pose: torch.Tensor) -> torch.Tensor:
+        """``(..., n_act)`` in the dtype of ``pose``."""
+        return self.forward(pose.to(self._model_dtype())).to(pose.dtype)
+
+    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_a`` and ``J_inv = dq_a/dT (..., n_act, n_pose)`` by one batched backward pass."""
+        n = self.robot.n_act
+        with torch.enable_grad():
+            x = pose.to(self._model_dtype())
+            if not x.requires_grad:
+                x = x.detach().requires_grad_(True)
+            q = self.forward(x)
+            eye = torch.eye(n, dtype=q.dtype, device=q.device)
+            go = eye.reshape(n, *([1] * (q.dim() - 1)), n).expand(n, *q.shape)
+            (J,) = torch.autograd.grad(q, x, grad_outputs=go, is_grads_batched=True, create_graph=create_graph)
+        J = torch.movedim(J, 0, -2)  # (n_act, ..., n_pose) -> (..., n_act, n_pose)
+        if not create_graph:
+            q, J = q.detach(), J.detach()
+        return q.to(pose.dtype), J.to(pose.dtype)
+
+    def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.q_a_and_J_inv(pose)[1]
+
+
+class ANNSchema(LearnedSchema):
+    """The paper's ANN baseline: normalised pose -> MLP -> actuator coordinates."""
+
+    kind = "ann"
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256)):
+        super().__init__(robot, hidden)
+        self.net = mlp(robot.n_pose, robot.n_act, self.hidden)
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.q_lo + self.q_span * (0.5 + 0.5 * self.net(self._pose_normalised(pose)))
+
+
+class PINNSchema(LearnedSchema):
+    """The paper's PINN: pose -> rigid-body transform layer -> normalised ``P_g`` -> MLP -> Softplus."""
+
+    kind = "pinn"
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256),
+                 evaluator: Literal["direct", "pk"] = "direct"):
+        super().__init__(robot, hidden)
+        self.transform = TransformLayer(robot, evaluator)
+        n = len(robot.legs)
+        # Normalisation of P_g from the workspace (deterministic: box corners + fixed samples).
+        with torch.no_grad():
+            T = torch.as_tensor(_workspace_grid(robot), dtype=torch.float64)
+            P = self.transform(T).reshape(len(T), -1)
+        self.register_buffer("p_mean", P.mean(0).float())
+        self.register_buffer("p_std", P.std(0).clamp_min(1e-6).float())
+        self.net = mlp(3 * n, robot.n_act, self.hidden)
+        self.softplus = nn.Softplus()
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        P = self.transform(pose).flatten(-2)
+        z = self.net((P - self.p_mean) / self.p_std)
+        return self.q_base + self.q_span * self.softplus(z)
+
+
+class LegwiseSchema(LearnedSchema):
+    """Structure-aware: one network shared by all legs on each leg's local anchor vector."""
+
+    kind = "legwise"
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (128, 128, 128),
+                 evaluator: Literal["direct", "pk"] = "direct"):
+        super().__init__(robot, hidden)
+        self.transform = TransformLayer(robot, evaluator)
+        pk = PinocchioKinematics(robot)
+        import pinocchio as pin
+
+        pin.forwardKinematics(robot.model, pk.data, robot.neutral_configuration())
+        R = np.stack([pk.data.oMi[leg.joint_ids[0]].rotation for leg in robot.legs])
+        p = np.stack([pk.data.oMi[leg.joint_ids[0]].translation for leg in robot.legs])
+        self.register_buffer("mount_R", torch.as_tensor(R, dtype=torch.float32))
+        self.register_buffer("mount_p", torch.as_tensor(p, dtype=torch.float32))
+        with torch.no_grad():
+            v = self._leg_vectors(torch.as_tensor(_workspace_grid(robot), dtype=torch.float64))
+            v = v.reshape(-1, 3)
+        self.register_buffer("v_mean", v.mean(0).float())
+        self.register_buffer("v_std", v.std(0).clamp_min(1e-6).float())
+        # Shared weights plus a one-hot leg identity, so the network can still learn what
+        # differs between legs on a real machine (calibration offsets, anchor errors).
+        self.register_buffer("leg_id", torch.eye(len(robot.legs), dtype=torch.float32))
+        self.net = mlp(3 + len(robot.legs), 1, self.hidden)
+        self.softplus = nn.Softplus()
+
+    def _leg_vectors(self, pose: torch.Tensor) -> torch.Tensor:
+        P = self.transform(pose)
+        d = P - self.mount_p.to(P.dtype)
+        return torch.einsum("nji,...nj->...ni", self.mount_R.to(P.dtype), d)  # R_i^T (P_i - p_i)
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        v = (self._leg_vectors(pose) - self.v_mean) / self.v_std
+        ids = self.leg_id.to(v.dtype).expand(*v.shape[:-1], self.leg_id.shape[0])
+        z = self.net(torch.cat([v, ids], -1)).squeeze(-1)
+        return self.q_base + self.q_span * self.softplus(z)
+
+
+def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:
+    rng = np.random.default_rng(12345)
+    lo, hi = robot.workspace_lower, robot.workspace_upper
+    return lo + (hi - lo) * rng.random((n, robot.n_pose))
+
+
+MODELS = {"ann": ANNSchema, "pinn": PINNSchema, "legwise": LegwiseSchema}
+
+
+def build_model(robot: Robot, kind: str, hidden: tuple[int, ...] | None = None, seed: int = 0) -> LearnedSchema:
+    """A fresh model of ``kind`` (``ann``, ``pinn`` or ``legwise``) for ``robot``.
+
+    The initial weights come from ``torch.manual_seed(seed)`` inside a forked RNG state, so
+    the same seed gives the same model and the caller's RNG is untouched.
+
+    Raises:
+        PkpmpError: unknown kind (the message lists the valid ones).
+    """
+    if kind not in MODELS:
+        raise PkpmpError(f"unknown model {kind!r}; valid: {', '.join(MODELS)}")
+    cls = MODELS[kind]
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return cls(robot) if hidden is None else cls(robot, hidden=tuple(hidden))
