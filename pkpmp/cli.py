@@ -127,12 +127,57 @@ def _cmd_move(args: argparse.Namespace) -> int:
           f"{m.settling_time[0]:.3f} s (band 0.02 mm)")
     print(f"CasADi FK of the target: |dp| {x.position_disagreement[0] * 1e3:.2e} mm, same mode {x.same_mode[0]}")
     if args.bus:
-        from pkpmp.bus.streamer import stream_result
+        from pkpmp.bus import stream_result
 
-        log = stream_result(robot, res, interface=args.interface, channel=args.channel, clock="lockstep")
+        log = stream_result(robot, res, interface=args.interface, channel=args.channel, clock=args.clock)
         print(log.summary())
     print(f"wrote {out}/trajectory.csv, trajectory.npz, motion.png")
     return 0 if res.status[0] == "ok" else 1
+
+
+def _cmd_stream(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from pkpmp.bus import Fault, stream_trajectory
+    from pkpmp.errors import PkpmpError
+    from pkpmp.robot.loader import load_robot
+
+    robot = load_robot(args.robot)
+    path = Path(args.trajectory)
+    if not path.is_file():
+        raise PkpmpError(f"no trajectory file {str(path)!r} (write one with pkpmp move: trajectory.npz or .csv)")
+    if path.suffix == ".npz":
+        z = np.load(path, allow_pickle=False)
+        if "q_a" not in z or "time" not in z:
+            raise PkpmpError(f"{path.name}: an NPZ trajectory needs arrays 'time' and 'q_a' (pkpmp move writes them)")
+        q = z["q_a"][:, args.sample] if z["q_a"].ndim == 3 else z["q_a"]
+        t = z["time"]
+    elif path.suffix == ".csv":
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+        header_line = next(ln for ln in lines if not ln.startswith("#") or "t,sample" in ln)
+        names = header_line.lstrip("# ").split(",")
+        data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+        col = {n: i for i, n in enumerate(names)}
+        if "t" not in col or any(f"q{i + 1}" not in col for i in range(robot.n_act)):
+            raise PkpmpError(f"{path.name}: a CSV trajectory needs columns t and q1..q{robot.n_act}")
+        if "sample" in col:
+            data = data[data[:, col["sample"]] == args.sample]
+        q = data[:, [col[f"q{i + 1}"] for i in range(robot.n_act)]]
+        t = data[:, col["t"]]
+    else:
+        raise PkpmpError(f"{path.name}: unknown trajectory format {path.suffix!r}; use .npz or .csv")
+    if len(t) < 2:
+        raise PkpmpError(f"{path.name}: a trajectory needs at least 2 steps")
+    faults = [Fault.parse(f) for f in args.fault]
+    log = stream_trajectory(robot, q, float(t[1] - t[0]), interface=args.interface, channel=args.channel,
+                            clock=args.clock, faults=faults, recover=args.recover)
+    print(log.summary())
+    if args.log:
+        log.write_candump(args.log)
+        print(f"frames written to {args.log} (candump format; decode with pkpmp/bus/pkpmp.dbc)")
+    return 0 if log.stopped_at is None else 1
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -228,8 +273,25 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--bus", action="store_true", help="also stream the set-points to the fake-hardware bus")
     m.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
     m.add_argument("--channel", default="pkpmp", help="python-can channel (default pkpmp)")
+    m.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
     m.add_argument("--out", default="pkpmp_move", help="output folder (default ./pkpmp_move)")
     m.set_defaults(func=_cmd_move)
+
+    st = sub.add_parser("stream", help="stream a trajectory to the (fake) drive bus and print the log summary",
+                        description="Send a trajectory's actuator set-points (NPZ or CSV from pkpmp move) to CiA "
+                        "402 drives over python-can. On the virtual interface fake drives answer; --fault injects "
+                        "faults (kind:node:frame[:count], kinds: drop_setpoint, drop_reply, delay_reply, "
+                        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up).")
+    st.add_argument("robot")
+    st.add_argument("trajectory", help="trajectory.npz or trajectory.csv")
+    st.add_argument("--sample", type=int, default=0, help="which sample of a batched trajectory (default 0)")
+    st.add_argument("--interface", default="virtual")
+    st.add_argument("--channel", default="pkpmp")
+    st.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
+    st.add_argument("--fault", action="append", default=[], metavar="KIND:NODE:FRAME[:COUNT]")
+    st.add_argument("--recover", action="store_true", help="after a quick stop, reset and re-enable in place")
+    st.add_argument("--log", help="write every frame to this candump log")
+    st.set_defaults(func=_cmd_stream)
 
     r = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II",
                        description="Table I: K sweep on sps6_prototype with ANN-PMP, PINN-PMP and the analytic "

@@ -1,0 +1,136 @@
+"""Closed loop over the bus: PMP's measured-feedback mode driven by the drives' replies,
+and the calibration data collection that lets a learned schema absorb a real machine's errors.
+
+:func:`run_pmp_on_bus` runs :func:`~pkpmp.pmp.engine.run_pmp` with ``feedback="measured"``:
+at each step the schema's actuator coordinates of the new pose go out as set-points, one SYNC
+later the drives' reported positions come back and close the spring, so PMP corrects towards
+the target with what the drives report (lag, quantisation, geometry error included). A
+set-point that would be invalid (non-finite, out of stroke, too fast) is never sent: the step
+returns NaN and the engine's guard stops the run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from pkpmp.bus import layout as L
+from pkpmp.bus.streamer import ACKED, LATE, LOST, NOT_SENT, Streamer, StreamLog
+from pkpmp.errors import LimitError
+from pkpmp.kinematics.schema import BodySchema
+from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
+
+__all__ = ["run_pmp_on_bus", "collect_calibration"]
+
+
+def run_pmp_on_bus(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig,
+                   streamer: Streamer) -> tuple[PMPResult, StreamLog]:
+    """PMP with measured feedback from the drives (one target; the bus carries one robot)."""
+    robot = schema.robot
+    n = robot.n_act
+    start = streamer.enable()
+    steps = cfg.steps
+    log = StreamLog(np.arange(steps) * cfg.dt, np.full((steps, n), np.nan), np.full((steps, n), np.nan),
+                    np.full((steps, n), -1), np.full((steps, n), NOT_SENT))
+    last = {"q": start.copy()}
+    S = L.Statusword
+
+    def measure(k: int, pose: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            q_cmd = schema.q_a(pose).reshape(-1, n)[0].double().numpy()
+        bad = None
+        if not np.all(np.isfinite(q_cmd)):
+            bad = "non-finite set-point"
+        elif np.any(q_cmd < robot.stroke_lower) or np.any(q_cmd > robot.stroke_upper):
+            bad = "set-point out of stroke"
+        elif np.max(np.abs(q_cmd - last["q"])) > streamer.max_velocity * cfg.dt:
+            bad = "set-point faster than the drives allow"
+        if bad:
+            log.events.append((k, f"refused to send: {bad}; stopping"))
+            log.stopped_at = k
+            streamer.quick_stop()
+            return torch.full((1, n), float("nan"), dtype=torch.float64)
+        seq = (k + 1) % 256
+        log.commanded[k] = q_cmd
+        replies, emcy = streamer._period(L.Controlword.ENABLE_OPERATION, q_cmd, seq)
+        q_meas = np.full(n, np.nan)
+        for i in range(n):
+            r = replies.get(i)
+            if r is None:
+                log.outcome[k, i] = LOST
+                continue
+            sw, actual, s, err, _ = r
+            log.outcome[k, i] = ACKED if s == seq else LATE
+            log.statusword[k, i], log.actual[k, i] = sw, actual
+            if (sw & S.MASK) != S.OPERATION_ENABLED or err:
+                log.events.append((k, f"{robot.actuators[i].joint} in {S.name(sw)}; stopping"))
+                log.stopped_at = k
+            else:
+                q_meas[i] = actual
+        for node, code in emcy:
+            log.events.append((k, f"EMCY from node {node}: 0x{code:04x}"))
+        if log.stopped_at is not None or not np.all(np.isfinite(q_meas)):
+            streamer.quick_stop()
+            return torch.full((1, n), float("nan"), dtype=torch.float64)
+        last["q"] = q_cmd
+        return torch.as_tensor(q_meas)[None]
+
+    cfg = replace(cfg, feedback="measured")
+    res = run_pmp(schema, q_target, pose0, cfg, measure=measure)
+    log.frames = list(streamer.frames)
+    return res, log
+
+
+def collect_calibration(streamer: Streamer, drives, q_path: np.ndarray, dt: float, tracker_noise: float = 0.0
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Stream a set-point path and record, at every step, the tracker pose and the reported positions.
+
+    Both are taken at the same instant, so every step is a valid (pose, actuator) pair of the real
+    machine -- no need to stop and settle at each pose.
+
+    Returns:
+        ``poses (m, n_pose)`` [m, rad] from the tracker and ``q (m, n_act)`` reported by the drives.
+    """
+    poses, qs = [], []
+
+    def record(k, actual):
+        if np.all(np.isfinite(actual)):
+            poses.append(drives.tracker_pose(noise=tracker_noise))
+            qs.append(actual)
+
+    log = streamer.stream(q_path, dt, on_reply=record)
+    if log.stopped_at is not None:
+        raise LimitError(f"calibration stream stopped at step {log.stopped_at}: {log.events[-1][1]}")
+    return np.array(poses), np.array(qs)
+
+
+def stream_trajectory(robot, q: np.ndarray, dt: float, interface: str = "virtual", channel: str = "pkpmp",
+                      clock: str = "lockstep", faults=(), recover: bool = False, drives=None) -> StreamLog:
+    """Stream a set-point trajectory ``(steps, n_act)``; on the virtual bus, to fake drives started here.
+
+    With a real ``interface`` (e.g. ``socketcan``) no fake drives are created: the real drives answer.
+    """
+    from pkpmp.bus.drives import DriveParams, FakeDrives
+
+    own = drives is None and interface == "virtual"
+    if own:
+        drives = FakeDrives(robot, channel=channel, interface=interface, params=DriveParams(period=dt),
+                            faults=faults, initial_reported=np.asarray(q)[0])
+    if clock == "wall" and drives is not None:
+        drives.start()
+    streamer = Streamer(robot, channel=channel, interface=interface, clock=clock,
+                        drives=drives if clock == "lockstep" else None, reply_timeout=0.8 * dt)
+    try:
+        return streamer.stream(q, dt, recover=recover)
+    finally:
+        streamer.shutdown()
+        if own:
+            drives.shutdown()
+
+
+def stream_result(robot, result: PMPResult, sample: int = 0, **kw) -> StreamLog:
+    """Stream one sample of a PMP result (its actuator states) at the result's time step."""
+    dt = float(result.time[1] - result.time[0])
+    return stream_trajectory(robot, result.q_a[:, sample].detach().cpu().numpy(), dt, **kw)
