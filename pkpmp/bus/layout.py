@@ -164,7 +164,8 @@ def _dbc_message(frame_id: int, name: str, dlc: int, node: str, signals: list[_S
         sign = "-" if s.signed else "+"
         lo = -(2 ** (s.length - 1)) * s.scale if s.signed else 0
         hi = (2 ** (s.length - 1) - 1) * s.scale if s.signed else (2**s.length - 1) * s.scale
-        out.append(f' SG_ {s.name} : {s.start}|{s.length}@1{sign} ({s.scale:g},0) [{lo:g}|{hi:g}] "{s.unit}" Vector__XXX')
+        out.append(f' SG_ {s.name} : {s.start}|{s.length}@1{sign} ({s.scale:g},0) [{lo:g}|{hi:g}] '
+                   f'"{s.unit}" Vector__XXX')
     return out + [""]
 
 

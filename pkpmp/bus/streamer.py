@@ -78,7 +78,8 @@ class StreamLog:
                  f"sent {c['sent']}, acked {c['acked']}, late {c['late']}, lost {c['lost']}, not sent {c['not sent']}"]
         if self.latency:
             lat = np.array(self.latency) * 1e3
-            lines.append(f"bus: SYNC->reply latency p50 {np.percentile(lat, 50):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms")
+            lines.append(f"bus: SYNC->reply latency p50 {np.percentile(lat, 50):.3f} ms, "
+                         f"p99 {np.percentile(lat, 99):.3f} ms")
         if self.send_jitter:
             jit = np.abs(np.array(self.send_jitter)) * 1e3
             lines.append(f"bus: loop jitter p99 {np.percentile(jit, 99):.3f} ms")
@@ -297,8 +298,8 @@ class Streamer:
             for i in range(n):
                 r = replies.get(i)
                 extras = replies.get(("extra", i), [])
-                for sw, actual, s, err, lat in extras + ([r] if r else []):
-                    step_of = pending.pop((i, s), None)
+                for reply in extras + ([r] if r else []):
+                    step_of = pending.pop((i, reply[2]), None)
                     if step_of is not None:
                         log.outcome[step_of, i] = ACKED if step_of == k else LATE
                 if r is None:
@@ -320,7 +321,8 @@ class Streamer:
             for node, code in emcy:
                 log.events.append((k, f"EMCY from node {node}: 0x{code:04x} {L.EMCY_CODES.get(code, '')}".strip()))
                 stop_reason = stop_reason or f"EMCY 0x{code:04x} from node {node}"
-            stale = [i for i in range(n) if self.period_index - max(self.last_heartbeat[i], hb0) > self.heartbeat_timeout]
+            stale = [i for i in range(n)
+                     if self.period_index - max(self.last_heartbeat[i], hb0) > self.heartbeat_timeout]
             if stale and stop_reason is None:
                 stop_reason = f"heartbeat lost from node(s) {[i + 1 for i in stale]}"
             if on_reply is not None and stop_reason is None:
