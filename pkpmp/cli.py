@@ -180,6 +180,13 @@ def _cmd_stream(args: argparse.Namespace) -> int:
     return 0 if log.stopped_at is None else 1
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pkpmp.demo import run_demo
+
+    run_demo(args.robot, out=args.out, seed=args.seed, device=args.device, retrain=args.retrain)
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -220,6 +227,19 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pkpmp", description="Physics-informed Passive Motion Paradigm for parallel robots.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    d = sub.add_parser("demo", help="the whole pipeline on the built-in robot: kinematics, PINN, PMP, FK, bus",
+                       description="Load the robot through Pinocchio and cross-check it; train a PINN (demo recipe, "
+                       "cached in the user cache folder, keyed by geometry and recipe) or reuse it; run PMP to four "
+                       "targets in the workspace and one outside with the PINN and the analytic schema; cross-check "
+                       "each final pose with CasADi FK; stream the PINN trajectories to the fake CiA 402 bus; print "
+                       "a table and write trajectories, plots and report.md to --out.")
+    d.add_argument("--robot", default="stewart_sim", help="robot file or bundled name (default stewart_sim)")
+    d.add_argument("--out", default="pkpmp_demo", help="output folder (default ./pkpmp_demo)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the targets and the training (default 0)")
+    d.add_argument("--device", default="cpu", help="torch device for training and PMP (default cpu)")
+    d.add_argument("--retrain", action="store_true", help="train a new PINN even if one is cached")
+    d.set_defaults(func=_cmd_demo)
+
     c = sub.add_parser("check", help="load a robot and cross-check its kinematics",
                        description="Load a robot (URDF + pkpmp block, or a bundled name), print it, "
                        "and compare closed form, Pinocchio (frames, constraints), central "
@@ -235,7 +255,7 @@ def _parser() -> argparse.ArgumentParser:
                        "with its training curve (CSV, PNG) next to it.")
     t.add_argument("robot", help="path to a .urdf file, or a bundled robot name")
     t.add_argument("--model", choices=["ann", "pinn", "legwise"], default="pinn")
-    t.add_argument("--recipe", choices=["paper", "default", "quick"], default="default")
+    t.add_argument("--recipe", choices=["paper", "default", "demo", "quick"], default="default")
     t.add_argument("--data", help="measured pairs (.csv or .npz) instead of self-supervised labels")
     t.add_argument("--epochs", type=int, help="override the recipe's epochs")
     t.add_argument("--samples", type=int, help="override the recipe's number of poses")
@@ -298,7 +318,7 @@ def _parser() -> argparse.ArgumentParser:
                        "schema, plus the Fig. 5 panels. Table II: seven targets at K = 300. Learned schemas come "
                        "from the cache (trained on first use) unless checkpoints are given.")
     r.add_argument("table", choices=["table1", "table2"])
-    r.add_argument("--recipe", choices=["quick", "default", "paper"], default="default")
+    r.add_argument("--recipe", choices=["quick", "demo", "default", "paper"], default="default")
     r.add_argument("--ann", help="ANN checkpoint (default: cached/trained)")
     r.add_argument("--pinn", help="PINN checkpoint (default: cached/trained)")
     r.add_argument("--analytic-only", action="store_true", help="skip the learned schemas")

@@ -62,3 +62,42 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     assert "in workspace" in text and "outside (+20%)" in text
     assert main(["evaluate", "stewart_sim", str(ckpt)]) == 2
     assert "trained for robot 'delta_kr3_legs'" in capsys.readouterr().err
+
+
+def test_stream_good_and_bad(tmp_path, capsys):
+    out = tmp_path / "mv"
+    assert main(["move", "stewart_sim", "--target-pose", "0", "0.01", "0.46", "0", "2", "0", "--duration", "1",
+                 "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["stream", "stewart_sim", str(out / "trajectory.npz"), "--log", str(tmp_path / "f.log")]) == 0
+    text = capsys.readouterr().out
+    assert "sent 1506, acked 1506, late 0, lost 0, not sent 0" in text and (tmp_path / "f.log").is_file()
+    assert main(["stream", "stewart_sim", str(out / "trajectory.csv"), "--fault", "drive_fault:2:100"]) == 1
+    assert "quick stop: leg2_actuator in fault" in capsys.readouterr().out
+    assert main(["stream", "stewart_sim", str(out / "trajectory.npz"), "--fault", "explode:1:2"]) == 2
+    assert "unknown fault 'explode'; valid: drop_setpoint" in capsys.readouterr().err
+    assert main(["stream", "stewart_sim", str(tmp_path / "none.npz")]) == 2
+
+
+def test_demo_bad_device_is_one_line(capsys):
+    assert main(["demo", "--device", "cuda:7"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pkpmp: error: device 'cuda:7' is not available here; valid: cpu")
+
+
+def test_demo_runs_end_to_end(tmp_path, monkeypatch):
+    from pkpmp.demo import run_demo
+    from pkpmp.learn import RECIPES
+
+    monkeypatch.setenv("PKPMP_CACHE", str(tmp_path / "cache"))
+    lines = []
+    out = run_demo(out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3),
+                   print_fn=lines.append)
+    text = "\n".join(lines)
+    assert "trained now" in text and text.count("analytic  ") == 5 and "outside" in text
+    for name in ("report.md", "robot_3d.png", "training_curve.png", "trajectory_in1_PINN.csv", "motion_in1_PINN.png"):
+        assert (out / name).is_file(), name
+    lines.clear()
+    run_demo(out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3),
+             print_fn=lines.append)
+    assert "reused from cache" in "\n".join(lines)

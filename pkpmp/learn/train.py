@@ -11,7 +11,8 @@ per-column normalisation they would dominate). The Jacobian term is evaluated on
 
 Recipes: ``paper`` (500,000 poses, 80/20 split, Adam 1e-3 with cosine decay to 1e-5, batch
 256, weight decay 1e-5, 100 epochs) and ``default`` (designed for a two-core CPU: fewer
-poses, larger batches, a higher peak rate); ``quick`` is for tests and the demo.
+poses, larger batches, a higher peak rate); ``demo`` trains in well under a minute for
+``pkpmp demo``; ``quick`` is for tests.
 """
 
 from __future__ import annotations
@@ -59,6 +60,8 @@ RECIPES = {
     "paper": Recipe("paper", n_samples=500_000),
     "default": Recipe("default", n_samples=200_000, lr=3e-3, lr_final=1e-6, batch_size=1024, weight_decay=0.0,
                       epochs=60, jac_weight=0.1, jac_fraction=0.25),
+    "demo": Recipe("demo", n_samples=40_000, lr=3e-3, lr_final=1e-5, batch_size=1024, weight_decay=0.0,
+                   epochs=15, jac_weight=0.1, jac_fraction=0.25),
     "quick": Recipe("quick", n_samples=20_000, lr=3e-3, lr_final=1e-5, batch_size=512, weight_decay=0.0,
                     epochs=8, jac_weight=0.1, jac_fraction=0.25),
 }

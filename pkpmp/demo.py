@@ -1,0 +1,190 @@
+"""``pkpmp demo``: the whole pipeline on one robot, with real pieces and nothing canned.
+
+1. load the robot through Pinocchio and cross-check its kinematics (closed form, Pinocchio frames and
+   constraints, central differences, CasADi FK);
+2. get a PINN body schema: train it with the ``demo`` recipe (progress bar) or reuse the cached one;
+3. generate PMP motions from home to a few targets inside the workspace and one outside it, with the
+   PINN and with the analytic schema;
+4. cross-check every final pose with CasADi FK;
+5. stream the PINN trajectories to the fake CiA 402 bus (lockstep) and account for every set-point;
+6. print one table and write trajectories (CSV, NPZ), plots (PNG) and ``report.md`` into a folder.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pkpmp.bus import stream_result
+from pkpmp.errors import PkpmpError
+from pkpmp.kinematics.closed_form import ClosedFormKinematics
+from pkpmp.kinematics.crosscheck import cross_check
+from pkpmp.kinematics.limits import check_stroke, workspace_violations
+from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+from pkpmp.learn.cache import cached_schema
+from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
+from pkpmp.pmp.plots import plot_motion
+from pkpmp.robot.description import Robot
+from pkpmp.robot.loader import load_robot
+
+__all__ = ["DemoRow", "demo_targets", "run_demo"]
+
+
+@dataclass(frozen=True)
+class DemoRow:
+    schema: str
+    target: str
+    status: str
+    final_error: float  # max |q_target - q_analytic(T_final)| [m or rad]
+    tracking_mae: float
+    settling: float
+    fk_disagreement: float
+    bus: dict | None
+
+
+def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:
+    """Four seeded targets in the central half of the workspace and one 25 % beyond its x edge."""
+    rng = np.random.default_rng(seed)
+    lo, hi = robot.workspace_lower, robot.workspace_upper
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    cf = ClosedFormKinematics(robot)
+    out = [(f"in {i + 1}", mid + half * rng.uniform(-0.5, 0.5, robot.n_pose)) for i in range(4)]
+    outside = mid.copy()
+    outside[0] = hi[0] + 0.25 * half[0]
+    out.append(("outside", outside))
+    for name, T in out:
+        check_stroke(robot, cf.q_a(torch.as_tensor(T)).numpy())
+    return out
+
+
+def _fmt_pose(robot: Robot, T: np.ndarray) -> str:
+    parts = [f"{v * 1e3:.1f}" for v in T[:3]]
+    if len(T) == 6:
+        parts += [f"{math.degrees(v):.1f}" for v in T[3:]]
+    return "[" + ", ".join(parts) + "]"
+
+
+def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path) -> None:
+    """3-D picture (base, legs, platform) from Pinocchio's assembly at each pose."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pk = PinocchioKinematics(robot)
+    fig = plt.figure(figsize=(5 * len(poses), 4.6))
+    for j, (label, T) in enumerate(poses.items()):
+        ax = fig.add_subplot(1, len(poses), j + 1, projection="3d")
+        asm = pk.assemble(T)
+        import pinocchio as pin
+
+        pin.forwardKinematics(robot.model, pk.data, asm.q)
+        pin.updateFramePlacements(robot.model, pk.data)
+        base, plat = [], []
+        for leg in robot.legs:
+            pts = [pk.data.oMi[jid].translation for jid in leg.joint_ids] + [pk.data.oMf[leg.tip_frame_id].translation]
+            pts = np.array(pts) * 1e3
+            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color="tab:blue", ms=2)
+            base.append(pts[0])
+            plat.append(pk.data.oMf[leg.anchor_frame_id].translation * 1e3)
+        for ring, color in ((base, "k"), (plat, "tab:red")):
+            r = np.array(ring + ring[:1])
+            ax.plot(r[:, 0], r[:, 1], r[:, 2], color=color)
+        ax.set(title=label, xlabel="x [mm]", ylabel="y [mm]", zlabel="z [mm]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def run_demo(robot_name: str = "stewart_sim", out: str | Path = "pkpmp_demo", seed: int = 0, device: str = "cpu",
+             retrain: bool = False, recipe: str = "demo", print_fn=print) -> Path:
+    """Run the demo and return the output folder (see the module docstring)."""
+    t_start = time.perf_counter()
+    if device != "cpu" and not (device.startswith("cuda") and torch.cuda.is_available()):
+        raise PkpmpError(f"device {device!r} is not available here; valid: cpu"
+                         + (", cuda" if torch.cuda.is_available() else ""))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = load_robot(robot_name)
+    s, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
+    print_fn(f"== {robot.name}: {len(robot.legs)} legs, {robot.actuator_kind} actuators, loaded through Pinocchio")
+    rep = cross_check(robot, n_poses=50, seed=seed)
+    worst = max(v for v in (rep.q_a_closed_vs_pinocchio, rep.J_closed_vs_constraints, rep.J_frames_vs_constraints,
+                            rep.fk_round_trip) if v is not None)
+    print_fn(f"cross-check on 50 poses: closed form vs Pinocchio vs CasADi FK agree to {worst:.1e} "
+             f"(differences {rep.J_constraints_vs_differences:.1e}); FK ok {rep.fk_ok}/50")
+
+    pinn, ckpt, trained = cached_schema(robot, "pinn", recipe, seed=seed, retrain=retrain)
+    pinn = pinn.to(device)
+    print_fn(f"PINN schema {'trained now' if trained else 'reused from cache'}: {ckpt}")
+    analytic = ClosedFormKinematics(robot)
+    schemas = {"PINN": pinn, "analytic": analytic}
+    home = torch.as_tensor(robot.home_pose, device=device)
+    cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=4.0, tau=1.5)
+    rows: list[DemoRow] = []
+    targets = demo_targets(robot, seed)
+    motion_poses = {"start (home)": robot.home_pose}
+    for name, T in targets:
+        q_t = analytic.q_a(torch.as_tensor(T, device=device))
+        outside = workspace_violations(robot, T)
+        for sname, schema in schemas.items():
+            try:
+                res = run_pmp(schema, q_t, home, cfg)
+            except PkpmpError as e:  # e.g. a poorly trained schema puts the start pose out of stroke
+                rows.append(DemoRow(sname, name, "refused", math.nan, math.nan, math.inf, math.nan, None))
+                print_fn(f"{sname} to {name}: refused: {e}")
+                continue
+            m = compute_metrics(res, analytic, schema=None if schema is analytic else schema,
+                                tracking_window=cfg.tau)
+            x = fk_cross_check(robot, res)
+            bus = None
+            stem = f"{name.replace(' ', '')}_{sname}"
+            write_csv(res, robot, out / f"trajectory_{stem}.csv")
+            write_npz(res, robot, out / f"trajectory_{stem}.npz")
+            if sname == "PINN":
+                plot_motion(res, robot, out / f"motion_{stem}.png")
+                if res.status[0] == "ok":
+                    log = stream_result(robot, res, channel=f"demo-{stem}")
+                    bus = log.counts()
+                motion_poses[f"final {name}"] = res.final_pose[0].cpu().numpy()
+            rows.append(DemoRow(sname, name + (" (outside)" if outside and name != "outside" else ""),
+                                res.status[0], float(m.final_mad[0]), float(m.tracking_mae[0]),
+                                float(m.settling_time[0]), float(x.position_disagreement[0]), bus))
+    _plot_robot(robot, motion_poses, out / "robot_3d.png")
+    curve = ckpt.parent / f"{ckpt.stem}_curve.png"
+    if curve.is_file():
+        (out / "training_curve.png").write_bytes(curve.read_bytes())
+
+    head = (f"{'schema':9s} {'target':9s} {'status':7s} {'final err':>10s} {'track MAE':>10s} {'settle':>7s} "
+            f"{'FK dp':>9s} {'bus sent/acked/lost':>20s}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        bus = f"{r.bus['sent']}/{r.bus['acked']}/{r.bus['lost']}" if r.bus else "-"
+        settle = f"{r.settling:.2f}s" if np.isfinite(r.settling) else "-"
+        status = r.status if r.status in ("ok", "refused") else "stopped"
+        lines.append(f"{r.schema:9s} {r.target:9s} {status:7s} {r.final_error * s:10.2e} {r.tracking_mae * s:10.4f} "
+                     f"{settle:>7s} {r.fk_disagreement * 1e3:9.1e} {bus:>20s}")
+    table = "\n".join(lines)
+    print_fn(f"\nPMP, K = {cfg.K:g}, dt = {cfg.dt * 1e3:g} ms, min-jerk {cfg.tau} s; errors in {unit}, "
+             "FK dp in mm (CasADi FK of the target vs the PMP final pose)")
+    print_fn(table)
+    elapsed = time.perf_counter() - t_start
+    report = [f"# pkpmp demo: {robot.name}", "",
+              f"Seed {seed}; {elapsed:.1f} s; PINN checkpoint `{ckpt}` ({'trained now' if trained else 'cached'}).", "",
+              "## Cross-check", "", "```", *rep.lines(robot), "```", "",
+              "## Targets", "", *[f"- {n}: {_fmt_pose(robot, T)} (mm, deg)" for n, T in targets], "",
+              "## PMP results", "", f"Errors in {unit}; final error = max |q_target - q_analytic(final pose)|;",
+              "tracking MAE over the 1.5 s reference; FK dp = CasADi FK of the target vs the final pose [mm].", "",
+              "```", table, "```", "",
+              "## Files", "", "- `trajectory_*.csv|npz`: every run (units in the CSV header)",
+              "- `motion_*_PINN.png`: platform height, actuators vs reference, final error per actuator",
+              "- `robot_3d.png`: base, legs and platform at the start and at each final pose",
+              "- `training_curve.png`: the PINN's validation RMSE per epoch", ""]
+    (out / "report.md").write_text("\n".join(report))
+    print_fn(f"\nwrote {out.resolve()} (report.md, trajectories, plots) in {elapsed:.1f} s")
+    return out
