@@ -57,7 +57,7 @@ def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:
     outside = mid.copy()
     outside[0] = hi[0] + 0.25 * half[0]
     out.append(("outside", outside))
-    for name, T in out:
+    for _, T in out:
         check_stroke(robot, cf.q_a(torch.as_tensor(T)).numpy())
     return out
 

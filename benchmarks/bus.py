@@ -1,0 +1,122 @@
+"""Bus benchmark: wall-clock streaming and the calibration story.
+
+    python benchmarks/bus.py [--seconds 10] [--skip-calibration]
+
+1. Wall clock, 6 axes on python-can's virtual bus, fake drives in their own thread: 250 Hz for
+   --seconds: lost set-points, SYNC->reply latency p50/p99, loop jitter p99; then the highest
+   rate (of 250 ... 4000 Hz, 2 s each) that stays loss-free.
+2. Calibration: the "real" stewart_sim has anchors moved by ~2 mm and encoder zero errors of ~1 mm.
+   Data collected through the bus (tracker pose, reported actuator positions) trains a leg-wise
+   schema on the measured-data path; closed-loop PMP on the bus then reaches the same targets
+   with the nominal analytic schema and with the learned one; the tracker says how far each lands.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from pkpmp import load_robot, sample_workspace
+from pkpmp.bus import DriveParams, FakeDrives, Streamer, collect_calibration, run_pmp_on_bus
+from pkpmp.kinematics import ClosedFormKinematics
+from pkpmp.learn import RECIPES, build_model, train_schema
+from pkpmp.learn.data import Dataset
+from pkpmp.pmp import PMPConfig, min_jerk_reference
+from pkpmp.robot import designs, parse_robot
+
+
+def wall_stream(robot, hz: float, seconds: float):
+    dt = 1.0 / hz
+    steps = int(seconds * hz)
+    q0 = ClosedFormKinematics(robot).q_a(torch.as_tensor(robot.home_pose)).numpy()
+    t = np.arange(steps) * dt
+    q = q0 + 0.005 * np.sin(2 * np.pi * 0.5 * t)[:, None]  # a gentle 5 mm, 0.5 Hz motion on all legs
+    ch = f"bench{hz}"
+    drives = FakeDrives(robot, channel=ch, params=DriveParams(period=dt), initial_reported=q[0])
+    drives.start()
+    try:
+        with Streamer(robot, channel=ch, clock="wall", reply_timeout=0.8 * dt) as s:
+            return s.stream(q, dt)
+    finally:
+        drives.shutdown()
+
+
+def perturbed_stewart(rng):
+    d = designs.BUNDLED["stewart_sim"]()
+    da = rng.normal(0, 0.4, 6)  # ~1.5 mm tangential shifts on a 225 mm radius
+    return parse_robot(designs.LinearLegDesign(**{**d.__dict__, "base_radius": d.base_radius + 0.002,
+                                                  "platform_radius": d.platform_radius - 0.002,
+                                                  "base_angles_deg": tuple(a + x for a, x in
+                                                                           zip(d.base_angles_deg, da))}).urdf())
+
+
+def calibration(n_waypoints: int, epochs: int) -> None:
+    rng = np.random.default_rng(0)
+    robot = load_robot("stewart_sim")
+    real = perturbed_stewart(rng)
+    offsets = rng.normal(0, 0.001, 6)
+    cf = ClosedFormKinematics(robot)
+    with FakeDrives(robot, channel="calib", real_robot=real, encoder_offsets=offsets) as drives, \
+            Streamer(robot, channel="calib", drives=drives) as streamer:
+        # A scanning path through random workspace poses (min-jerk segments of 1 s).
+        P = torch.as_tensor(sample_workspace(robot, n_waypoints, seed=1))
+        cur = torch.as_tensor(drives.true_positions + offsets)
+        t = torch.arange(0, 1.0, 0.004, dtype=torch.float64)
+        segs = []
+        for q in cf.q_a(P):
+            seg, _ = min_jerk_reference(cur, q, t, 0.9)
+            segs.append(seg)
+            cur = q
+        poses, q_meas = collect_calibration(streamer, drives, torch.cat(segs).numpy(), 0.004, tracker_noise=1e-5)
+        print(f"collected {len(poses)} (tracker pose, reported q) pairs through the bus")
+        data = Dataset(torch.as_tensor(poses), torch.as_tensor(q_meas), None, "bus calibration")
+        res = train_schema(robot, build_model(robot, "legwise"), RECIPES["quick"].with_overrides(epochs=epochs,
+                                                                                                   batch_size=256),
+                           data=data, progress=False)
+        print(f"leg-wise schema trained on bus data: validation RMSE {res.val_rmse * 1e3:.3f} mm "
+              f"({res.seconds:.0f} s)")
+        targets = sample_workspace(robot, 5, seed=7, margin=-0.5 * (robot.workspace_upper - robot.workspace_lower) / 2)
+        errs = {"nominal analytic": [], "learned (bus data)": []}
+        for T in targets:
+            for name, schema in (("nominal analytic", cf), ("learned (bus data)", res.model)):
+                q_t = schema.q_a(torch.as_tensor(T))
+                start = torch.as_tensor(drives.tracker_pose())  # PMP starts where the machine is
+                pmp, log = run_pmp_on_bus(schema, q_t, start, PMPConfig(K=50.0, duration=3.0, B_Q=0.02), streamer)
+                final = drives.tracker_pose()
+                errs[name].append(np.linalg.norm(final[:3] - T[:3]))
+        for name, e in errs.items():
+            print(f"{name:20s}: tracker position error at the targets: mean {np.mean(e) * 1e3:.3f} mm, "
+                  f"max {np.max(e) * 1e3:.3f} mm")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--skip-calibration", action="store_true")
+    ap.add_argument("--waypoints", type=int, default=60)
+    ap.add_argument("--epochs", type=int, default=40)
+    args = ap.parse_args()
+    robot = load_robot("stewart_sim")
+    print(f"== 1. wall clock, 250 Hz x 6 axes, {args.seconds:g} s ==")
+    log = wall_stream(robot, 250.0, args.seconds)
+    print(log.summary())
+    best = None
+    for hz in (250, 500, 1000, 2000, 4000):
+        c = wall_stream(robot, float(hz), 2.0).counts()
+        ok = c["lost"] == 0 and c["late"] == 0 and c["not sent"] == 0
+        print(f"{hz:5d} Hz: acked {c['acked']}/{c['total']}, late {c['late']}, lost {c['lost']}, "
+              f"not sent {c['not sent']} -> {'loss-free' if ok else 'NOT loss-free'}")
+        if ok:
+            best = hz
+        else:
+            break
+    print(f"highest loss-free rate tried: {best} Hz")
+    if not args.skip_calibration:
+        print("\n== 2. calibration from bus data ==")
+        calibration(args.waypoints, args.epochs)
+
+
+if __name__ == "__main__":
+    main()
