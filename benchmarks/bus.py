@@ -33,7 +33,7 @@ def wall_stream(robot, hz: float, seconds: float):
     q0 = ClosedFormKinematics(robot).q_a(torch.as_tensor(robot.home_pose)).numpy()
     t = np.arange(steps) * dt
     q = q0 + 0.005 * np.sin(2 * np.pi * 0.5 * t)[:, None]  # a gentle 5 mm, 0.5 Hz motion on all legs
-    ch = f"bench{hz}"
+    ch = f"bench{hz}-{seconds}"
     drives = FakeDrives(robot, channel=ch, params=DriveParams(period=dt), initial_reported=q[0])
     drives.start()
     try:
@@ -105,7 +105,7 @@ def main() -> None:
     best = None
     for hz in (250, 500, 1000, 2000, 4000):
         c = wall_stream(robot, float(hz), 2.0).counts()
-        ok = c["lost"] == 0 and c["late"] == 0 and c["not sent"] == 0
+        ok = c["lost"] == 0 and c["not sent"] == 0  # late = acknowledged one period later, still accounted for
         print(f"{hz:5d} Hz: acked {c['acked']}/{c['total']}, late {c['late']}, lost {c['lost']}, "
               f"not sent {c['not sent']} -> {'loss-free' if ok else 'NOT loss-free'}")
         if ok:

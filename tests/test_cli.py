@@ -101,3 +101,18 @@ def test_demo_runs_end_to_end(tmp_path, monkeypatch):
     run_demo(out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3),
              print_fn=lines.append)
     assert "reused from cache" in "\n".join(lines)
+
+
+def test_train_bad_input(tmp_path, capsys):
+    assert main(["train", "nonexistent_robot", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "bundled robot: stewart_sim" in capsys.readouterr().err
+    bad = tmp_path / "m.csv"
+    bad.write_text("x,y\n1,2\n")
+    assert main(["train", "delta_kr3_legs", "--data", str(bad), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "missing columns ['z', 'q1', 'q2', 'q3']" in capsys.readouterr().err
+
+
+def test_reproduce_bad_checkpoint(tmp_path, capsys):
+    (tmp_path / "bad.pt").write_text("x")
+    assert main(["reproduce", "table2", "--ann", str(tmp_path / "bad.pt"), "--pinn", str(tmp_path / "bad.pt")]) == 2
+    assert "not a readable pkpmp checkpoint" in capsys.readouterr().err

@@ -16,6 +16,7 @@ and axis, the drive states over time, the events, and every frame sent and recei
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -200,7 +201,10 @@ class Streamer:
                     emcy.append((aid - L.EMCY_BASE, code))
             elif L.HEARTBEAT_BASE < aid <= L.HEARTBEAT_BASE + self.n:
                 self.last_heartbeat[aid - L.HEARTBEAT_BASE - 1] = self.period_index
-            if self.clock == "wall" and all(i in replies for i in range(self.n)):
+            # Wall clock: done when every axis answered *this* period (a late reply of the previous
+            # period must not end the wait, or the loop settles one period behind).
+            if self.clock == "wall" and all(i in replies and (expect_seq is None or replies[i][2] == expect_seq)
+                                            for i in range(self.n)):
                 break
         return replies, emcy
 
@@ -278,6 +282,19 @@ class Streamer:
             if np.max(np.abs(start - q[0])) > 10 * self.max_velocity * dt:
                 raise LimitError(f"trajectory starts {np.max(np.abs(start - q[0])):.4g} away from the actual "
                                  f"positions {np.round(start, 6)}: move there first")
+        # Wall clock: no garbage-collector pauses (several ms with torch loaded) inside the loop.
+        gc_was_enabled = gc.isenabled()
+        if self.clock == "wall":
+            gc.disable()
+        try:
+            return self._stream(log, q, dt, recover, on_reply)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+
+    def _stream(self, log: StreamLog, q: np.ndarray, dt: float, recover: bool, on_reply) -> StreamLog:
+        steps, n = q.shape
+        S = L.Statusword
         missing = np.zeros(n, dtype=int)
         pending: dict[tuple[int, int], int] = {}  # (axis, seq) -> step, awaiting acknowledgement
         t_start = time.perf_counter()
