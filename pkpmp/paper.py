@@ -5,14 +5,17 @@ horizon, zero actuator damping and a pose-side damping ``B_Q = 0.02`` (the paper
 one but does not give its value), the admittance normalised by the metric along the path.
 Tracking MAE/RMSE are averaged over the 1.5 s of the reference: that reading reproduces the
 paper's Table I (e.g. 0.570 mm at K = 100 for its 0.5659 mm) for a target with an 84 mm mean
-actuator stroke, which is the target used here. Final errors are scored with the analytic
-geometry (the paper's metric) and every final pose is cross-checked with CasADi FK.
+actuator stroke, which is the target used here. A learned schema supplies ``J_inv`` while the
+spring acts on the robot's real leg lengths (measured feedback from the analytic geometry): that
+is the paper's loop, and it is why its ANN and PINN final errors are both tiny -- the fixed point
+is set by the real lengths, the learned Jacobian shapes the path. Final errors are scored with the
+analytic geometry (the paper's metric) and every final pose is cross-checked with CasADi FK.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -84,8 +87,13 @@ def _run(name: str, schema: BodySchema, analytic: ClosedFormKinematics, robot: R
          K: float, target_index: int) -> Row:
     q_t = analytic.q_a(target_pose)
     cfg = paper_config(K)
+    home = torch.as_tensor(robot.home_pose)
     try:
-        res = run_pmp(schema, q_t, torch.as_tensor(robot.home_pose), cfg)
+        if schema is analytic:
+            res = run_pmp(schema, q_t, home, cfg)
+        else:  # learned J_inv, real (analytic-geometry) leg lengths in the spring: the paper's loop
+            res = run_pmp(schema, q_t, home, replace(cfg, feedback="measured"),
+                          measure=lambda k, T: analytic.q_a(T), q0=analytic.q_a(home))
     except PkpmpError as e:  # a schema too poor to start (its q_a at home leaves the stroke), or unstable K
         nan = np.full(1, np.nan)
         return Row(name, K, target_index, f"refused: {e}", PMPMetrics(nan, nan, nan, nan, nan, nan), np.nan,

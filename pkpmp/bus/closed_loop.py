@@ -78,7 +78,7 @@ def run_pmp_on_bus(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tens
         return torch.as_tensor(q_meas)[None]
 
     cfg = replace(cfg, feedback="measured")
-    res = run_pmp(schema, q_target, pose0, cfg, measure=measure)
+    res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start))
     log.frames = list(streamer.frames)
     return res, log
 

@@ -198,7 +198,8 @@ def stable_gain_limit(cfg: PMPConfig, J0: torch.Tensor, A: torch.Tensor | None, 
 
 def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig = PMPConfig(),
             measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
-            reference: tuple[torch.Tensor, torch.Tensor] | None = None) -> PMPResult:
+            reference: tuple[torch.Tensor, torch.Tensor] | None = None,
+            q0: torch.Tensor | None = None) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
     Args:
@@ -209,6 +210,10 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
         measure: for ``feedback="measured"``: ``measure(k, pose_k+1) -> q (B, n_act)``.
         reference: an explicit ``(q_ref, dq_ref)``, each ``(steps + 1, B, n_act)`` (e.g. from
             :func:`~pkpmp.pmp.references.pose_reference_to_actuator`); overrides ``cfg.reference``.
+        q0: ``(B, n_act)`` or ``(n_act,)`` actuator state at the start (e.g. measured); default the
+            schema's ``q_a(pose0)``. With measured feedback the loop then runs on measured actuator
+            coordinates and uses the schema for ``J_inv`` only (the paper's setup: the learned network
+            supplies the Jacobian, the spring acts on the real leg lengths).
 
     Raises:
         LimitError: non-finite or out-of-stroke targets, wrong shapes, bad gains.
@@ -258,7 +263,9 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
         gain, K_peak = None, K
 
     with torch.no_grad():
-        q0, J0 = schema.q_a_and_J_inv(pose0)
+        q0_schema, J0 = schema.q_a_and_J_inv(pose0)
+        q0 = q0_schema if q0 is None else torch.as_tensor(q0, dtype=q0_schema.dtype,
+                                                          device=q0_schema.device).expand_as(q0_schema).clone()
         try:
             check_stroke(robot, q0.cpu().numpy())
         except LimitError as e:
