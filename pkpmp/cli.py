@@ -170,8 +170,9 @@ def _cmd_stream(args: argparse.Namespace) -> int:
         raise PkpmpError(f"{path.name}: unknown trajectory format {path.suffix!r}; use .npz or .csv")
     if len(t) < 2:
         raise PkpmpError(f"{path.name}: a trajectory needs at least 2 steps")
-    faults = [Fault.parse(f) for f in args.fault]
-    log = stream_trajectory(robot, q, float(t[1] - t[0]), interface=args.interface, channel=args.channel,
+    dt = float(t[1] - t[0])
+    faults = [Fault.parse(f, period=dt) for f in args.fault]
+    log = stream_trajectory(robot, q, dt, interface=args.interface, channel=args.channel,
                             clock=args.clock, faults=faults, recover=args.recover)
     print(log.summary())
     if args.log:
@@ -301,14 +302,15 @@ def _parser() -> argparse.ArgumentParser:
                         description="Send a trajectory's actuator set-points (NPZ or CSV from pkpmp move) to CiA "
                         "402 drives over python-can. On the virtual interface fake drives answer; --fault injects "
                         "faults (kind:node:frame[:count], kinds: drop_setpoint, drop_reply, delay_reply, "
-                        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up).")
+                        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up, or a time such as 1.2s).")
     st.add_argument("robot")
     st.add_argument("trajectory", help="trajectory.npz or trajectory.csv")
     st.add_argument("--sample", type=int, default=0, help="which sample of a batched trajectory (default 0)")
     st.add_argument("--interface", default="virtual")
     st.add_argument("--channel", default="pkpmp")
     st.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
-    st.add_argument("--fault", action="append", default=[], metavar="KIND:NODE:FRAME[:COUNT]")
+    st.add_argument("--fault", action="append", default=[], metavar="KIND:NODE:FRAME[:COUNT]",
+                    help="e.g. drop_reply:2:100:3 (SYNC frames) or drive_fault:4:1.5s (seconds); repeatable")
     st.add_argument("--recover", action="store_true", help="after a quick stop, reset and re-enable in place")
     st.add_argument("--log", help="write every frame to this candump log")
     st.set_defaults(func=_cmd_stream)

@@ -180,3 +180,11 @@ def test_closed_loop_with_lag_quantisation_and_geometry_error(stewart):
     assert (res.q_a[-1, 0] - cf.q_a(T)).abs().max() < 2e-6
     # ... but the real machine is elsewhere: geometry and offset errors of ~1-2 mm show up in the pose.
     assert 2e-4 < np.abs(tracker[:3] - T[:3].numpy()).max() < 5e-3
+
+
+def test_faults_scripted_by_time_equal_frame_counts():
+    assert Fault.parse("drive_fault:4:1.2s", period=0.004) == Fault("drive_fault", 4, 300, 1)
+    assert Fault.parse("drop_reply:2:0.4s:0.012s", period=0.004) == Fault("drop_reply", 2, 100, 3)
+    assert Fault.at_time("heartbeat_loss", 1, 2.0, 1.0, 0.002) == Fault("heartbeat_loss", 1, 1000, 500)
+    with pytest.raises(Exception, match="write kind:node:frame"):
+        Fault.parse("drive_fault:4")

@@ -65,6 +65,8 @@ class DriveParams:
 class Fault:
     """An injected fault: ``kind`` on ``node`` (1-based; 0 = every node) from SYNC ``frame`` for ``count`` SYNCs.
 
+    Script by frame count directly, or by time with :meth:`at_time` (seconds since power-up).
+
     Kinds: ``drop_setpoint`` (the drive never receives the set-points), ``drop_reply`` (no reply),
     ``delay_reply`` (the reply goes out one SYNC late), ``drive_fault`` (the drive faults with
     EMCY 0xFF01 at ``frame``), ``heartbeat_loss`` (no heartbeats), ``frozen_feedback`` (the encoder
@@ -82,20 +84,33 @@ class Fault:
         if self.frame < 0 or self.count < 1 or self.node < 0:
             raise PkpmpError(f"fault {self.kind}: need node >= 0, frame >= 0, count >= 1; got {self}")
 
+    @classmethod
+    def at_time(cls, kind: str, node: int, start: float, duration: float, period: float) -> Fault:
+        """A fault scripted by time [s since power-up] and duration [s], for SYNC ``period`` [s]."""
+        if not (start >= 0 and duration >= 0 and period > 0):
+            raise PkpmpError(f"fault {kind}: need start >= 0, duration >= 0 and period > 0 (seconds)")
+        return cls(kind, node, int(round(start / period)), max(1, int(round(duration / period))))
+
     def active(self, node: int, frame: int) -> bool:
         return (self.node in (0, node)) and self.frame <= frame < self.frame + self.count
 
     @classmethod
-    def parse(cls, text: str) -> Fault:
-        """``kind:node:frame[:count]``, e.g. ``drop_reply:2:100:3``."""
+    def parse(cls, text: str, period: float = 0.004) -> Fault:
+        """``kind:node:frame[:count]`` (SYNC frames) or ``kind:node:1.2s[:0.1s]`` (seconds).
+
+        Examples: ``drop_reply:2:100:3``, ``drive_fault:4:1.5s``.
+        """
         parts = text.split(":")
         try:
             if len(parts) not in (3, 4):
                 raise ValueError
+            if parts[2].endswith("s"):
+                dur = float(parts[3].rstrip("s")) if len(parts) == 4 else period
+                return cls.at_time(parts[0], int(parts[1]), float(parts[2][:-1]), dur, period)
             return cls(parts[0], int(parts[1]), int(parts[2]), int(parts[3]) if len(parts) == 4 else 1)
         except ValueError as e:
-            raise PkpmpError(f"fault {text!r}: write kind:node:frame[:count] with kind in "
-                             f"{', '.join(FAULT_KINDS)}") from e
+            raise PkpmpError(f"fault {text!r}: write kind:node:frame[:count] (SYNC frames) or "
+                             f"kind:node:START s[:DURATION s] with kind in {', '.join(FAULT_KINDS)}") from e
 
 
 @dataclass
