@@ -302,7 +302,8 @@ def _parser() -> argparse.ArgumentParser:
                         description="Send a trajectory's actuator set-points (NPZ or CSV from pkpmp move) to CiA "
                         "402 drives over python-can. On the virtual interface fake drives answer; --fault injects "
                         "faults (kind:node:frame[:count], kinds: drop_setpoint, drop_reply, delay_reply, "
-                        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up, or a time such as 1.2s).")
+                        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up, "
+                        "or a time such as 1.2s).")
     st.add_argument("robot")
     st.add_argument("trajectory", help="trajectory.npz or trajectory.csv")
     st.add_argument("--sample", type=int, default=0, help="which sample of a batched trajectory (default 0)")

@@ -274,7 +274,6 @@ class Streamer:
         q = np.array(q, dtype=float)
         validate_trajectory(self.robot, q, dt, self.max_velocity)
         steps, n = q.shape
-        S = L.Statusword
         log = StreamLog(np.arange(steps) * dt, q.copy(), np.full((steps, n), np.nan), np.full((steps, n), -1),
                         np.full((steps, n), NOT_SENT))
         if enable:
