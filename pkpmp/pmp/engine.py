@@ -150,12 +150,6 @@ def _finite_or_zero(J: torch.Tensor) -> torch.Tensor:
     return torch.where(ok[..., None, None], J, torch.zeros_like(J))
 
 
-def _nan_if_bad(J: torch.Tensor) -> torch.Tensor:
-    """NaN where a sample's ``J`` is non-finite, 0 elsewhere (added back after a safe solve)."""
-    ok = torch.isfinite(J).all(-1).all(-1)
-    return torch.where(ok, 0.0, float("nan")).to(J.dtype)[..., None, None].expand_as(J)
-
-
 def _metric(J: torch.Tensor) -> torch.Tensor:
     Js = _finite_or_zero(J)
     return torch.linalg.pinv(Js.transpose(-1, -2) @ Js)
@@ -321,10 +315,14 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
             e = q_ref[k] - q
             F = (K if gain is None else K * gain[k]) * e + D * dq_ref[k]
             if exact_inverse and not damped:
-                dT = S * torch.linalg.solve(_finite_or_zero(J) + _nan_if_bad(J), F)
+                # solve_ex never raises: a singular or non-finite J gives info != 0 or NaN, and the
+                # NaN step is caught by the guard for that sample only.
+                sol, info = torch.linalg.solve_ex(J, F)
+                dT = S * torch.where((info == 0).unsqueeze(-1), sol, torch.full_like(sol, float("nan")))
             else:
                 if exact_inverse:
-                    M = torch.linalg.inv(_finite_or_zero(J) + _nan_if_bad(J))
+                    M, info = torch.linalg.inv_ex(J)
+                    M = torch.where((info == 0)[..., None, None], M, torch.full_like(M, float("nan")))
                 else:
                     if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
                         A = _metric(J)
@@ -345,8 +343,8 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
             else:
                 q_new = torch.as_tensor(measure(k, T_new), dtype=q0.dtype, device=q0.device)
                 J_new = schema.J_inv(T_new)
-            good = (torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
-                    & ((q_new >= lo) & (q_new <= hi)).all(-1)
+            # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
+            good = (torch.isfinite(T_new).all(-1) & ((q_new >= lo) & (q_new <= hi)).all(-1)
                     & ((q_target - q_new).abs().amax(-1) <= bound))
             bad = alive & ~good
             any_bad = bool(bad.any())
