@@ -168,3 +168,20 @@ def test_self_supervised_labels_are_the_closed_form():
     q, J = ClosedFormKinematics(robot).q_a_and_J_inv(d.pose)
     torch.testing.assert_close(d.q_a, q)
     torch.testing.assert_close(d.J_inv, J)
+
+
+@pytest.mark.parametrize("kind", ["pinn", "legwise"])
+@pytest.mark.parametrize("name", ["sps6_prototype", "delta_rotary"])
+def test_chain_rule_jacobian_equals_plain_autograd(kind, name):
+    """Inference J_inv = (dq/dP_g)(dP_g/dT) from layer Jacobians equals the autograd path used in training."""
+    from pkpmp.learn.models import LearnedSchema
+
+    robot = load_robot(name)
+    model = build_model(robot, kind).double()
+    T = torch.as_tensor(sample_workspace(robot, 32, seed=8))
+    q_fast, J_fast = model.q_a_and_J_inv(T)
+    q_auto, J_auto = LearnedSchema.q_a_and_J_inv(model, T)
+    torch.testing.assert_close(q_fast, q_auto, atol=1e-12, rtol=0)
+    torch.testing.assert_close(J_fast, J_auto, atol=1e-10, rtol=1e-10)
+    P, dP = model.transform.forward_with_jacobian(T)
+    torch.testing.assert_close(dP, torch.func.vmap(torch.func.jacrev(model.transform))(T), atol=1e-12, rtol=0)

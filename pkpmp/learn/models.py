@@ -32,6 +32,32 @@ from pkpmp.robot.description import Robot
 __all__ = ["LearnedSchema", "ANNSchema", "PINNSchema", "LegwiseSchema", "MODELS", "build_model"]
 
 
+def mlp_with_jacobian(net: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Output ``(..., m)`` and input Jacobian ``(..., m, k)`` of a Linear/SiLU MLP, in one pass.
+
+    The paper's Eq. 11, ``J = W_M prod diag(f'(h_i)) W_i``, accumulated from the output side (one
+    ``(m x width)`` product per layer): far fewer operations than a batched backward pass for small
+    batches, and exact.
+    """
+    linears = [layer for layer in net if isinstance(layer, nn.Linear)]
+    slopes = []
+    h = x
+    for layer in net:
+        if isinstance(layer, nn.Linear):
+            h = layer(h)
+        elif isinstance(layer, nn.SiLU):
+            sig = torch.sigmoid(h)
+            slopes.append(sig * (1 + h * (1 - sig)))  # d silu / dh at this layer's pre-activation
+            h = h * sig
+        else:
+            raise TypeError(f"mlp_with_jacobian handles Linear and SiLU layers, not {type(layer).__name__}")
+    y = h
+    J = linears[-1].weight.expand(*x.shape[:-1], *linears[-1].weight.shape)
+    for W, slope in zip(reversed([lin.weight for lin in linears[:-1]]), reversed(slopes)):
+        J = (J * slope.unsqueeze(-2)) @ W
+    return y, J
+
+
 def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation=nn.SiLU) -> nn.Sequential:
     layers: list[nn.Module] = []
     for h in hidden:
@@ -101,6 +127,33 @@ class LearnedSchema(nn.Module):
         return self.q_a_and_J_inv(pose)[1]
 
 
+class _AnchorSchema(LearnedSchema):
+    """A schema whose network sees only the transform layer's anchors: the paper's Eq. 14 chain rule.
+
+    ``J_inv = (dq/dP_g) (dP_g/dT)``: the first factor from the network's layer Jacobians (the paper's
+    Eq. 11, :func:`mlp_with_jacobian`), the second from the transform layer's own chain -- no autograd
+    graph at inference. Training (``create_graph=True``) keeps the plain autograd path, which is twice
+    differentiable; tests prove both paths agree.
+    """
+
+    def from_anchors(self, P: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def from_anchors_with_jacobian(self, P: torch.Tensor):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        if create_graph or not self.transform.prismatic_first:
+            return super().q_a_and_J_inv(pose, create_graph)
+        x = pose.detach().to(self._model_dtype())
+        with torch.no_grad():
+            P, dP = self.transform.forward_with_jacobian(x)  # (..., n, 3), (..., n, 3, n_pose)
+            q, dq_dP = self.from_anchors_with_jacobian(P)  # (..., n_act), (..., n_act, n, 3)
+            J = torch.einsum("...anc,...ncp->...ap", dq_dP, dP)
+        return q.detach().to(pose.dtype), J.to(pose.dtype)
+
+
 class ANNSchema(LearnedSchema):
     """The paper's ANN baseline: normalised pose -> MLP -> actuator coordinates."""
 
@@ -114,7 +167,7 @@ class ANNSchema(LearnedSchema):
         return self.q_lo + self.q_span * (0.5 + 0.5 * self.net(self._pose_normalised(pose)))
 
 
-class PINNSchema(LearnedSchema):
+class PINNSchema(_AnchorSchema):
     """The paper's PINN: pose -> rigid-body transform layer -> normalised ``P_g`` -> MLP -> Softplus."""
 
     kind = "pinn"
@@ -133,13 +186,23 @@ class PINNSchema(LearnedSchema):
         self.net = mlp(3 * n, robot.n_act, self.hidden)
         self.softplus = nn.Softplus()
 
-    def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        P = self.transform(pose).flatten(-2)
-        z = self.net((P - self.p_mean) / self.p_std)
+    def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
+        """``q_a`` from the global anchors ``P_g (..., n, 3)``: the learned part of the PINN."""
+        z = self.net((P.flatten(-2) - self.p_mean) / self.p_std)
         return self.q_base + self.q_span * self.softplus(z)
 
+    def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_a`` and ``dq_a/dP_g (..., n_act, n, 3)``."""
+        z, dz = mlp_with_jacobian(self.net, (P.flatten(-2) - self.p_mean) / self.p_std)
+        q = self.q_base + self.q_span * self.softplus(z)
+        dq = (self.q_span * torch.sigmoid(z)).unsqueeze(-1) * dz / self.p_std
+        return q, dq.reshape(*dq.shape[:-1], P.shape[-2], 3)
 
-class LegwiseSchema(LearnedSchema):
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.from_anchors(self.transform(pose))
+
+
+class LegwiseSchema(_AnchorSchema):
     """Structure-aware: one network shared by all legs on each leg's local anchor vector."""
 
     kind = "legwise"
@@ -168,15 +231,33 @@ class LegwiseSchema(LearnedSchema):
         self.softplus = nn.Softplus()
 
     def _leg_vectors(self, pose: torch.Tensor) -> torch.Tensor:
-        P = self.transform(pose)
+        return self._local(self.transform(pose))
+
+    def _local(self, P: torch.Tensor) -> torch.Tensor:
         d = P - self.mount_p.to(P.dtype)
         return torch.einsum("nji,...nj->...ni", self.mount_R.to(P.dtype), d)  # R_i^T (P_i - p_i)
 
-    def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        v = (self._leg_vectors(pose) - self.v_mean) / self.v_std
+    def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
+        """``q_a`` from the global anchors ``P_g (..., n, 3)``."""
+        v = (self._local(P) - self.v_mean) / self.v_std
         ids = self.leg_id.to(v.dtype).expand(*v.shape[:-1], self.leg_id.shape[0])
         z = self.net(torch.cat([v, ids], -1)).squeeze(-1)
         return self.q_base + self.q_span * self.softplus(z)
+
+    def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_a`` and ``dq_a/dP_g (..., n_act, n, 3)`` (leg ``i`` depends on anchor ``i`` only)."""
+        v = (self._local(P) - self.v_mean) / self.v_std
+        ids = self.leg_id.to(v.dtype).expand(*v.shape[:-1], self.leg_id.shape[0])
+        z, dz = mlp_with_jacobian(self.net, torch.cat([v, ids], -1))  # (..., n, 1), (..., n, 1, 3 + n)
+        z = z.squeeze(-1)
+        dq_dv = (self.q_span * torch.sigmoid(z)).unsqueeze(-1) * dz[..., 0, :3] / self.v_std  # (..., n, 3)
+        dq_dP = torch.einsum("...ni,nji->...nj", dq_dv, self.mount_R.to(P.dtype))  # v = R^T (P - p)
+        n = P.shape[-2]
+        eye = torch.eye(n, dtype=P.dtype, device=P.device)
+        return self.q_base + self.q_span * self.softplus(z), eye.unsqueeze(-1) * dq_dP.unsqueeze(-3)
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.from_anchors(self.transform(pose))
 
 
 def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:

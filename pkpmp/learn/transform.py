@@ -53,15 +53,6 @@ def pose_chain_urdf(robot: Robot) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _rodrigues(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rotations ``(..., 3, 3)`` about a fixed unit ``axis`` by ``angle (...)``."""
-    x, y, z = axis
-    K = torch.stack([torch.stack([0 * x, -z, y]), torch.stack([z, 0 * x, -x]), torch.stack([-y, x, 0 * x])])
-    s, c = torch.sin(angle)[..., None, None], torch.cos(angle)[..., None, None]
-    eye = torch.eye(3, dtype=angle.dtype, device=angle.device)
-    return eye + s * K + (1 - c) * (K @ K)
-
-
 class TransformLayer(torch.nn.Module):
     """Pose ``(..., n_pose)`` -> global anchors ``P_g (..., n_legs, 3)`` [m], differentiable.
 
@@ -83,6 +74,11 @@ class TransformLayer(torch.nn.Module):
         self.register_buffer("_to_chain", torch.tensor([pose_joint_names.index(n) for n in names]))
         self.anchor_names = [leg.closure.anchor for leg in robot.legs]
         self._direct = self._build_direct(names)
+        self._cast_cache: dict = {}
+        kinds = [k for k, *_ in self._direct[0]]
+        # forward_with_jacobian assumes the convention chain: prismatic joints before revolute ones.
+        self.prismatic_first = all(k != "prismatic" for k in kinds[next((i for i, k in enumerate(kinds)
+                                                                          if k == "revolute"), len(kinds)):])
 
     def _build_direct(self, names):
         """The platform's serial chain (shared by all anchors) and each anchor's fixed offset."""
@@ -127,16 +123,68 @@ class TransformLayer(torch.nn.Module):
         P = torch.stack([frames[a].get_matrix()[:, :3, 3] for a in self.anchor_names], dim=1)
         return P.reshape(*pose.shape[:-1], len(self.anchor_names), 3)
 
-    def _forward_direct(self, pose: torch.Tensor) -> torch.Tensor:
-        steps, anchors = self._direct
-        dt, dev = pose.dtype, pose.device
-        R = torch.eye(3, dtype=dt, device=dev).expand(*pose.shape[:-1], 3, 3)
-        t = torch.zeros(*pose.shape[:-1], 3, dtype=dt, device=dev)
-        for kind, axis, oR, ot, idx in steps:
-            t = t + R @ ot.to(dt) if ot.abs().max() > 0 else t
-            R = R @ oR.to(dt) if not torch.equal(oR, torch.eye(3, dtype=oR.dtype)) else R
+    def _cast(self, dtype: torch.dtype, device) -> tuple:
+        """The direct chain's constants in ``dtype`` on ``device`` (cached; no casts in the hot path)."""
+        key = (dtype, device)
+        if key not in self._cast_cache:
+            steps, anchors = self._direct
+            cast = []
+            for kind, axis, oR, ot, idx in steps:
+                x, y, z = axis.tolist()
+                K = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=dtype, device=device)
+                cast.append((kind, axis.to(device, dtype), (K, K @ K),
+                             None if torch.equal(oR, torch.eye(3, dtype=oR.dtype)) else oR.to(device, dtype),
+                             None if not ot.abs().max() > 0 else ot.to(device, dtype), idx))
+            self._cast_cache[key] = (cast, anchors.to(device, dtype))
+        return self._cast_cache[key]
+
+    def _platform_transform(self, pose: torch.Tensor, with_axes: bool = False):
+        """Platform rotation ``R``, translation ``t`` and (optionally) each pose joint's world axis."""
+        steps, _ = self._cast(pose.dtype, pose.device)
+        R = None
+        t = torch.zeros(*pose.shape[:-1], 3, dtype=pose.dtype, device=pose.device)
+        axes = {}
+        eye = torch.eye(3, dtype=pose.dtype, device=pose.device)
+        for kind, axis, (K, K2), oR, ot, idx in steps:
+            if ot is not None:
+                t = t + (ot if R is None else R @ ot)
+            if oR is not None:
+                R = oR if R is None else R @ oR
             if kind == "revolute":
-                R = R @ _rodrigues(axis.to(dt), pose[..., idx])
+                if with_axes:
+                    axes[idx] = ("revolute", axis if R is None else R @ axis)
+                q = pose[..., idx, None, None]
+                Rj = eye + torch.sin(q) * K + (1 - torch.cos(q)) * K2  # Rodrigues about the fixed axis
+                R = Rj if R is None else R @ Rj
             elif kind == "prismatic":
-                t = t + (R @ axis.to(dt)) * pose[..., idx, None]
-        return t.unsqueeze(-2) + anchors.to(dt) @ R.transpose(-1, -2)
+                world = axis if R is None else R @ axis
+                if with_axes:
+                    axes[idx] = ("prismatic", world)
+                t = t + world * pose[..., idx, None]
+        if R is None:
+            R = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(*pose.shape[:-1], 3, 3)
+        return R, t, axes
+
+    def _forward_direct(self, pose: torch.Tensor) -> torch.Tensor:
+        R, t, _ = self._platform_transform(pose)
+        anchors = self._cast(pose.dtype, pose.device)[1]
+        return t.unsqueeze(-2) + anchors @ R.transpose(-1, -2)
+
+    def forward_with_jacobian(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``P_g (..., n, 3)`` and ``dP_g/dT (..., n, 3, n_pose)`` from the same chain, without autograd.
+
+        A prismatic pose joint moves every anchor along its world axis; a revolute one turns it about its
+        world axis through the joint's origin: ``dP_i/dq_j = a_j x (P_i - o_j)``. The pose chain has its
+        joint origins at the base origin (the loader checks identity origins), so ``o_j`` is the
+        translation accumulated before joint ``j``: here the prismatic joints come first and
+        ``o_j = t``.
+        """
+        R, t, axes = self._platform_transform(pose, with_axes=True)
+        anchors = self._cast(pose.dtype, pose.device)[1]
+        RP = anchors @ R.transpose(-1, -2)  # (..., n, 3), = P_g - t
+        cols = []
+        for k in range(pose.shape[-1]):
+            kind, a = axes[k]
+            a = a.expand(*RP.shape[:-2], 3).unsqueeze(-2).expand_as(RP)
+            cols.append(a if kind == "prismatic" else torch.linalg.cross(a, RP, dim=-1))
+        return t.unsqueeze(-2) + RP, torch.stack(cols, dim=-1)
