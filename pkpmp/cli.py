@@ -217,7 +217,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         for K in paper.TABLE1_K:
             res = {r.schema: r.result for r in rows if r.K == K and r.result is not None}
             settle = {r.schema: float(r.metrics.settling_time[0]) for r in rows if r.K == K}
-            plot_tracking(res, robot, out / f"fig5_K{int(K)}.png", settling=settle)
+            plot_tracking(res, robot, out / f"fig5_K{int(K)}.png", settling=settle, title=f"K = {K:g}")
         print(f"wrote Fig. 5 panels to {out}/fig5_K*.png")
     else:
         print(paper.format_table2(paper.table2(robot, schemas)))
