@@ -8,10 +8,14 @@ block removed, so the chain is exactly ``base -> pose joints -> platform -> anch
 Two evaluators of that same chain:
 
 - ``"pk"``: ``chain.forward_kinematics`` (pytorch-kinematics 0.10; wants 2-D joint input,
-  first-order analytic backward, 10-100x slower than a direct composition);
+  first-order analytic backward, so it cannot carry the Jacobian term of the training loss);
 - ``"direct"`` (default): the chain's own joint axes and offsets (read from the
   pytorch-kinematics frames, so there is no second geometry) composed with plain torch
-  ops; twice differentiable and ``vmap``-able. ``tests/test_learn.py`` proves both agree.
+  ops; twice differentiable and ``vmap``-able, and it also gives ``dP_g/dT`` without autograd
+  (:meth:`TransformLayer.forward_with_jacobian`). ``tests/test_learn.py`` proves both agree.
+  Measured here: 9.5x faster than ``"pk"`` for a forward pass over 1,000 poses (0.44 vs 4.2 ms),
+  and 2.2x the training
+  throughput (``benchmarks/training.py``).
 
 pytorch-kinematics keeps URDF offsets in float32 even after ``.to(float64)``
 (~1e-8 relative), which is far below what the learned models resolve.
