@@ -14,8 +14,8 @@ Two evaluators of that same chain:
   ops; twice differentiable and ``vmap``-able, and it also gives ``dP_g/dT`` without autograd
   (:meth:`TransformLayer.forward_with_jacobian`). ``tests/test_learn.py`` proves both agree.
   Measured here: 9.5x faster than ``"pk"`` for a forward pass over 1,000 poses (0.44 vs 4.2 ms),
-  and 2.2x the training
-  throughput (``benchmarks/training.py``).
+  and 1.5-2.2x the training throughput without the Jacobian term (two runs of
+  ``benchmarks/training.py``'s throughput section; the MLP dominates a training step).
 
 pytorch-kinematics keeps URDF offsets in float32 even after ``.to(float64)``
 (~1e-8 relative), which is far below what the learned models resolve.
