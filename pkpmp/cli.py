@@ -124,7 +124,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
     print(f"schema {args.schema}, K {args.K:g}, dt {args.dt:g} s, status {res.status[0]}")
     print(f"final    MAE {m.final_mae[0] * s:.3e} RMSE {m.final_rmse[0] * s:.3e} MAD {m.final_mad[0] * s:.3e} {u}")
     print(f"tracking MAE {m.tracking_mae[0] * s:.4f} RMSE {m.tracking_rmse[0] * s:.4f} {u}; settling "
-          f"{m.settling_time[0]:.3f} s (band 0.02 mm)")
+          f"{m.settling_time[0]:.3f} s (band 0.02 {u})")
     print(f"CasADi FK of the target: |dp| {x.position_disagreement[0] * 1e3:.2e} mm, same mode {x.same_mode[0]}")
     if args.bus:
         from pkpmp.bus import stream_result
