@@ -138,11 +138,19 @@ class _AnchorSchema(LearnedSchema):
     differentiable; tests prove both paths agree.
     """
 
+    def __init__(self, robot: Robot, hidden: tuple[int, ...], evaluator: Literal["direct", "pk"]):
+        super().__init__(robot, hidden)
+        self.transform = TransformLayer(robot, evaluator)
+        self.softplus = nn.Softplus()
+
     def from_anchors(self, P: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def from_anchors_with_jacobian(self, P: torch.Tensor):  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.from_anchors(self.transform(pose))
 
     def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False
                       ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -176,8 +184,7 @@ class PINNSchema(_AnchorSchema):
 
     def __init__(self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256),
                  evaluator: Literal["direct", "pk"] = "direct"):
-        super().__init__(robot, hidden)
-        self.transform = TransformLayer(robot, evaluator)
+        super().__init__(robot, hidden, evaluator)
         n = len(robot.legs)
         # Normalisation of P_g from the workspace (deterministic: box corners + fixed samples).
         with torch.no_grad():
@@ -186,7 +193,6 @@ class PINNSchema(_AnchorSchema):
         self.register_buffer("p_mean", P.mean(0).float())
         self.register_buffer("p_std", P.std(0).clamp_min(1e-6).float())
         self.net = mlp(3 * n, robot.n_act, self.hidden)
-        self.softplus = nn.Softplus()
 
     def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
         """``q_a`` from the global anchors ``P_g (..., n, 3)``: the learned part of the PINN."""
@@ -200,9 +206,6 @@ class PINNSchema(_AnchorSchema):
         dq = (self.q_span * torch.sigmoid(z)).unsqueeze(-1) * dz / self.p_std
         return q, dq.reshape(*dq.shape[:-1], P.shape[-2], 3)
 
-    def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        return self.from_anchors(self.transform(pose))
-
 
 class LegwiseSchema(_AnchorSchema):
     """Structure-aware: one network shared by all legs on each leg's local anchor vector."""
@@ -211,8 +214,7 @@ class LegwiseSchema(_AnchorSchema):
 
     def __init__(self, robot: Robot, hidden: tuple[int, ...] = (128, 128, 128),
                  evaluator: Literal["direct", "pk"] = "direct"):
-        super().__init__(robot, hidden)
-        self.transform = TransformLayer(robot, evaluator)
+        super().__init__(robot, hidden, evaluator)
         pk = PinocchioKinematics(robot)
         import pinocchio as pin
 
@@ -230,7 +232,6 @@ class LegwiseSchema(_AnchorSchema):
         # differs between legs on a real machine (calibration offsets, anchor errors).
         self.register_buffer("leg_id", torch.eye(len(robot.legs), dtype=torch.float32))
         self.net = mlp(3 + len(robot.legs), 1, self.hidden)
-        self.softplus = nn.Softplus()
 
     def _leg_vectors(self, pose: torch.Tensor) -> torch.Tensor:
         return self._local(self.transform(pose))
@@ -257,9 +258,6 @@ class LegwiseSchema(_AnchorSchema):
         n = P.shape[-2]
         eye = torch.eye(n, dtype=P.dtype, device=P.device)
         return self.q_base + self.q_span * self.softplus(z), eye.unsqueeze(-1) * dq_dP.unsqueeze(-3)
-
-    def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        return self.from_anchors(self.transform(pose))
 
 
 def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:
