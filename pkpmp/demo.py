@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import torch
 
 from pkpmp.bus import stream_result
@@ -81,8 +82,6 @@ def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path) -> None:
     for j, (label, T) in enumerate(poses.items()):
         ax = fig.add_subplot(1, len(poses), j + 1, projection="3d")
         asm = pk.assemble(T)
-        import pinocchio as pin
-
         pin.forwardKinematics(robot.model, pk.data, asm.q)
         pin.updateFramePlacements(robot.model, pk.data)
         base, plat = [], []

@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 import torch
 from torch import nn
 
@@ -216,8 +217,6 @@ class LegwiseSchema(_AnchorSchema):
                  evaluator: Literal["direct", "pk"] = "direct"):
         super().__init__(robot, hidden, evaluator)
         pk = PinocchioKinematics(robot)
-        import pinocchio as pin
-
         pin.forwardKinematics(robot.model, pk.data, robot.neutral_configuration())
         R = np.stack([pk.data.oMi[leg.joint_ids[0]].rotation for leg in robot.legs])
         p = np.stack([pk.data.oMi[leg.joint_ids[0]].translation for leg in robot.legs])
