@@ -14,18 +14,27 @@ per leg family (see :mod:`pkpmp.kinematics.legs`):
 
 Unreachable poses give NaN (``acos`` of a value beyond 1); kernels do not branch on
 values, callers check with :func:`pkpmp.kinematics.limits.stroke_violations`.
+
+:meth:`ClosedFormKinematics.pose_kernel` is the same formulas for one pose in numpy (the
+one-robot PMP loop's evaluator): eager torch costs ~1-3 us per operation and a batch-1
+evaluation is ~60 of them (~115 us measured), the numpy kernel ~17 us.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from pkpmp.kinematics.legs import LegGeometry, leg_geometry
-from pkpmp.kinematics.pose import euler_rate_to_angular_velocity, split_pose
+from pkpmp.kinematics.pose import anchor_kernel, euler_rate_to_angular_velocity, split_pose
 from pkpmp.robot.description import Robot
 
-__all__ = ["ClosedFormKinematics"]
+__all__ = ["ClosedFormKinematics", "PoseKernel"]
+
+PoseKernel = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""``kernel(T (n_pose,)) -> (q_a (n_act,), J_inv (n_act, n_pose))``, numpy float64, one pose."""
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
@@ -124,6 +133,40 @@ class ClosedFormKinematics:
         denom = (w * d_elbow).sum(-1, keepdim=True)
         g_rot = w / torch.where(rot.unsqueeze(-1), denom, torch.ones_like(denom))
         return q_a, torch.where(rot.unsqueeze(-1), g_rot, u)  # dq_a / dP_g, (..., n, 3)
+
+    def pose_kernel(self) -> PoseKernel:
+        """``q_a`` and ``J_inv`` of one pose ``(n_pose,)`` in numpy float64 (see the module docstring).
+
+        The formulas of :meth:`q_a_and_J_inv` for one pose: anchors by
+        :func:`~pkpmp.kinematics.pose.anchor_kernel`, then ``J_inv = (dq/dP_g) (dP_g/dT)`` per leg.
+        """
+        g = self._np
+        anchors = anchor_kernel(g["anchor"], self.robot.n_pose)
+        pivot = g["pivot"]
+        rot = np.flatnonzero(g["rotary"])
+        r0, ax, lf = g["arm"][rot], g["axis"][rot], g["forearm"][rot]
+        branch, offset = g["branch"][rot], g["offset"][rot]
+        nxr = np.cross(ax, r0)
+        r0_sq = (r0 * r0).sum(-1)
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            P, dP = anchors(T)
+            v = P - pivot
+            q = np.sqrt((v * v).sum(-1))
+            grad = v / q[:, None]  # dq/dP_g of a length leg: the unit leg vector
+            if len(rot):
+                vr = v[rot]
+                A, B = 2 * (vr * r0).sum(-1), 2 * (vr * nxr).sum(-1)
+                c = (vr * vr).sum(-1) + r0_sq - lf**2
+                with np.errstate(invalid="ignore"):  # unreachable: NaN, as in the batched kernel
+                    theta = np.arctan2(B, A) + branch * np.arccos(c / np.sqrt(A * A + B * B))
+                ct, st = np.cos(theta)[:, None], np.sin(theta)[:, None]
+                w = vr - ct * r0 - st * nxr  # elbow -> tip, P_g - E(theta)
+                grad[rot] = w / (w * (ct * nxr - st * r0)).sum(-1, keepdims=True)
+                q[rot] = theta + offset
+            return q, (grad[:, None, :] @ dP)[:, 0]  # row n: dq_n/dP_n dP_n/dT
+
+        return kernel
 
     def q_a(self, pose: torch.Tensor) -> torch.Tensor:
         """Actuator coordinates ``(..., n_act)`` [m or rad] of poses ``(..., n_pose)``."""

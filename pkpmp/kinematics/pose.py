@@ -4,10 +4,16 @@ A 6-DoF pose is ``T = [x, y, z, roll, pitch, yaw]`` [m, m, m, rad, rad, rad] wit
 ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (ROS, URDF ``rpy`` and ``pin.rpy`` agree).
 A translation-only robot (Delta) uses ``T = [x, y, z]`` and ``R = I``.
 Arrays are batched on the leading axes.
+
+:func:`anchor_kernel` is the one-pose numpy form used by the one-robot PMP loop.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
+import numpy as np
 import torch
 
 POSE_NAMES_6 = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -62,3 +68,42 @@ def split_pose(pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return t, rotation_from_rpy(pose[..., 3:])
     eye = torch.eye(3, dtype=pose.dtype, device=pose.device)
     return t, eye.expand(*pose.shape[:-1], 3, 3)
+
+
+# eps[k, c, j] = epsilon_{c j k}: (r @ (_EPS_KCJ @ E).reshape(3, 9))[n, (c, m)] = (E[:, m] x r_n)_c
+_EPS_KCJ = np.zeros((3, 3, 3))
+for _c, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _EPS_KCJ[_k, _c, _j], _EPS_KCJ[_j, _c, _k] = 1.0, -1.0
+_EPS_KCJ = _EPS_KCJ.reshape(9, 3)
+
+
+def anchor_kernel(anchors: np.ndarray, n_pose: int) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """One pose, numpy float64: ``T (n_pose,) -> (P_g (n, 3), dP_g/dT (n, 3, n_pose))``.
+
+    ``P_g = t + R P_i`` and ``dP_g/dT = [I, -[R P_i]x E(rpy)]`` (column ``m`` of the rotation part is
+    ``E_m x R P_i``), the rotation and ``E`` built from Python floats: each numpy call costs ~1 us
+    here, eager torch ~1-3 us, and a batch-1 torch evaluation needs several times more calls.
+
+    Args:
+        anchors: ``(n, 3)`` platform anchors in the platform frame [m].
+        n_pose: 6 (``[x, y, z, roll, pitch, yaw]``) or 3 (translation only).
+    """
+    anchors = np.array(anchors, dtype=float)
+    n = len(anchors)
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    if n_pose == 3:
+        return lambda T: (anchors + T, eye.copy())
+
+    def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, _, _, r, p, y = T.tolist()
+        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        Rt = np.array([[cy * cp, sy * cp, -sp], [cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr],
+                       [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr]])  # R^T
+        E = np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])
+        RP = anchors @ Rt
+        dP = np.empty((n, 3, 6))
+        dP[:, :, :3] = eye
+        dP[:, :, 3:] = (RP @ (_EPS_KCJ @ E).reshape(3, 9)).reshape(n, 3, 3)
+        return RP + T[:3], dP
+
+    return kernel

@@ -32,32 +32,52 @@ from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.learn.transform import TransformLayer
 from pkpmp.robot.description import Robot
 
-__all__ = ["LearnedSchema", "ANNSchema", "PINNSchema", "LegwiseSchema", "MODELS", "build_model"]
+__all__ = ["mlp_params", "mlp_with_jacobian", "numpy_sigmoid", "LearnedSchema", "ANNSchema", "PINNSchema",
+           "LegwiseSchema", "MODELS", "build_model"]
 
 
-def mlp_with_jacobian(net: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def mlp_params(net: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """``(W, b)`` of every Linear layer of a Linear/SiLU MLP (SiLU after every hidden layer)."""
+    for i, layer in enumerate(net):
+        want = nn.Linear if i % 2 == 0 else nn.SiLU
+        if not isinstance(layer, want) or len(net) % 2 == 0:
+            raise TypeError(f"expected Linear/SiLU layers alternating and ending in Linear; layer {i} is "
+                            f"{type(layer).__name__}")
+    return [(layer.weight, layer.bias) for layer in net if isinstance(layer, nn.Linear)]
+
+
+def numpy_sigmoid(h: np.ndarray) -> np.ndarray:
+    """The logistic function without overflow warnings: ``(1 + tanh(h / 2)) / 2``."""
+    return 0.5 * (1.0 + np.tanh(0.5 * h))
+
+
+def mlp_with_jacobian(params, x, sigmoid=torch.sigmoid):
     """Output ``(..., m)`` and input Jacobian ``(..., m, k)`` of a Linear/SiLU MLP, in one pass.
 
     The paper's Eq. 11, ``J = W_M prod diag(f'(h_i)) W_i``, accumulated from the output side (one
     ``(m x width)`` product per layer): far fewer operations than a batched backward pass for small
-    batches, and exact.
+    batches, and exact. Written with operators only, so the same code runs on torch tensors
+    (``params = mlp_params(net)``) and on numpy arrays (``sigmoid=numpy_sigmoid``, the one-pose kernels).
+
+    Args:
+        params: ``[(W, b), ...]`` per Linear layer, SiLU between them.
+        x: ``(..., k)`` input.
+        sigmoid: the logistic function of the array library.
     """
-    linears = [layer for layer in net if isinstance(layer, nn.Linear)]
     slopes = []
     h = x
-    for layer in net:
-        if isinstance(layer, nn.Linear):
-            h = layer(h)
-        elif isinstance(layer, nn.SiLU):
-            sig = torch.sigmoid(h)
-            slopes.append(sig * (1 + h * (1 - sig)))  # d silu / dh at this layer's pre-activation
-            h = h * sig
-        else:
-            raise TypeError(f"mlp_with_jacobian handles Linear and SiLU layers, not {type(layer).__name__}")
-    y = h
-    J = linears[-1].weight.expand(*x.shape[:-1], *linears[-1].weight.shape)
-    for W, slope in zip(reversed([lin.weight for lin in linears[:-1]]), reversed(slopes)):
-        J = (J * slope.unsqueeze(-2)) @ W
+    for W, b in params[:-1]:
+        h = h @ W.T + b
+        sig = sigmoid(h)
+        slopes.append(sig * (1 + h * (1 - sig)))  # d silu / dh at this layer's pre-activation
+        h = h * sig
+    W, b = params[-1]
+    y = h @ W.T + b
+    J = W
+    for (W, _), slope in zip(reversed(params[:-1]), reversed(slopes)):
+        J = (J * slope[..., None, :]) @ W
+    if J.ndim < x.ndim + 1:  # no hidden layer
+        J = (torch if isinstance(J, torch.Tensor) else np).broadcast_to(J, (*x.shape[:-1], *J.shape))
     return y, J
 
 
@@ -129,6 +149,21 @@ class LearnedSchema(nn.Module):
     def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
         return self.q_a_and_J_inv(pose)[1]
 
+    def pose_kernel(self):  # pragma: no cover - abstract
+        """``T (n_pose,) -> (q_a (n_act,), J_inv (n_act, n_pose))`` in numpy for one pose: the same
+        network (weights shared, not copied, on the CPU) and the same chain rule as
+        :meth:`q_a_and_J_inv`, for the one-robot PMP loop; the network runs in the model's dtype,
+        everything around it in float64."""
+        raise NotImplementedError
+
+    def _numpy(self, *names: str) -> list[np.ndarray]:
+        """Buffers as float64 numpy arrays."""
+        return [getattr(self, n).detach().cpu().double().numpy() for n in names]
+
+    def _numpy_params(self) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.dtype]:
+        params = [(W.detach().cpu().numpy(), b.detach().cpu().numpy()) for W, b in mlp_params(self.net)]
+        return params, params[0][0].dtype
+
 
 class _AnchorSchema(LearnedSchema):
     """A schema whose network sees only the transform layer's anchors: the paper's Eq. 14 chain rule.
@@ -177,6 +212,17 @@ class ANNSchema(LearnedSchema):
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
         return self.q_lo + self.q_span * (0.5 + 0.5 * self.net(self._pose_normalised(pose)))
 
+    def pose_kernel(self):
+        params, dtype = self._numpy_params()
+        q_lo, q_span, lo, span = self._numpy("q_lo", "q_span", "pose_lo", "pose_span")
+        scale = (0.5 * q_span)[:, None] * (2 / span)  # dq/dz dz/dx dx/dT, around the network's dz/dx
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            z, dz = mlp_with_jacobian(params, (2 * (T - lo) / span - 1).astype(dtype), numpy_sigmoid)
+            return q_lo + q_span * (0.5 + 0.5 * z), scale * dz
+
+        return kernel
+
 
 class PINNSchema(_AnchorSchema):
     """The paper's PINN: pose -> rigid-body transform layer -> normalised ``P_g`` -> MLP -> Softplus."""
@@ -202,10 +248,23 @@ class PINNSchema(_AnchorSchema):
 
     def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``q_a`` and ``dq_a/dP_g (..., n_act, n, 3)``."""
-        z, dz = mlp_with_jacobian(self.net, (P.flatten(-2) - self.p_mean) / self.p_std)
+        z, dz = mlp_with_jacobian(mlp_params(self.net), (P.flatten(-2) - self.p_mean) / self.p_std)
         q = self.q_base + self.q_span * self.softplus(z)
         dq = (self.q_span * torch.sigmoid(z)).unsqueeze(-1) * dz / self.p_std
         return q, dq.reshape(*dq.shape[:-1], P.shape[-2], 3)
+
+    def pose_kernel(self):
+        anchors = self.transform.pose_kernel()
+        params, dtype = self._numpy_params()
+        q_base, q_span, mean, std = self._numpy("q_base", "q_span", "p_mean", "p_std")
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            P, dP = anchors(T)
+            z, dz = mlp_with_jacobian(params, ((P.reshape(-1) - mean) / std).astype(dtype), numpy_sigmoid)
+            dq_dP = (q_span * numpy_sigmoid(z))[:, None] * dz / std  # d softplus = sigmoid
+            return q_base + q_span * np.logaddexp(0.0, z), dq_dP @ dP.reshape(-1, dP.shape[-1])
+
+        return kernel
 
 
 class LegwiseSchema(_AnchorSchema):
@@ -250,13 +309,30 @@ class LegwiseSchema(_AnchorSchema):
         """``q_a`` and ``dq_a/dP_g (..., n_act, n, 3)`` (leg ``i`` depends on anchor ``i`` only)."""
         v = (self._local(P) - self.v_mean) / self.v_std
         ids = self.leg_id.to(v.dtype).expand(*v.shape[:-1], self.leg_id.shape[0])
-        z, dz = mlp_with_jacobian(self.net, torch.cat([v, ids], -1))  # (..., n, 1), (..., n, 1, 3 + n)
+        z, dz = mlp_with_jacobian(mlp_params(self.net), torch.cat([v, ids], -1))  # (..., n, 1), (..., n, 1, 3 + n)
         z = z.squeeze(-1)
         dq_dv = (self.q_span * torch.sigmoid(z)).unsqueeze(-1) * dz[..., 0, :3] / self.v_std  # (..., n, 3)
         dq_dP = torch.einsum("...ni,nji->...nj", dq_dv, self.mount_R.to(P.dtype))  # v = R^T (P - p)
         n = P.shape[-2]
         eye = torch.eye(n, dtype=P.dtype, device=P.device)
         return self.q_base + self.q_span * self.softplus(z), eye.unsqueeze(-1) * dq_dP.unsqueeze(-3)
+
+    def pose_kernel(self):
+        anchors = self.transform.pose_kernel()
+        params, dtype = self._numpy_params()
+        q_base, q_span, mount_R, mount_p, v_mean, v_std, leg_id = self._numpy(
+            "q_base", "q_span", "mount_R", "mount_p", "v_mean", "v_std", "leg_id")
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            P, dP = anchors(T)
+            v = (np.einsum("nji,nj->ni", mount_R, P - mount_p) - v_mean) / v_std  # R_i^T (P_i - p_i)
+            z, dz = mlp_with_jacobian(params, np.concatenate([v, leg_id], -1).astype(dtype), numpy_sigmoid)
+            z = z[:, 0]
+            dq_dv = (q_span * numpy_sigmoid(z))[:, None] * dz[:, 0, :3] / v_std
+            dq_dP = np.einsum("ni,nji->nj", dq_dv, mount_R)
+            return q_base + q_span * np.logaddexp(0.0, z), np.einsum("nc,ncp->np", dq_dP, dP)
+
+        return kernel
 
 
 def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:

@@ -17,6 +17,9 @@ Two evaluators of that same chain:
   and 1.5-2.2x the training throughput without the Jacobian term (two runs of
   ``benchmarks/training.py``'s throughput section; the MLP dominates a training step).
 
+:meth:`TransformLayer.pose_kernel` evaluates the same chain and Jacobian for one pose in numpy
+float64 (the one-robot PMP loop's evaluator; eager torch costs ~1-3 us per operation).
+
 pytorch-kinematics keeps URDF offsets in float32 even after ``.to(float64)``
 (~1e-8 relative), which is far below what the learned models resolve.
 """
@@ -24,12 +27,15 @@ pytorch-kinematics keeps URDF offsets in float32 even after ``.to(float64)``
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from typing import Literal
 
+import numpy as np
 import pytorch_kinematics as pk
 import torch
 
 from pkpmp.errors import KinematicsError
+from pkpmp.kinematics.pose import anchor_kernel
 from pkpmp.robot.description import Robot
 
 __all__ = ["TransformLayer", "pose_chain_urdf"]
@@ -192,3 +198,22 @@ class TransformLayer(torch.nn.Module):
             a = a.expand(*RP.shape[:-2], 3).unsqueeze(-2).expand_as(RP)
             cols.append(a if kind == "prismatic" else torch.linalg.cross(a, RP, dim=-1))
         return t.unsqueeze(-2) + RP, torch.stack(cols, dim=-1)
+
+    def pose_kernel(self) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """``T (n_pose,) -> (P_g (n, 3), dP_g/dT (n, 3, n_pose))`` for one pose, numpy float64.
+
+        The loader admits only the convention chain (prismatic x, y, z, then revolute yaw, pitch,
+        roll about z, y, x, identity origins: ``R = Rz Ry Rx``), so this chain is
+        :func:`~pkpmp.kinematics.pose.anchor_kernel` on the anchor offsets read from the
+        pytorch-kinematics frames; the chain read here is checked to be that one.
+        """
+        chain = [(kind, axis.tolist(), idx) for kind, axis, _, _, idx in self._direct[0] if kind != "fixed"]
+        unit = {"x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0], "z": [0.0, 0.0, 1.0]}
+        expected = [("prismatic", unit[c], i) for i, c in enumerate("xyz")]
+        if self.robot.n_pose == 6:
+            expected += [("revolute", unit[c], i) for i, c in ((5, "z"), (4, "y"), (3, "x"))]
+        offsets = [(oR, ot) for kind, _, oR, ot, _ in self._direct[0]]
+        if chain != expected or any(not torch.equal(oR, torch.eye(3, dtype=oR.dtype)) or ot.abs().max() > 0
+                                    for oR, ot in offsets):
+            raise KinematicsError(f"pose chain {chain} is not the convention chain {expected}")
+        return anchor_kernel(self._direct[1].numpy(), self.robot.n_pose)
