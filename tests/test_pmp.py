@@ -200,13 +200,17 @@ def test_fk_cross_check_and_exports(sps6, tmp_path):
     assert x.position_disagreement.max() < 1e-9 and x.rotation_disagreement.max() < 1e-9
     cond = conditioning_along(res, cf)
     assert cond.shape == (res.pose.shape[0], 3) and ((cond > 0) & (cond <= 1)).all()
+    np.testing.assert_array_equal(res.conditioning, cond)  # the run's own schema is cf
     csv = write_csv(res, robot, tmp_path / "traj.csv")
     header = csv.read_text().splitlines()[0]
     assert "units: t [s], sample [1], x [m]" in header and "roll [rad]" in header and "q1 [m]" in header
     data = np.loadtxt(csv, delimiter=",")
     np.testing.assert_allclose(data[data[:, 1] == 2][:, 2:8], res.pose[:, 2].numpy(), rtol=1e-10, atol=1e-12)
+    assert csv.read_text().splitlines()[1].endswith(",cond") and header.endswith("cond [1]")
+    np.testing.assert_allclose(data[data[:, 1] == 2][:, -1], cond[:, 2], rtol=1e-10)
     z = np.load(write_npz(res, robot, tmp_path / "traj.npz"))
     np.testing.assert_array_equal(z["q_a"], res.q_a.numpy())
+    np.testing.assert_array_equal(z["conditioning"], cond)
     assert '"robot": "sps6_prototype"' in str(z["units"])
     for p in (plot_motion(res, robot, tmp_path / "fig3.png"),
               plot_tracking({"analytic": res}, robot, tmp_path / "fig5.png")):

@@ -33,6 +33,15 @@ class NoisySchema:
     def q_a_and_J_inv(self, pose):
         return self.q_a(pose), self.J_inv(pose)
 
+    def pose_kernel(self):
+        """One pose in numpy, for the one-robot loop: the same kind of noise, from a numpy generator."""
+        kernel, rng = CF.pose_kernel(), np.random.default_rng(int(torch.randint(0, 2**31, (1,), generator=self.gen)))
+
+        def noisy(T):
+            q, J = kernel(T)
+            return q, J + self.scale * rng.standard_normal(J.shape)
+        return noisy
+
 
 class UntrainedMLP:
     """A randomly initialised network as body schema (Jacobian by autograd)."""
@@ -53,18 +62,20 @@ class UntrainedMLP:
         return self.q_a(pose), self.J_inv(pose)
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(K=st.floats(0.1, 3000.0), dt=st.floats(1e-4, 0.02), margin=st.floats(-0.5, 0.5),
        schema_kind=st.sampled_from(["analytic", "noisy", "untrained"]), check=st.booleans(),
-       seed=st.integers(0, 10_000), D=st.sampled_from([0.0, 0.3]))
-def test_pmp_never_returns_nan(K, dt, margin, schema_kind, check, seed, D):
+       seed=st.integers(0, 10_000), D=st.sampled_from([0.0, 0.3]), one_robot=st.booleans())
+def test_pmp_never_returns_nan(K, dt, margin, schema_kind, check, seed, D, one_robot):
+    """``one_robot``: a single target, which runs the one-robot numpy loop for the schemas that have a
+    one-pose kernel (analytic, noisy) and the batched loop for the others."""
     half = (ROBOT.workspace_upper - ROBOT.workspace_lower) / 2
     poses = torch.as_tensor(sample_workspace(ROBOT, 3, seed=seed, margin=margin * half))
     q_t = CF.q_a(poses)
     in_stroke = ((q_t >= torch.as_tensor(ROBOT.stroke_lower)) & (q_t <= torch.as_tensor(ROBOT.stroke_upper))).all(-1)
     if not in_stroke.any():
         return
-    q_t = q_t[in_stroke]
+    q_t = q_t[in_stroke][:1] if one_robot else q_t[in_stroke]
     schema = {"analytic": CF, "noisy": NoisySchema(5.0, seed), "untrained": UntrainedMLP(seed)}[schema_kind]
     cfg = PMPConfig(K=K, D=D, dt=dt, duration=min(0.4, 200 * dt), tau=min(0.3, 150 * dt), check_stability=check)
     try:

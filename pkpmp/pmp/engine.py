@@ -14,20 +14,28 @@ destabilise the step. Explicit Euler is stable while ``dt * max|eig(J G K)| < 2`
 A guard stops a diverging sample (non-finite values, actuator coordinates leaving the
 stroke, error growing without bound) while the rest of the batch goes on; its trajectory
 holds its last valid state, so a result never contains NaN set-points.
+
+Two loops run these equations: the batched tensor loop (any batch size, device, dtype) and,
+for one robot on the CPU in float64 with a schema that has a one-pose kernel
+(``schema.pose_kernel()``: the analytic and learned schemas), the same step in numpy --
+eager torch costs ~1-3 us per operation and a batch-1 step is ~60 of them, so the numpy
+loop is ~5x faster per step (``benchmarks/pmp.py``). Tests prove both give the same
+trajectories, statuses and guard decisions.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
 import torch
 
 from pkpmp.errors import LimitError, PkpmpError
-from pkpmp.kinematics.limits import check_stroke
+from pkpmp.kinematics.limits import check_stroke, inverse_condition_number
 from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.references import (
     constant_reference,
@@ -110,7 +118,8 @@ class PMPResult:
         q_target: ``(B, n_act)``.
         status: ``(B,)`` ``"ok"`` or ``"diverged: <reason> at step k"``.
         valid_steps: ``(B,)`` number of valid steps (``steps`` when ok).
-        step_time: mean wall-clock time of one batched step [s].
+        step_time: mean wall-clock time of one step (of the whole batch) [s].
+        schema: the body schema that drove the run.
     """
 
     time: torch.Tensor
@@ -123,6 +132,19 @@ class PMPResult:
     status: tuple[str, ...]
     valid_steps: np.ndarray
     step_time: float
+    schema: BodySchema = field(repr=False, compare=False)
+
+    @cached_property
+    def conditioning(self) -> np.ndarray:
+        """``(steps + 1, B)`` conditioning of the run's ``J_inv`` along each trajectory,
+        ``sigma_min / sigma_max`` (0 = singular; rotation columns scaled by the robot's
+        characteristic length). Computed on first use from the stored poses, in chunks, so the
+        loop never pays for an SVD per step (33 ms per step for 10,000 samples here)."""
+        flat = self.pose.reshape(-1, self.pose.shape[-1])
+        with torch.no_grad():
+            J = [self.schema.J_inv(flat[i:i + 65536]).cpu().numpy() for i in range(0, len(flat), 65536)]
+        cond = inverse_condition_number(np.concatenate(J), self.schema.robot.characteristic_length)
+        return cond.reshape(self.pose.shape[:2])
 
     @property
     def ok(self) -> np.ndarray:
@@ -289,86 +311,214 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
             q_ref, dq_ref = vtgs_reference(q0, q_target, t, cfg.tau)
         else:
             q_ref, dq_ref = min_jerk_reference(q0, q_target, t, cfg.tau)
-        pose = torch.empty(steps + 1, B, n_pose, dtype=q0.dtype, device=q0.device)
-        qs = torch.empty(steps + 1, B, n_act, dtype=q0.dtype, device=q0.device)
-        force = torch.zeros_like(qs)
-        rate = torch.zeros_like(pose)
-        pose[0], qs[0] = pose0, q0
-        T, q = pose0.clone(), q0.clone()
-        alive = torch.ones(B, dtype=torch.bool, device=q0.device)
-        valid = np.full(B, steps)
-        status = ["ok"] * B
-        lo = torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device)
-        hi = torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device)
         # Largest excursion the motion itself asks for: start error and reference excursion.
         e0 = torch.maximum((q_target - q0).abs().amax(-1), (q_ref - q_target).abs().amax(0).amax(-1))
-        bound = cfg.divergence_factor * e0 + 0.01
-        eye = torch.eye(n_pose, dtype=q0.dtype, device=q0.device)
-        t_start = time.perf_counter()
-        S = (1 - bq) * c  # diagonal of (I - B_Q) C
-        damped = bool((D > 0).any())
-        # With the updated metric and a square J, M = (J^T J)^-1 J^T = J^-1: solve, don't invert.
-        exact_inverse = cfg.mapping == "admittance" and cfg.admittance == "metric_updated" and n_act == n_pose
-        J = J0
-        all_alive = True
-        for k in range(steps):
-            e = q_ref[k] - q
-            F = (K if gain is None else K * gain[k]) * e + D * dq_ref[k]
-            if exact_inverse and not damped:
-                # solve_ex never raises: a singular or non-finite J gives info != 0 or NaN, and the
-                # NaN step is caught by the guard for that sample only.
-                sol, info = torch.linalg.solve_ex(J, F)
-                dT = S * torch.where((info == 0).unsqueeze(-1), sol, torch.full_like(sol, float("nan")))
-            else:
-                if exact_inverse:
-                    M, info = torch.linalg.inv_ex(J)
-                    M = torch.where((info == 0)[..., None, None], M, torch.full_like(M, float("nan")))
-                else:
-                    if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
-                        A = _metric(J)
-                    M = _mapping(cfg, J, A)
-                G = S.unsqueeze(-1) * M
-                rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
-                if damped:
-                    dT = torch.linalg.solve(eye + G @ (D.unsqueeze(-1) * J), rhs)
-                    F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
-                else:
-                    dT = rhs
-            T_new = T + dT * cfg.dt
-            if cfg.feedback == "model":
-                q_new, J_new = schema.q_a_and_J_inv(T_new)
-            elif cfg.feedback == "integrated":
-                q_new = q + (J @ dT.unsqueeze(-1)).squeeze(-1) * cfg.dt
-                J_new = schema.J_inv(T_new)
-            else:
-                q_new = torch.as_tensor(measure(k, T_new), dtype=q0.dtype, device=q0.device)
-                J_new = schema.J_inv(T_new)
-            # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
-            good = (torch.isfinite(T_new).all(-1) & ((q_new >= lo) & (q_new <= hi)).all(-1)
-                    & ((q_target - q_new).abs().amax(-1) <= bound))
-            bad = alive & ~good
-            any_bad = bool(bad.any())
-            if any_bad:
-                finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
-                in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
-                for i in torch.nonzero(bad).flatten().tolist():
-                    reason = ("non-finite state" if not finite[i] else
-                              "actuator left its stroke" if not in_stroke[i] else "error growing without bound")
-                    status[i] = f"diverged: {reason} at step {k + 1}"
-                    valid[i] = k
-                alive = alive & ~bad
-            if any_bad or not all_alive:
-                all_alive = False
-                keep = alive.unsqueeze(-1)
-                T = torch.where(keep, T_new, T)
-                q = torch.where(keep, q_new, q)
-                J = torch.where(keep.unsqueeze(-1), J_new, J)
-                F = torch.where(keep, F, torch.zeros_like(F))
-                dT = torch.where(keep, dT, torch.zeros_like(dT))
-            else:
-                T, q, J = T_new, q_new, J_new
-            pose[k + 1], qs[k + 1] = T, q
-            force[k], rate[k] = F, dT
-        step_time = (time.perf_counter() - t_start) / max(steps, 1)
+        plan = _Plan(cfg=cfg, schema=schema, measure=measure, K=K, D=D, S=(1 - bq) * c, gain=gain, A=A,
+                     q_ref=q_ref, dq_ref=dq_ref, q_target=q_target, bound=cfg.divergence_factor * e0 + 0.01,
+                     lo=torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device),
+                     hi=torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device))
+        kernel = getattr(schema, "pose_kernel", None)
+        if B == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64 and kernel is not None:
+            pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, kernel(), pose0, q0, J0)
+        else:
+            pose, qs, force, rate, status, valid, step_time = _loop_batched(plan, pose0, q0, J0)
         force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
-    return PMPResult(t, pose, qs, q_ref, force, rate, q_target, tuple(status), valid, step_time)
+    return PMPResult(t, pose, qs, q_ref, force, rate, q_target, tuple(status), valid, step_time, schema)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Everything a loop needs, validated and on the run's device and dtype."""
+
+    cfg: PMPConfig
+    schema: BodySchema
+    measure: Callable | None
+    K: torch.Tensor  # (n_act,)
+    D: torch.Tensor  # (n_act,)
+    S: torch.Tensor  # (n_pose,) diagonal of (I - B_Q) C
+    gain: torch.Tensor | None  # (steps + 1,) time-base gain
+    A: torch.Tensor | None  # (B, n_pose, n_pose) admittance at the start pose
+    q_ref: torch.Tensor  # (steps + 1, B, n_act)
+    dq_ref: torch.Tensor
+    q_target: torch.Tensor  # (B, n_act)
+    bound: torch.Tensor  # (B,) divergence bound on the actuator error
+    lo: torch.Tensor  # (n_act,) stroke
+    hi: torch.Tensor
+
+    @property
+    def damped(self) -> bool:
+        return bool((self.D > 0).any())
+
+    @property
+    def exact_inverse(self) -> bool:
+        """With the updated metric and a square ``J``, ``M = (J^T J)^-1 J^T = J^-1``: solve, don't invert."""
+        cfg = self.cfg
+        return (cfg.mapping == "admittance" and cfg.admittance == "metric_updated"
+                and self.schema.robot.n_act == self.schema.robot.n_pose)
+
+
+def _divergence_reason(finite: bool, in_stroke: bool) -> str:
+    return "non-finite state" if not finite else "actuator left its stroke" if not in_stroke else \
+        "error growing without bound"
+
+
+def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
+    """The batched tensor loop (any batch, device and dtype)."""
+    cfg, schema, K, D, S, gain, lo, hi = plan.cfg, plan.schema, plan.K, plan.D, plan.S, plan.gain, plan.lo, plan.hi
+    q_ref, dq_ref, q_target, bound, A = plan.q_ref, plan.dq_ref, plan.q_target, plan.bound, plan.A
+    steps, (B, n_pose) = cfg.steps, pose0.shape
+    pose = torch.empty(steps + 1, B, n_pose, dtype=q0.dtype, device=q0.device)
+    qs = torch.empty(steps + 1, B, q0.shape[-1], dtype=q0.dtype, device=q0.device)
+    force = torch.zeros_like(qs)
+    rate = torch.zeros_like(pose)
+    pose[0], qs[0] = pose0, q0
+    T, q, J = pose0.clone(), q0.clone(), J0
+    alive = torch.ones(B, dtype=torch.bool, device=q0.device)
+    valid = np.full(B, steps)
+    status = ["ok"] * B
+    eye = torch.eye(n_pose, dtype=q0.dtype, device=q0.device)
+    damped, exact_inverse = plan.damped, plan.exact_inverse
+    all_alive = True
+    t_start = time.perf_counter()
+    for k in range(steps):
+        e = q_ref[k] - q
+        F = (K if gain is None else K * gain[k]) * e + D * dq_ref[k]
+        if exact_inverse and not damped:
+            # solve_ex never raises: a singular or non-finite J gives info != 0 or NaN, and the
+            # NaN step is caught by the guard for that sample only.
+            sol, info = torch.linalg.solve_ex(J, F)
+            dT = S * torch.where((info == 0).unsqueeze(-1), sol, torch.full_like(sol, float("nan")))
+        else:
+            if exact_inverse:
+                M, info = torch.linalg.inv_ex(J)
+                M = torch.where((info == 0)[..., None, None], M, torch.full_like(M, float("nan")))
+            else:
+                if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
+                    A = _metric(J)
+                M = _mapping(cfg, J, A)
+            G = S.unsqueeze(-1) * M
+            rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
+            if damped:
+                dT = torch.linalg.solve(eye + G @ (D.unsqueeze(-1) * J), rhs)
+                F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
+            else:
+                dT = rhs
+        T_new = T + dT * cfg.dt
+        if cfg.feedback == "model":
+            q_new, J_new = schema.q_a_and_J_inv(T_new)
+        elif cfg.feedback == "integrated":
+            q_new = q + (J @ dT.unsqueeze(-1)).squeeze(-1) * cfg.dt
+            J_new = schema.J_inv(T_new)
+        else:
+            q_new = torch.as_tensor(plan.measure(k, T_new), dtype=q0.dtype, device=q0.device)
+            J_new = schema.J_inv(T_new)
+        # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
+        good = (torch.isfinite(T_new).all(-1) & ((q_new >= lo) & (q_new <= hi)).all(-1)
+                & ((q_target - q_new).abs().amax(-1) <= bound))
+        bad = alive & ~good
+        any_bad = bool(bad.any())
+        if any_bad:
+            finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
+            in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
+            for i in torch.nonzero(bad).flatten().tolist():
+                status[i] = f"diverged: {_divergence_reason(bool(finite[i]), bool(in_stroke[i]))} at step {k + 1}"
+                valid[i] = k
+            alive = alive & ~bad
+        if any_bad or not all_alive:
+            all_alive = False
+            keep = alive.unsqueeze(-1)
+            T = torch.where(keep, T_new, T)
+            q = torch.where(keep, q_new, q)
+            J = torch.where(keep.unsqueeze(-1), J_new, J)
+            F = torch.where(keep, F, torch.zeros_like(F))
+            dT = torch.where(keep, dT, torch.zeros_like(dT))
+        else:
+            T, q, J = T_new, q_new, J_new
+        pose[k + 1], qs[k + 1] = T, q
+        force[k], rate[k] = F, dT
+    step_time = (time.perf_counter() - t_start) / max(steps, 1)
+    return pose, qs, force, rate, status, valid, step_time
+
+
+def _np_solve(J: np.ndarray, F: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(J, F)
+    except np.linalg.LinAlgError:  # exactly singular: a NaN step, which the guard stops
+        return np.full(np.broadcast_shapes(J.shape[:-1], F.shape), np.nan)
+
+
+def _np_inv(J: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.inv(J)
+    except np.linalg.LinAlgError:
+        return np.full_like(J, np.nan)
+
+
+def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
+    """The same step for one robot on the CPU in float64 numpy, the schema evaluated by its one-pose
+    kernel (``schema.pose_kernel()``): eager torch costs ~1-3 us per operation and a batch-1 step is
+    ~60 of them; numpy ~1 us and fewer calls (the ``benchmarks/pmp.py`` one-step figures). Every
+    equation, branch and guard is the batched loop's; ``tests/test_pmp.py`` proves both give the same
+    trajectories."""
+    cfg, measure = plan.cfg, plan.measure
+    K, D, S, lo, hi = (x.numpy() for x in (plan.K, plan.D, plan.S, plan.lo, plan.hi))
+    gain = None if plan.gain is None else plan.gain.tolist()
+    q_ref, dq_ref = plan.q_ref[:, 0].numpy(), plan.dq_ref[:, 0].numpy()
+    q_target, bound = plan.q_target[0].numpy(), float(plan.bound[0])
+    A = None if plan.A is None else plan.A[0].numpy()
+    T, q, J = pose0[0].numpy().copy(), q0[0].numpy().copy(), J0[0].numpy().copy()
+    steps, n_pose, n_act, dt = cfg.steps, len(T), len(q), cfg.dt
+    pose, qs = np.empty((steps + 1, n_pose)), np.empty((steps + 1, n_act))
+    force, rate = np.zeros((steps + 1, n_act)), np.zeros((steps + 1, n_pose))
+    pose[0], qs[0] = T, q
+    status, valid, steps_run = "ok", steps, steps
+    damped, exact_inverse = plan.damped, plan.exact_inverse
+    updated = cfg.mapping == "admittance" and cfg.admittance == "metric_updated"
+    eye_pose, eye_act = np.eye(n_pose), np.eye(n_act)
+    DJ = D[:, None]
+    t_start = time.perf_counter()
+    for k in range(steps):
+        F = (K if gain is None else K * gain[k]) * (q_ref[k] - q)
+        if damped:
+            F = F + D * dq_ref[k]
+        if exact_inverse and not damped:
+            dT = S * _np_solve(J, F)
+        else:
+            if exact_inverse:
+                M = _np_inv(J)
+            elif cfg.mapping == "transpose":
+                M = J.T
+            elif cfg.mapping == "dls":
+                M = J.T @ _np_inv(J @ J.T + cfg.dls_lambda**2 * eye_act)
+            else:
+                if updated:
+                    A = np.linalg.pinv(J.T @ J) if np.isfinite(J).all() else np.zeros((n_pose, n_pose))
+                M = A @ J.T
+            G = S[:, None] * M
+            dT = G @ F
+            if damped:
+                dT = _np_solve(eye_pose + G @ (DJ * J), dT)
+                F = F - D * (J @ dT)
+        T_new = T + dT * dt
+        if cfg.feedback == "model":
+            q_new, J_new = kernel(T_new)
+        elif cfg.feedback == "integrated":
+            q_new, J_new = q + (J @ dT) * dt, kernel(T_new)[1]
+        else:
+            q_new = torch.as_tensor(measure(k, torch.from_numpy(T_new)[None]), dtype=torch.float64)
+            q_new, J_new = q_new.reshape(n_act).numpy(), kernel(T_new)[1]
+        # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
+        finite = bool(np.isfinite(T_new).all())
+        in_stroke = bool((q_new >= lo).all() and (q_new <= hi).all())
+        if not (finite and in_stroke and np.abs(q_target - q_new).max() <= bound):
+            finite = finite and bool(np.isfinite(q_new).all())
+            status, valid = f"diverged: {_divergence_reason(finite, in_stroke)} at step {k + 1}", k
+            pose[k + 1:], qs[k + 1:] = T, q  # the trajectory holds its last valid state
+            force[k:], rate[k:] = 0.0, 0.0
+            steps_run = k + 1
+            break
+        T, q, J = T_new, q_new, J_new
+        pose[k + 1], qs[k + 1], force[k], rate[k] = T, q, F, dT
+    step_time = (time.perf_counter() - t_start) / max(steps_run, 1)
+    return (torch.from_numpy(pose)[:, None], torch.from_numpy(qs)[:, None], torch.from_numpy(force)[:, None],
+            torch.from_numpy(rate)[:, None], [status], np.array([valid]), step_time)

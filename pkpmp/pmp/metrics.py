@@ -80,7 +80,9 @@ def compute_metrics(result: PMPResult, analytic: BodySchema, schema: BodySchema 
 
 
 def conditioning_along(result: PMPResult, schema: BodySchema) -> np.ndarray:
-    """``(steps + 1, B)`` inverse condition number of the schema's ``J_inv`` along each trajectory."""
+    """``(steps + 1, B)`` inverse condition number of ``schema``'s ``J_inv`` along each trajectory
+    (e.g. the analytic conditioning along a learned schema's run; the run's own schema gives
+    :attr:`PMPResult.conditioning`)."""
     with torch.no_grad():
         J = schema.J_inv(result.pose).cpu().numpy()
     return inverse_condition_number(J, schema.robot.characteristic_length)
