@@ -7,6 +7,9 @@
    K = 5 ... 300.
 2. One PMP step for one robot: pkpmp (analytic, PINN) vs a reference loop written the way the
    paper's authors do it (numpy, forward-difference Jacobian, one sample at a time), same run.
+   pkpmp runs one robot through its one-robot numpy loop (the schemas' one-pose kernels); the
+   batched tensor loop at batch 1 is printed beside it (the same schema behind a wrapper that
+   hides its kernel), for comparison.
 3. Batched: 10,000 targets x 375 steps with the analytic schema; samples*steps per second.
 """
 
@@ -60,6 +63,22 @@ def reference_step_loop(robot, q_target: np.ndarray, steps: int, K: float, dt: f
     return (time.perf_counter() - t0) / steps
 
 
+class TensorOnly:
+    """A schema with its one-pose kernel hidden: run_pmp then uses the batched tensor loop."""
+
+    def __init__(self, schema):
+        self.schema, self.robot = schema, schema.robot
+
+    def q_a(self, pose):
+        return self.schema.q_a(pose)
+
+    def J_inv(self, pose):
+        return self.schema.J_inv(pose)
+
+    def q_a_and_J_inv(self, pose):
+        return self.schema.q_a_and_J_inv(pose)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pinn", help="a PINN checkpoint for sps6_prototype (default: an untrained PINN: same cost)")
@@ -84,15 +103,22 @@ def main() -> None:
     print(f"log-log slope of tracking MAE over K = 5..300: {slope:.4f} (target -1 +- 0.05)")
 
     print("\n== 2. one PMP step, one robot ==")
-    steps = 375
-    t_ref = statistics.median(reference_step_loop(robot, q_t.numpy(), steps, 100.0) for _ in range(3))
-    t_an = statistics.median(run_pmp(cf, q_t, home, PMPConfig(K=100.0, duration=1.5)).step_time for _ in range(3))
+    steps, reps = 375, 5
     pinn = load_schema(args.pinn, robot) if args.pinn else build_model(robot, "pinn")
-    cfg = PMPConfig(K=100.0, duration=1.5, check_stability=False)
-    t_pinn = statistics.median(run_pmp(pinn, q_t, home, cfg).step_time for _ in range(3))
-    print(f"reference loop (numpy, FD Jacobian) {t_ref * 1e6:8.1f} us/step")
-    print(f"pkpmp analytic                      {t_an * 1e6:8.1f} us/step  ({t_ref / t_an:.2f}x the reference)")
-    print(f"pkpmp PINN (autograd J_inv)         {t_pinn * 1e6:8.1f} us/step  ({t_ref / t_pinn:.2f}x the reference)")
+    cfg = PMPConfig(K=100.0, duration=1.5, check_stability=args.pinn is not None)
+
+    def step_us(schema) -> float:
+        return statistics.median(run_pmp(schema, q_t, home, cfg).step_time for _ in range(reps)) * 1e6
+
+    t_ref = statistics.median(reference_step_loop(robot, q_t.numpy(), steps, 100.0) for _ in range(reps)) * 1e6
+    rows = [("reference loop (numpy, FD Jacobian)", t_ref),
+            ("pkpmp analytic", step_us(cf)), ("pkpmp PINN (chain-rule J_inv)", step_us(pinn)),
+            ("batched tensor loop at batch 1, analytic", step_us(TensorOnly(cf))),
+            ("batched tensor loop at batch 1, PINN", step_us(TensorOnly(pinn)))]
+    for name, us in rows:
+        ratio = "" if us is t_ref else f"  ({t_ref / us:.2f}x the reference)"
+        print(f"{name:42s} {us:8.1f} us/step{ratio}")
+    print("targets: analytic <= 50 us, PINN <= 300 us (medians of 5 runs of 375 steps)")
 
     print(f"\n== 3. batched: {args.batch} targets x 375 steps, analytic ==")
     T = torch.as_tensor(sample_workspace(robot, args.batch, seed=0, margin=-0.5 * (robot.workspace_upper -
