@@ -126,6 +126,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
     print(f"tracking MAE {m.tracking_mae[0] * s:.4f} RMSE {m.tracking_rmse[0] * s:.4f} {u}; settling "
           f"{m.settling_time[0]:.3f} s (band 0.02 {u})")
     print(f"CasADi FK of the target: |dp| {x.position_disagreement[0] * 1e3:.2e} mm, same mode {x.same_mode[0]}")
+    print(f"J_inv conditioning along the path (sigma_min/sigma_max, 0 = singular): worst "
+          f"{res.conditioning[:, 0].min():.4f}; per step {res.step_time * 1e6:.0f} us")
     if args.bus:
         from pkpmp.bus import stream_result
 

@@ -35,6 +35,8 @@ def test_move_good_and_bad(tmp_path, capsys):
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "status ok" in text and "same mode True" in text
+    worst = float(text.split("sigma_min/sigma_max, 0 = singular): worst ")[1].split(";")[0])
+    assert 0.01 < worst < 1.0
     assert (out / "trajectory.csv").is_file() and (out / "motion.png").is_file()
     assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "--out", str(out)]) == 2
     assert "--target-pose needs 6 values" in capsys.readouterr().err
