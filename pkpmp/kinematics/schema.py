@@ -2,6 +2,10 @@
 
 The PMP engine takes any object with these methods; the analytic schema is
 :class:`~pkpmp.kinematics.closed_form.ClosedFormKinematics` itself.
+
+Optionally a schema also has ``pose_kernel() -> kernel`` with ``kernel(T (n_pose,)) ->
+(q_a (n_act,), J_inv (n_act, n_pose))`` in numpy float64 for one pose (the closed form and
+the learned schemas do); the engine then runs one robot through its numpy loop.
 """
 
 from __future__ import annotations

@@ -218,6 +218,10 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
             q0: torch.Tensor | None = None) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
+    One robot (batch 1) on the CPU in float64 with a schema that has ``pose_kernel()`` runs through
+    the one-robot numpy loop, everything else through the batched tensor loop: same equations, same
+    results (module docstring).
+
     Args:
         schema: any body schema (analytic, Pinocchio, learned).
         q_target: ``(B, n_act)`` or ``(n_act,)`` target actuator coordinates.
