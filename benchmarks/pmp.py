@@ -83,6 +83,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pinn", help="a PINN checkpoint for sps6_prototype (default: an untrained PINN: same cost)")
     ap.add_argument("--batch", type=int, default=10_000)
+    ap.add_argument("--device", default="cpu", help="device of the batched run (section 3), e.g. cuda")
     args = ap.parse_args()
     robot = load_robot("sps6_prototype")
     cf = ClosedFormKinematics(robot)
@@ -120,12 +121,13 @@ def main() -> None:
         print(f"{name:42s} {us:8.1f} us/step{ratio}")
     print("targets: analytic <= 50 us, PINN <= 300 us (medians of 5 runs of 375 steps)")
 
-    print(f"\n== 3. batched: {args.batch} targets x 375 steps, analytic ==")
+    print(f"\n== 3. batched: {args.batch} targets x 375 steps, analytic, {args.device} ==")
     T = torch.as_tensor(sample_workspace(robot, args.batch, seed=0, margin=-0.5 * (robot.workspace_upper -
                                                                                    robot.workspace_lower) / 2))
-    q_b = cf.q_a(T)
+    q_b = cf.q_a(T).to(args.device)
+    run_pmp(cf, q_b[:16], home.to(args.device), PMPConfig(K=100.0, duration=0.1))  # warm-up (CUDA context)
     t0 = time.perf_counter()
-    res = run_pmp(cf, q_b, home, PMPConfig(K=100.0, duration=1.5))
+    res = run_pmp(cf, q_b, home.to(args.device), PMPConfig(K=100.0, duration=1.5))
     wall = time.perf_counter() - t0
     print(f"{wall:.2f} s wall ({args.batch * 375 / wall:,.0f} samples*steps/s), ok {int(res.ok.sum())}/{args.batch}")
 
