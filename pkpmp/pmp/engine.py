@@ -462,8 +462,8 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
     """The same step for one robot on the CPU in float64 numpy, the schema evaluated by its one-pose
     kernel (``schema.pose_kernel()``): eager torch costs ~1-3 us per operation and a batch-1 step is
     ~60 of them; numpy ~1 us and fewer calls (the ``benchmarks/pmp.py`` one-step figures). Every
-    equation, branch and guard is the batched loop's; ``tests/test_pmp.py`` proves both give the same
-    trajectories."""
+    equation, branch and guard is the batched loop's; ``tests/test_one_robot_loop.py`` proves both
+    give the same trajectories."""
     cfg, measure = plan.cfg, plan.measure
     K, D, S, lo, hi = (x.numpy() for x in (plan.K, plan.D, plan.S, plan.lo, plan.hi))
     gain = None if plan.gain is None else plan.gain.tolist()

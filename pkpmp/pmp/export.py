@@ -54,6 +54,7 @@ def write_npz(result: PMPResult, robot: Robot, path: str | Path) -> Path:
              "q_a": [a.unit for a in robot.actuators], "robot": robot.name, "geometry_hash": robot.geometry_hash}
     np.savez(path, time=result.time.cpu().numpy(), pose=result.pose.cpu().numpy(),
              q_a=result.q_a.cpu().numpy(), q_ref=result.q_ref.cpu().numpy(), force=result.force.cpu().numpy(),
-             pose_rate=result.pose_rate.cpu().numpy(), conditioning=result.conditioning, q_target=result.q_target.cpu().numpy(),
+             pose_rate=result.pose_rate.cpu().numpy(), conditioning=result.conditioning,
+             q_target=result.q_target.cpu().numpy(),
              status=np.array(result.status), units=json.dumps(units))
     return path
