@@ -17,7 +17,7 @@ values, callers check with :func:`pkpmp.kinematics.limits.stroke_violations`.
 
 :meth:`ClosedFormKinematics.pose_kernel` is the same formulas for one pose in numpy (the
 one-robot PMP loop's evaluator): eager torch costs ~1-3 us per operation and a batch-1
-evaluation is ~60 of them (~115 us measured), the numpy kernel ~17 us.
+evaluation makes ~160 aten calls, views included (~115 us measured); the numpy kernel ~14 us.
 """
 
 from __future__ import annotations

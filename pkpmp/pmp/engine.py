@@ -18,9 +18,9 @@ holds its last valid state, so a result never contains NaN set-points.
 Two loops run these equations: the batched tensor loop (any batch size, device, dtype) and,
 for one robot on the CPU in float64 with a schema that has a one-pose kernel
 (``schema.pose_kernel()``: the analytic and learned schemas), the same step in numpy --
-eager torch costs ~1-3 us per operation and a batch-1 step is ~60 of them, so the numpy
-loop is ~5x faster per step (``benchmarks/pmp.py``). Tests prove both give the same
-trajectories, statuses and guard decisions.
+eager torch costs ~1-3 us per operation and the closed form alone makes ~160 aten calls (views
+included) per batch-1 evaluation, so the numpy loop is ~6x faster per step (``benchmarks/pmp.py``).
+Tests prove both give the same trajectories, statuses and guard decisions.
 """
 
 from __future__ import annotations
@@ -460,8 +460,9 @@ def _np_inv(J: np.ndarray) -> np.ndarray:
 
 def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
     """The same step for one robot on the CPU in float64 numpy, the schema evaluated by its one-pose
-    kernel (``schema.pose_kernel()``): eager torch costs ~1-3 us per operation and a batch-1 step is
-    ~60 of them; numpy ~1 us and fewer calls (the ``benchmarks/pmp.py`` one-step figures). Every
+    kernel (``schema.pose_kernel()``): eager torch costs ~1-3 us per operation and a batch-1 step makes
+    hundreds of aten calls; numpy ~1 us per call and far fewer calls (the ``benchmarks/pmp.py``
+    one-step figures). Every
     equation, branch and guard is the batched loop's; ``tests/test_one_robot_loop.py`` proves both
     give the same trajectories."""
     cfg, measure = plan.cfg, plan.measure
