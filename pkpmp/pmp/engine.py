@@ -19,8 +19,8 @@ Two loops run these equations: the batched tensor loop (any batch size, device, 
 for one robot on the CPU in float64 with a schema that has a one-pose kernel
 (``schema.pose_kernel()``: the analytic and learned schemas), the same step in numpy --
 eager torch costs ~1-3 us per operation and the closed form alone makes ~160 aten calls (views
-included) per batch-1 evaluation, so the numpy loop is ~6x faster per step (``benchmarks/pmp.py``).
-Tests prove both give the same trajectories, statuses and guard decisions.
+included) per batch-1 evaluation, so the numpy loop is 6-8x faster per step (analytic; PINN
+4-6x; ``benchmarks/pmp.py``). Tests prove both give the same trajectories, statuses and guard decisions.
 """
 
 from __future__ import annotations
