@@ -43,6 +43,18 @@ def reference_for(name: str) -> Reference:
     return _REFS[name]
 
 
+def central_targets(name: str, n: int, seed: int, fraction: float):
+    """``robot, closed form, q_target (n, n_act), poses (n, n_pose)``: seeded poses in the central
+    ``fraction`` of the workspace box (moderate motions from home)."""
+    from pkpmp.kinematics import ClosedFormKinematics
+
+    robot = pkpmp.load_robot(name)
+    cf = ClosedFormKinematics(robot)
+    half = (robot.workspace_upper - robot.workspace_lower) / 2
+    poses = torch.as_tensor(sample_workspace(robot, n, seed=seed, margin=-(1 - fraction) * half))
+    return robot, cf, cf.q_a(poses), poses
+
+
 @pytest.fixture(params=ROBOTS)
 def ref(request) -> Reference:
     return reference_for(request.param)

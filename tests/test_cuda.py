@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import central_targets
 
-from pkpmp import load_robot, sample_workspace
-from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.learn import RECIPES, build_model, train_schema
 from pkpmp.pmp import PMPConfig, compute_metrics, run_pmp
 
@@ -20,11 +19,7 @@ pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA d
 
 @pytest.fixture(scope="module")
 def sps6():
-    robot = load_robot("sps6_prototype")
-    cf = ClosedFormKinematics(robot)
-    half = (robot.workspace_upper - robot.workspace_lower) / 2
-    poses = torch.as_tensor(sample_workspace(robot, 64, seed=2, margin=-0.6 * half))
-    return robot, cf, cf.q_a(poses)
+    return central_targets("sps6_prototype", 64, seed=2, fraction=0.4)[:3]
 
 
 @pytest.mark.parametrize("dtype, atol", [(torch.float64, 1e-9), (torch.float32, 1e-5)])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import central_targets
 from tolerances import DIFFERENCES, FLOAT64
 
 from pkpmp import load_robot, sample_workspace
@@ -75,11 +76,7 @@ def test_learned_kernels_equal_autograd(kind, name):
 
 @pytest.fixture(scope="module")
 def sps6():
-    robot = load_robot("sps6_prototype")
-    cf = ClosedFormKinematics(robot)
-    half = (robot.workspace_upper - robot.workspace_lower) / 2
-    poses = torch.as_tensor(sample_workspace(robot, 2, seed=21, margin=-0.6 * half))
-    return robot, cf, cf.q_a(poses)
+    return central_targets("sps6_prototype", 2, seed=21, fraction=0.4)[:3]
 
 
 def _both_loops(schema, q_t, pose0, cfg, **kw):

@@ -5,21 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import central_targets
 
-from pkpmp import load_robot, sample_workspace, solve_fk
+from pkpmp import solve_fk
 from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.pmp import PMPConfig, UnstableGainError, compute_metrics, min_jerk, run_pmp
 
 
 @pytest.fixture(scope="module")
 def sps6():
-    robot = load_robot("sps6_prototype")
-    cf = ClosedFormKinematics(robot)
-    # Targets in the central 20 % of the workspace box (moderate motions from home; far targets
-    # can leave the region where the start-pose metric admittance is stable at high K).
-    half = (robot.workspace_upper - robot.workspace_lower) / 2
-    poses = torch.as_tensor(sample_workspace(robot, 8, seed=11, margin=-0.8 * half))
-    return robot, cf, cf.q_a(poses), poses
+    # Targets in the central 20 % of the workspace box (far targets can leave the region where the
+    # start-pose metric admittance is stable at high K).
+    return central_targets("sps6_prototype", 8, seed=11, fraction=0.2)
 
 
 def test_min_jerk_endpoints_and_rate_by_differences():
