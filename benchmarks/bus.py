@@ -46,10 +46,16 @@ def wall_stream(robot, hz: float, seconds: float):
 def perturbed_stewart(rng):
     d = designs.BUNDLED["stewart_sim"]()
     da = rng.normal(0, 0.4, 6)  # ~1.5 mm tangential shifts on a 225 mm radius
-    return parse_robot(designs.LinearLegDesign(**{**d.__dict__, "base_radius": d.base_radius + 0.002,
-                                                  "platform_radius": d.platform_radius - 0.002,
-                                                  "base_angles_deg": tuple(a + x for a, x in
-                                                                           zip(d.base_angles_deg, da))}).urdf())
+    return parse_robot(
+        designs.LinearLegDesign(
+            **{
+                **d.__dict__,
+                "base_radius": d.base_radius + 0.002,
+                "platform_radius": d.platform_radius - 0.002,
+                "base_angles_deg": tuple(a + x for a, x in zip(d.base_angles_deg, da)),
+            }
+        ).urdf()
+    )
 
 
 def calibration(n_waypoints: int, epochs: int) -> None:
@@ -58,8 +64,10 @@ def calibration(n_waypoints: int, epochs: int) -> None:
     real = perturbed_stewart(rng)
     offsets = rng.normal(0, 0.001, 6)
     cf = ClosedFormKinematics(robot)
-    with FakeDrives(robot, channel="calib", real_robot=real, encoder_offsets=offsets) as drives, \
-            Streamer(robot, channel="calib", drives=drives) as streamer:
+    with (
+        FakeDrives(robot, channel="calib", real_robot=real, encoder_offsets=offsets) as drives,
+        Streamer(robot, channel="calib", drives=drives) as streamer,
+    ):
         # A scanning path through random workspace poses (min-jerk segments of 1 s).
         P = torch.as_tensor(sample_workspace(robot, n_waypoints, seed=1))
         cur = torch.as_tensor(drives.true_positions + offsets)
@@ -72,11 +80,14 @@ def calibration(n_waypoints: int, epochs: int) -> None:
         poses, q_meas = collect_calibration(streamer, drives, torch.cat(segs).numpy(), 0.004, tracker_noise=1e-5)
         print(f"collected {len(poses)} (tracker pose, reported q) pairs through the bus")
         data = Dataset(torch.as_tensor(poses), torch.as_tensor(q_meas), None, "bus calibration")
-        res = train_schema(robot, build_model(robot, "legwise"), RECIPES["quick"].with_overrides(epochs=epochs,
-                                                                                                   batch_size=256),
-                           data=data, progress=False)
-        print(f"leg-wise schema trained on bus data: validation RMSE {res.val_rmse * 1e3:.3f} mm "
-              f"({res.seconds:.0f} s)")
+        res = train_schema(
+            robot,
+            build_model(robot, "legwise"),
+            RECIPES["quick"].with_overrides(epochs=epochs, batch_size=256),
+            data=data,
+            progress=False,
+        )
+        print(f"leg-wise schema trained on bus data: validation RMSE {res.val_rmse * 1e3:.3f} mm ({res.seconds:.0f} s)")
         targets = sample_workspace(robot, 5, seed=7, margin=-0.5 * (robot.workspace_upper - robot.workspace_lower) / 2)
         errs = {"nominal analytic": [], "learned (bus data)": []}
         for T in targets:
@@ -87,8 +98,10 @@ def calibration(n_waypoints: int, epochs: int) -> None:
                 final = drives.tracker_pose()
                 errs[name].append(np.linalg.norm(final[:3] - T[:3]))
         for name, e in errs.items():
-            print(f"{name:20s}: tracker position error at the targets: mean {np.mean(e) * 1e3:.3f} mm, "
-                  f"max {np.max(e) * 1e3:.3f} mm")
+            print(
+                f"{name:20s}: tracker position error at the targets: mean {np.mean(e) * 1e3:.3f} mm, "
+                f"max {np.max(e) * 1e3:.3f} mm"
+            )
 
 
 def main() -> None:
@@ -106,8 +119,10 @@ def main() -> None:
     for hz in (250, 500, 1000, 2000, 4000):
         c = wall_stream(robot, float(hz), 2.0).counts()
         ok = c["lost"] == 0 and c["not sent"] == 0  # late = acknowledged one period later, still accounted for
-        print(f"{hz:5d} Hz: acked {c['acked']}/{c['total']}, late {c['late']}, lost {c['lost']}, "
-              f"not sent {c['not sent']} -> {'loss-free' if ok else 'NOT loss-free'}")
+        print(
+            f"{hz:5d} Hz: acked {c['acked']}/{c['total']}, late {c['late']}, lost {c['lost']}, "
+            f"not sent {c['not sent']} -> {'loss-free' if ok else 'NOT loss-free'}"
+        )
         if ok:
             best = hz
         else:

@@ -56,8 +56,7 @@ def main() -> None:
     # Pinocchio with the closed-form-free frame method needs the assembly too; report IFT only.
     print(f"robot {robot.name}, torch threads {torch.get_num_threads()}")
     print(f"q_a + J_inv   closed form batched   {t_cf * 1e6:9.3f} us/pose  ({args.poses} poses)")
-    print(f"q_a + J_inv   Pinocchio loop        {t_pin * 1e6:9.3f} us/pose  (assembly + IFT, "
-          f"{args.pin_poses} poses)")
+    print(f"q_a + J_inv   Pinocchio loop        {t_pin * 1e6:9.3f} us/pose  (assembly + IFT, {args.pin_poses} poses)")
     print(f"ratio         Pinocchio / closed form = {t_pin / t_cf:,.0f}x")
 
     q = cf.q_a(torch.as_tensor(T[: args.fk_targets])).numpy()
@@ -69,8 +68,10 @@ def main() -> None:
     t_loop = _median_time(lambda: fk.solve(q[:n_loop], mapped=False), args.repeats) / n_loop
     res = fk.solve(q, mapped=True)
     err = np.abs(res.pose - T[: args.fk_targets]).max()
-    print(f"FK            CasADi mapped         {t_map * 1e6:9.3f} us/target ({len(q)} targets, "
-          f"max |T - FK(q_a(T))| = {err:.1e}, ok {int(res.ok.sum())}/{len(q)})")
+    print(
+        f"FK            CasADi mapped         {t_map * 1e6:9.3f} us/target ({len(q)} targets, "
+        f"max |T - FK(q_a(T))| = {err:.1e}, ok {int(res.ok.sum())}/{len(q)})"
+    )
     print(f"FK            CasADi call per target {t_loop * 1e6:8.3f} us/target ({n_loop} targets)")
     print(f"ratio         per-call / mapped = {t_loop / t_map:.2f}x")
 

@@ -37,8 +37,13 @@ def reference_step_loop(robot, q_target: np.ndarray, steps: int, K: float, dt: f
     def ik(T):
         r, p, y = T[3:]
         cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-        R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]])
+        R = np.array(
+            [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ]
+        )
         return np.linalg.norm(P @ R.T + T[:3] - B, axis=1)
 
     T = robot.home_pose.copy()
@@ -97,8 +102,10 @@ def main() -> None:
         res = run_pmp(cf, q_t, home, PMPConfig(K=float(K), B_Q=0.0))
         m = compute_metrics(res, cf, tracking_window=1.5)
         mae.append(m.tracking_mae[0])
-        print(f"K {K:4d}: final MAD {m.final_mad[0] * 1e3:.2e} mm, tracking MAE {m.tracking_mae[0] * 1e3:.4f} mm "
-              f"(x K = {m.tracking_mae[0] * 1e3 * K:.1f})")
+        print(
+            f"K {K:4d}: final MAD {m.final_mad[0] * 1e3:.2e} mm, tracking MAE {m.tracking_mae[0] * 1e3:.4f} mm "
+            f"(x K = {m.tracking_mae[0] * 1e3 * K:.1f})"
+        )
     sel = [i for i, K in enumerate(Ks) if K <= 300]
     slope = np.polyfit(np.log(np.array(Ks)[sel]), np.log(np.array(mae)[sel]), 1)[0]
     print(f"log-log slope of tracking MAE over K = 5..300: {slope:.4f} (target -1 +- 0.05)")
@@ -112,18 +119,22 @@ def main() -> None:
         return statistics.median(run_pmp(schema, q_t, home, cfg).step_time for _ in range(reps)) * 1e6
 
     t_ref = statistics.median(reference_step_loop(robot, q_t.numpy(), steps, 100.0) for _ in range(reps)) * 1e6
-    rows = [("reference loop (numpy, FD Jacobian)", t_ref),
-            ("pkpmp analytic", step_us(cf)), ("pkpmp PINN (chain-rule J_inv)", step_us(pinn)),
-            ("batched tensor loop at batch 1, analytic", step_us(TensorOnly(cf))),
-            ("batched tensor loop at batch 1, PINN", step_us(TensorOnly(pinn)))]
+    rows = [
+        ("reference loop (numpy, FD Jacobian)", t_ref),
+        ("pkpmp analytic", step_us(cf)),
+        ("pkpmp PINN (chain-rule J_inv)", step_us(pinn)),
+        ("batched tensor loop at batch 1, analytic", step_us(TensorOnly(cf))),
+        ("batched tensor loop at batch 1, PINN", step_us(TensorOnly(pinn))),
+    ]
     for name, us in rows:
         ratio = "" if us is t_ref else f"  ({t_ref / us:.2f}x the reference)"
         print(f"{name:42s} {us:8.1f} us/step{ratio}")
     print("targets: analytic <= 50 us, PINN <= 300 us (medians of 5 runs of 375 steps)")
 
     print(f"\n== 3. batched: {args.batch} targets x 375 steps, analytic, {args.device} ==")
-    T = torch.as_tensor(sample_workspace(robot, args.batch, seed=0, margin=-0.5 * (robot.workspace_upper -
-                                                                                   robot.workspace_lower) / 2))
+    T = torch.as_tensor(
+        sample_workspace(robot, args.batch, seed=0, margin=-0.5 * (robot.workspace_upper - robot.workspace_lower) / 2)
+    )
     q_b = cf.q_a(T).to(args.device)
     run_pmp(cf, q_b[:16], home.to(args.device), PMPConfig(K=100.0, duration=0.1))  # warm-up (CUDA context)
     t0 = time.perf_counter()

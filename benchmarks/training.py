@@ -52,8 +52,7 @@ def main() -> None:
     args = ap.parse_args()
     robot = load_robot(args.robot)
     out = Path(args.out)
-    print(f"robot {robot.name}, torch threads {torch.get_num_threads()}, recipe default "
-          f"{RECIPES['default']}")
+    print(f"robot {robot.name}, torch threads {torch.get_num_threads()}, recipe default {RECIPES['default']}")
     print("\n== throughput (samples/s, one Adam step, batch 1024) ==")
     for kind in ("ann", "pinn", "legwise"):
         m = build_model(robot, kind)
@@ -62,8 +61,10 @@ def main() -> None:
     pk_model = PINNSchema(robot, evaluator="pk")
     d_model = PINNSchema(robot, evaluator="direct")
     a, b = throughput(robot, pk_model, 1024, False), throughput(robot, d_model, 1024, False)
-    print(f"pinn transform layer: pytorch-kinematics {a:10.0f}   direct {b:10.0f}   direct/pk {b / a:.2f}x "
-          "(without J term; pytorch-kinematics' backward is first-order only, so the J term needs 'direct')")
+    print(
+        f"pinn transform layer: pytorch-kinematics {a:10.0f}   direct {b:10.0f}   direct/pk {b / a:.2f}x "
+        "(without J term; pytorch-kinematics' backward is first-order only, so the J term needs 'direct')"
+    )
 
     print(f"\n== accuracy, default recipe, budget {args.budget:.0f} s per model ==")
     recipe = RECIPES["default"].with_overrides(epochs=args.epochs)
@@ -73,9 +74,11 @@ def main() -> None:
         write_curve(res, out, stem=f"{robot.name}_{kind}_curve")
         inside = evaluate_schema(robot, res.model, n=20000)
         outside = evaluate_schema(robot, res.model, n=20000, band=0.2)
-        print(f"{kind:8s} {int(res.history[-1, 0])} epochs in {res.seconds:.0f} s: "
-              f"val RMSE {res.val_rmse * 1e3:.4f} mm, "
-              f"max {res.val_max * 1e3:.4f} mm, J_inv rel {res.J_rel_error:.2e}")
+        print(
+            f"{kind:8s} {int(res.history[-1, 0])} epochs in {res.seconds:.0f} s: "
+            f"val RMSE {res.val_rmse * 1e3:.4f} mm, "
+            f"max {res.val_max * 1e3:.4f} mm, J_inv rel {res.J_rel_error:.2e}"
+        )
         print(f"         in workspace  {inside.row(1e3)}")
         print(f"         outside +20%  {outside.row(1e3)}")
 

@@ -23,11 +23,25 @@ def _cmd_check(args: argparse.Namespace) -> int:
     report = cross_check(robot, n_poses=args.poses, seed=args.seed)
     for line in report.lines(robot):
         print(line)
-    worst = max(v for v in (report.q_a_closed_vs_pinocchio, report.J_closed_vs_constraints,
-                            report.J_frames_vs_constraints, report.fk_round_trip) if v is not None)
+    worst = max(
+        v
+        for v in (
+            report.q_a_closed_vs_pinocchio,
+            report.J_closed_vs_constraints,
+            report.J_frames_vs_constraints,
+            report.fk_round_trip,
+        )
+        if v is not None
+    )
     agree = worst < 1e-9 and report.J_constraints_vs_differences < 1e-6 and report.fk_ok == args.poses
-    print("result     " + ("all methods agree (float64 methods within 1e-9, differences within 1e-6)"
-                           if agree else "METHODS DISAGREE: see the lines above"))
+    print(
+        "result     "
+        + (
+            "all methods agree (float64 methods within 1e-9, differences within 1e-6)"
+            if agree
+            else "METHODS DISAGREE: see the lines above"
+        )
+    )
     return 0 if agree else 1
 
 
@@ -43,8 +57,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     csv, png = write_curve(result, path.parent, stem=path.stem + "_curve")
     scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     jrel = "n/a (measured data)" if result.J_rel_error is None else f"{result.J_rel_error:.2e}"
-    print(f"trained {args.model} on {result.data_source} in {result.seconds:.1f} s: validation RMSE "
-          f"{result.val_rmse * scale:.4f} {unit}, max {result.val_max * scale:.4f} {unit}, J_inv rel error {jrel}")
+    print(
+        f"trained {args.model} on {result.data_source} in {result.seconds:.1f} s: validation RMSE "
+        f"{result.val_rmse * scale:.4f} {unit}, max {result.val_max * scale:.4f} {unit}, J_inv rel error {jrel}"
+    )
     print(f"checkpoint {path}\ncurve      {csv}, {png}")
     return 0
 
@@ -90,8 +106,10 @@ def _cmd_move(args: argparse.Namespace) -> int:
     if args.target_pose is not None:
         T = np.array(args.target_pose, dtype=float)
         if len(T) != robot.n_pose:
-            raise LimitError(f"--target-pose needs {robot.n_pose} values {list(robot.pose_names)} "
-                             f"(m, and degrees for angles), got {len(T)}")
+            raise LimitError(
+                f"--target-pose needs {robot.n_pose} values {list(robot.pose_names)} "
+                f"(m, and degrees for angles), got {len(T)}"
+            )
         T[3:] = np.radians(T[3:])
         outside = workspace_violations(robot, T)
         q_t = analytic.q_a(torch.as_tensor(T)).numpy()
@@ -110,8 +128,9 @@ def _cmd_move(args: argparse.Namespace) -> int:
         if not fk.ok:
             raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
     schema = _schema_from_arg(robot, args.schema)
-    cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau,
-                    mapping=args.mapping)
+    cfg = PMPConfig(
+        K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau, mapping=args.mapping
+    )
     res = run_pmp(schema, torch.as_tensor(q_t), torch.as_tensor(robot.home_pose), cfg)
     m = compute_metrics(res, analytic, schema=None if args.schema == "analytic" else schema, tracking_window=args.tau)
     x = fk_cross_check(robot, res)
@@ -123,11 +142,15 @@ def _cmd_move(args: argparse.Namespace) -> int:
     s, u = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     print(f"schema {args.schema}, K {args.K:g}, dt {args.dt:g} s, status {res.status[0]}")
     print(f"final    MAE {m.final_mae[0] * s:.3e} RMSE {m.final_rmse[0] * s:.3e} MAD {m.final_mad[0] * s:.3e} {u}")
-    print(f"tracking MAE {m.tracking_mae[0] * s:.4f} RMSE {m.tracking_rmse[0] * s:.4f} {u}; settling "
-          f"{m.settling_time[0]:.3f} s (band 0.02 {u})")
+    print(
+        f"tracking MAE {m.tracking_mae[0] * s:.4f} RMSE {m.tracking_rmse[0] * s:.4f} {u}; settling "
+        f"{m.settling_time[0]:.3f} s (band 0.02 {u})"
+    )
     print(f"CasADi FK of the target: |dp| {x.position_disagreement[0] * 1e3:.2e} mm, same mode {x.same_mode[0]}")
-    print(f"J_inv conditioning along the path (sigma_min/sigma_max, 0 = singular): worst "
-          f"{res.conditioning[:, 0].min():.4f}; per step {res.step_time * 1e6:.0f} us")
+    print(
+        f"J_inv conditioning along the path (sigma_min/sigma_max, 0 = singular): worst "
+        f"{res.conditioning[:, 0].min():.4f}; per step {res.step_time * 1e6:.0f} us"
+    )
     if args.bus:
         from pkpmp.bus import stream_result
 
@@ -174,8 +197,16 @@ def _cmd_stream(args: argparse.Namespace) -> int:
         raise PkpmpError(f"{path.name}: a trajectory needs at least 2 steps")
     dt = float(t[1] - t[0])
     faults = [Fault.parse(f, period=dt) for f in args.fault]
-    log = stream_trajectory(robot, q, dt, interface=args.interface, channel=args.channel,
-                            clock=args.clock, faults=faults, recover=args.recover)
+    log = stream_trajectory(
+        robot,
+        q,
+        dt,
+        interface=args.interface,
+        channel=args.channel,
+        clock=args.clock,
+        faults=faults,
+        recover=args.recover,
+    )
     print(log.summary())
     if args.log:
         log.write_candump(args.log)
@@ -228,14 +259,18 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="pkpmp", description="Physics-informed Passive Motion Paradigm for parallel robots.")
+        prog="pkpmp", description="Physics-informed Passive Motion Paradigm for parallel robots."
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    d = sub.add_parser("demo", help="the whole pipeline on the built-in robot: kinematics, PINN, PMP, FK, bus",
-                       description="Load the robot through Pinocchio and cross-check it; train a PINN (demo recipe, "
-                       "cached in the user cache folder, keyed by geometry and recipe) or reuse it; run PMP to four "
-                       "targets in the workspace and one outside with the PINN and the analytic schema; cross-check "
-                       "each final pose with CasADi FK; stream the PINN trajectories to the fake CiA 402 bus; print "
-                       "a table and write trajectories, plots and report.md to --out.")
+    d = sub.add_parser(
+        "demo",
+        help="the whole pipeline on the built-in robot: kinematics, PINN, PMP, FK, bus",
+        description="Load the robot through Pinocchio and cross-check it; train a PINN (demo recipe, "
+        "cached in the user cache folder, keyed by geometry and recipe) or reuse it; run PMP to four "
+        "targets in the workspace and one outside with the PINN and the analytic schema; cross-check "
+        "each final pose with CasADi FK; stream the PINN trajectories to the fake CiA 402 bus; print "
+        "a table and write trajectories, plots and report.md to --out.",
+    )
     d.add_argument("--robot", default="stewart_sim", help="robot file or bundled name (default stewart_sim)")
     d.add_argument("--out", default="pkpmp_demo", help="output folder (default ./pkpmp_demo)")
     d.add_argument("--seed", type=int, default=0, help="seed of the targets and the training (default 0)")
@@ -243,19 +278,25 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--retrain", action="store_true", help="train a new PINN even if one is cached")
     d.set_defaults(func=_cmd_demo)
 
-    c = sub.add_parser("check", help="load a robot and cross-check its kinematics",
-                       description="Load a robot (URDF + pkpmp block, or a bundled name), print it, "
-                       "and compare closed form, Pinocchio (frames, constraints), central "
-                       "differences and CasADi FK over seeded workspace poses.")
+    c = sub.add_parser(
+        "check",
+        help="load a robot and cross-check its kinematics",
+        description="Load a robot (URDF + pkpmp block, or a bundled name), print it, "
+        "and compare closed form, Pinocchio (frames, constraints), central "
+        "differences and CasADi FK over seeded workspace poses.",
+    )
     c.add_argument("robot", help="path to a .urdf file, or a bundled robot name (e.g. stewart_sim)")
     c.add_argument("--poses", type=int, default=200, help="sampled workspace poses (default 200)")
     c.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     c.set_defaults(func=_cmd_check)
 
-    t = sub.add_parser("train", help="train a learned body schema (ANN, PINN, leg-wise)",
-                       description="Train a learned schema self-supervised from the description, or on measured "
-                       "(pose, actuator) pairs (--data, CSV or NPZ: see pkpmp.learn.data), and save a checkpoint "
-                       "with its training curve (CSV, PNG) next to it.")
+    t = sub.add_parser(
+        "train",
+        help="train a learned body schema (ANN, PINN, leg-wise)",
+        description="Train a learned schema self-supervised from the description, or on measured "
+        "(pose, actuator) pairs (--data, CSV or NPZ: see pkpmp.learn.data), and save a checkpoint "
+        "with its training curve (CSV, PNG) next to it.",
+    )
     t.add_argument("robot", help="path to a .urdf file, or a bundled robot name")
     t.add_argument("--model", choices=["ann", "pinn", "legwise"], default="pinn")
     t.add_argument("--recipe", choices=["paper", "default", "demo", "quick"], default="default")
@@ -266,9 +307,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="checkpoint path (.pt)")
     t.set_defaults(func=_cmd_train)
 
-    e = sub.add_parser("evaluate", help="errors of a trained schema against the analytic one",
-                       description="RMSE, MAE, max error of q_a and median relative Frobenius error of J_inv, "
-                       "inside the training workspace and on a band outside it.")
+    e = sub.add_parser(
+        "evaluate",
+        help="errors of a trained schema against the analytic one",
+        description="RMSE, MAE, max error of q_a and median relative Frobenius error of J_inv, "
+        "inside the training workspace and on a band outside it.",
+    )
     e.add_argument("robot")
     e.add_argument("checkpoint")
     e.add_argument("--poses", type=int, default=20000)
@@ -276,14 +320,18 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=1)
     e.set_defaults(func=_cmd_evaluate)
 
-    m = sub.add_parser("move", help="generate a PMP motion to a target and report its metrics",
-                       description="Run PMP from the home pose to a target pose or target actuator coordinates, "
-                       "print the metrics table, cross-check the final pose with CasADi FK, and write the "
-                       "trajectory (CSV, NPZ) and a plot.")
+    m = sub.add_parser(
+        "move",
+        help="generate a PMP motion to a target and report its metrics",
+        description="Run PMP from the home pose to a target pose or target actuator coordinates, "
+        "print the metrics table, cross-check the final pose with CasADi FK, and write the "
+        "trajectory (CSV, NPZ) and a plot.",
+    )
     m.add_argument("robot")
     g = m.add_mutually_exclusive_group(required=True)
-    g.add_argument("--target-pose", nargs="+", type=float, metavar="V",
-                   help="x y z [m] roll pitch yaw [deg] (x y z for a Delta)")
+    g.add_argument(
+        "--target-pose", nargs="+", type=float, metavar="V", help="x y z [m] roll pitch yaw [deg] (x y z for a Delta)"
+    )
     g.add_argument("--target-lengths", nargs="+", type=float, metavar="Q", help="actuator coordinates [m or rad]")
     m.add_argument("--schema", default="analytic", help="'analytic' or a checkpoint path")
     m.add_argument("--K", type=float, default=100.0, help="actuator stiffness (default 100)")
@@ -300,28 +348,39 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--out", default="pkpmp_move", help="output folder (default ./pkpmp_move)")
     m.set_defaults(func=_cmd_move)
 
-    st = sub.add_parser("stream", help="stream a trajectory to the (fake) drive bus and print the log summary",
-                        description="Send a trajectory's actuator set-points (NPZ or CSV from pkpmp move) to CiA "
-                        "402 drives over python-can. On the virtual interface fake drives answer; --fault injects "
-                        "faults (kind:node:frame[:count], kinds: drop_setpoint, drop_reply, delay_reply, "
-                        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up, "
-                        "or a time such as 1.2s).")
+    st = sub.add_parser(
+        "stream",
+        help="stream a trajectory to the (fake) drive bus and print the log summary",
+        description="Send a trajectory's actuator set-points (NPZ or CSV from pkpmp move) to CiA "
+        "402 drives over python-can. On the virtual interface fake drives answer; --fault injects "
+        "faults (kind:node:frame[:count], kinds: drop_setpoint, drop_reply, delay_reply, "
+        "drive_fault, heartbeat_loss, frozen_feedback; frame = SYNC count since power-up, "
+        "or a time such as 1.2s).",
+    )
     st.add_argument("robot")
     st.add_argument("trajectory", help="trajectory.npz or trajectory.csv")
     st.add_argument("--sample", type=int, default=0, help="which sample of a batched trajectory (default 0)")
     st.add_argument("--interface", default="virtual")
     st.add_argument("--channel", default="pkpmp")
     st.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
-    st.add_argument("--fault", action="append", default=[], metavar="KIND:NODE:FRAME[:COUNT]",
-                    help="e.g. drop_reply:2:100:3 (SYNC frames) or drive_fault:4:1.5s (seconds); repeatable")
+    st.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND:NODE:FRAME[:COUNT]",
+        help="e.g. drop_reply:2:100:3 (SYNC frames) or drive_fault:4:1.5s (seconds); repeatable",
+    )
     st.add_argument("--recover", action="store_true", help="after a quick stop, reset and re-enable in place")
     st.add_argument("--log", help="write every frame to this candump log")
     st.set_defaults(func=_cmd_stream)
 
-    r = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II",
-                       description="Table I: K sweep on sps6_prototype with ANN-PMP, PINN-PMP and the analytic "
-                       "schema, plus the Fig. 5 panels. Table II: seven targets at K = 300. Learned schemas come "
-                       "from the cache (trained on first use) unless checkpoints are given.")
+    r = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's Table I or Table II",
+        description="Table I: K sweep on sps6_prototype with ANN-PMP, PINN-PMP and the analytic "
+        "schema, plus the Fig. 5 panels. Table II: seven targets at K = 300. Learned schemas come "
+        "from the cache (trained on first use) unless checkpoints are given.",
+    )
     r.add_argument("table", choices=["table1", "table2"])
     r.add_argument("--recipe", choices=["quick", "demo", "default", "paper"], default="default")
     r.add_argument("--ann", help="ANN checkpoint (default: cached/trained)")

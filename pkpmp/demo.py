@@ -100,23 +100,41 @@ def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
-def run_demo(robot_name: str = "stewart_sim", out: str | Path = "pkpmp_demo", seed: int = 0, device: str = "cpu",
-             retrain: bool = False, recipe: str = "demo", print_fn=print) -> Path:
+def run_demo(
+    robot_name: str = "stewart_sim",
+    out: str | Path = "pkpmp_demo",
+    seed: int = 0,
+    device: str = "cpu",
+    retrain: bool = False,
+    recipe: str = "demo",
+    print_fn=print,
+) -> Path:
     """Run the demo and return the output folder (see the module docstring)."""
     t_start = time.perf_counter()
     if device != "cpu" and not (device.startswith("cuda") and torch.cuda.is_available()):
-        raise PkpmpError(f"device {device!r} is not available here; valid: cpu"
-                         + (", cuda" if torch.cuda.is_available() else ""))
+        raise PkpmpError(
+            f"device {device!r} is not available here; valid: cpu" + (", cuda" if torch.cuda.is_available() else "")
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot = load_robot(robot_name)
     s, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     print_fn(f"== {robot.name}: {len(robot.legs)} legs, {robot.actuator_kind} actuators, loaded through Pinocchio")
     rep = cross_check(robot, n_poses=50, seed=seed)
-    worst = max(v for v in (rep.q_a_closed_vs_pinocchio, rep.J_closed_vs_constraints, rep.J_frames_vs_constraints,
-                            rep.fk_round_trip) if v is not None)
-    print_fn(f"cross-check on 50 poses: closed form vs Pinocchio vs CasADi FK agree to {worst:.1e} "
-             f"(differences {rep.J_constraints_vs_differences:.1e}); FK ok {rep.fk_ok}/50")
+    worst = max(
+        v
+        for v in (
+            rep.q_a_closed_vs_pinocchio,
+            rep.J_closed_vs_constraints,
+            rep.J_frames_vs_constraints,
+            rep.fk_round_trip,
+        )
+        if v is not None
+    )
+    print_fn(
+        f"cross-check on 50 poses: closed form vs Pinocchio vs CasADi FK agree to {worst:.1e} "
+        f"(differences {rep.J_constraints_vs_differences:.1e}); FK ok {rep.fk_ok}/50"
+    )
 
     pinn, ckpt, trained = cached_schema(robot, "pinn", recipe, seed=seed, retrain=retrain)
     pinn = pinn.to(device)
@@ -138,8 +156,7 @@ def run_demo(robot_name: str = "stewart_sim", out: str | Path = "pkpmp_demo", se
                 rows.append(DemoRow(sname, name, "refused", math.nan, math.nan, math.inf, math.nan, None))
                 print_fn(f"{sname} to {name}: refused: {e}")
                 continue
-            m = compute_metrics(res, analytic, schema=None if schema is analytic else schema,
-                                tracking_window=cfg.tau)
+            m = compute_metrics(res, analytic, schema=None if schema is analytic else schema, tracking_window=cfg.tau)
             x = fk_cross_check(robot, res)
             bus = None
             stem = f"{name.replace(' ', '')}_{sname}"
@@ -151,39 +168,75 @@ def run_demo(robot_name: str = "stewart_sim", out: str | Path = "pkpmp_demo", se
                     log = stream_result(robot, res, channel=f"demo-{stem}")
                     bus = log.counts()
                 motion_poses[f"final {name}"] = res.final_pose[0].cpu().numpy()
-            rows.append(DemoRow(sname, name + (" (outside)" if outside and name != "outside" else ""),
-                                res.status[0], float(m.final_mad[0]), float(m.tracking_mae[0]),
-                                float(m.settling_time[0]), float(x.position_disagreement[0]), bus))
+            rows.append(
+                DemoRow(
+                    sname,
+                    name + (" (outside)" if outside and name != "outside" else ""),
+                    res.status[0],
+                    float(m.final_mad[0]),
+                    float(m.tracking_mae[0]),
+                    float(m.settling_time[0]),
+                    float(x.position_disagreement[0]),
+                    bus,
+                )
+            )
     _plot_robot(robot, motion_poses, out / "robot_3d.png")
     curve = ckpt.parent / f"{ckpt.stem}_curve.png"
     if curve.is_file():
         (out / "training_curve.png").write_bytes(curve.read_bytes())
 
-    head = (f"{'schema':9s} {'target':9s} {'status':7s} {'final err':>10s} {'track MAE':>10s} {'settle':>7s} "
-            f"{'FK dp':>9s} {'bus sent/acked/lost':>20s}")
+    head = (
+        f"{'schema':9s} {'target':9s} {'status':7s} {'final err':>10s} {'track MAE':>10s} {'settle':>7s} "
+        f"{'FK dp':>9s} {'bus sent/acked/lost':>20s}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         bus = f"{r.bus['sent']}/{r.bus['acked']}/{r.bus['lost']}" if r.bus else "-"
         settle = f"{r.settling:.2f}s" if np.isfinite(r.settling) else "-"
         status = r.status if r.status in ("ok", "refused") else "stopped"
-        lines.append(f"{r.schema:9s} {r.target:9s} {status:7s} {r.final_error * s:10.2e} {r.tracking_mae * s:10.4f} "
-                     f"{settle:>7s} {r.fk_disagreement * 1e3:9.1e} {bus:>20s}")
+        lines.append(
+            f"{r.schema:9s} {r.target:9s} {status:7s} {r.final_error * s:10.2e} {r.tracking_mae * s:10.4f} "
+            f"{settle:>7s} {r.fk_disagreement * 1e3:9.1e} {bus:>20s}"
+        )
     table = "\n".join(lines)
-    print_fn(f"\nPMP, K = {cfg.K:g}, dt = {cfg.dt * 1e3:g} ms, min-jerk {cfg.tau} s; errors in {unit}, "
-             "FK dp in mm (CasADi FK of the target vs the PMP final pose)")
+    print_fn(
+        f"\nPMP, K = {cfg.K:g}, dt = {cfg.dt * 1e3:g} ms, min-jerk {cfg.tau} s; errors in {unit}, "
+        "FK dp in mm (CasADi FK of the target vs the PMP final pose)"
+    )
     print_fn(table)
     elapsed = time.perf_counter() - t_start
-    report = [f"# pkpmp demo: {robot.name}", "",
-              f"Seed {seed}; {elapsed:.1f} s; PINN checkpoint `{ckpt}` ({'trained now' if trained else 'cached'}).", "",
-              "## Cross-check", "", "```", *rep.lines(robot), "```", "",
-              "## Targets", "", *[f"- {n}: {_fmt_pose(robot, T)} (mm, deg)" for n, T in targets], "",
-              "## PMP results", "", f"Errors in {unit}; final error = max |q_target - q_analytic(final pose)|;",
-              "tracking MAE over the 1.5 s reference; FK dp = CasADi FK of the target vs the final pose [mm].", "",
-              "```", table, "```", "",
-              "## Files", "", "- `trajectory_*.csv|npz`: every run (units in the CSV header)",
-              "- `motion_*_PINN.png`: platform height, actuators vs reference, final error per actuator",
-              "- `robot_3d.png`: base, legs and platform at the start and at each final pose",
-              "- `training_curve.png`: the PINN's validation RMSE per epoch", ""]
+    report = [
+        f"# pkpmp demo: {robot.name}",
+        "",
+        f"Seed {seed}; {elapsed:.1f} s; PINN checkpoint `{ckpt}` ({'trained now' if trained else 'cached'}).",
+        "",
+        "## Cross-check",
+        "",
+        "```",
+        *rep.lines(robot),
+        "```",
+        "",
+        "## Targets",
+        "",
+        *[f"- {n}: {_fmt_pose(robot, T)} (mm, deg)" for n, T in targets],
+        "",
+        "## PMP results",
+        "",
+        f"Errors in {unit}; final error = max |q_target - q_analytic(final pose)|;",
+        "tracking MAE over the 1.5 s reference; FK dp = CasADi FK of the target vs the final pose [mm].",
+        "",
+        "```",
+        table,
+        "```",
+        "",
+        "## Files",
+        "",
+        "- `trajectory_*.csv|npz`: every run (units in the CSV header)",
+        "- `motion_*_PINN.png`: platform height, actuators vs reference, final error per actuator",
+        "- `robot_3d.png`: base, legs and platform at the start and at each final pose",
+        "- `training_curve.png`: the PINN's validation RMSE per epoch",
+        "",
+    ]
     (out / "report.md").write_text("\n".join(report))
     print_fn(f"\nwrote {out.resolve()} (report.md, trajectories, plots) in {elapsed:.1f} s")
     return out

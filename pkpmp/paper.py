@@ -28,8 +28,18 @@ from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
 from pkpmp.pmp.metrics import PMPMetrics, compute_metrics
 from pkpmp.robot.description import Robot
 
-__all__ = ["TABLE1_K", "TABLE1_TARGET", "TABLE2_TARGETS", "PAPER_TABLE1", "PAPER_TABLE2", "Row", "table1", "table2",
-           "format_table1", "format_table2"]
+__all__ = [
+    "TABLE1_K",
+    "TABLE1_TARGET",
+    "TABLE2_TARGETS",
+    "PAPER_TABLE1",
+    "PAPER_TABLE2",
+    "Row",
+    "table1",
+    "table2",
+    "format_table1",
+    "format_table2",
+]
 
 TABLE1_K = (5.0, 20.0, 40.0, 100.0, 200.0, 300.0, 400.0, 500.0)
 #: target pose of Table I [m, rad]: mean actuator stroke from home 84.06 mm
@@ -58,9 +68,12 @@ PAPER_TABLE1 = {
 }
 #: the paper's Table II [mm]: target -> (ANN MAE, RMSE, PINN MAE, RMSE); None = unstable
 PAPER_TABLE2 = {
-    1: (0.1303, 0.2234, 0.1302, 0.2224), 2: (0.1040, 0.1780, 0.1038, 0.1780),
-    3: (0.2641, 0.3795, 0.2619, 0.3795), 4: (0.1575, 0.2186, 0.1555, 0.2169),
-    5: (0.1865, 0.2777, 0.1850, 0.2764), 6: (0.1831, 0.2695, 0.1818, 0.2684),
+    1: (0.1303, 0.2234, 0.1302, 0.2224),
+    2: (0.1040, 0.1780, 0.1038, 0.1780),
+    3: (0.2641, 0.3795, 0.2619, 0.3795),
+    4: (0.1575, 0.2186, 0.1555, 0.2169),
+    5: (0.1865, 0.2777, 0.1850, 0.2764),
+    6: (0.1831, 0.2695, 0.1818, 0.2684),
     7: (None, None, 0.3574, 0.4189),
 }
 
@@ -83,8 +96,15 @@ class Row:
     result: PMPResult | None
 
 
-def _run(name: str, schema: BodySchema, analytic: ClosedFormKinematics, robot: Robot, target_pose: torch.Tensor,
-         K: float, target_index: int) -> Row:
+def _run(
+    name: str,
+    schema: BodySchema,
+    analytic: ClosedFormKinematics,
+    robot: Robot,
+    target_pose: torch.Tensor,
+    K: float,
+    target_index: int,
+) -> Row:
     q_t = analytic.q_a(target_pose)
     cfg = paper_config(K)
     home = torch.as_tensor(robot.home_pose)
@@ -92,12 +112,19 @@ def _run(name: str, schema: BodySchema, analytic: ClosedFormKinematics, robot: R
         if schema is analytic:
             res = run_pmp(schema, q_t, home, cfg)
         else:  # learned J_inv, real (analytic-geometry) leg lengths in the spring: the paper's loop
-            res = run_pmp(schema, q_t, home, replace(cfg, feedback="measured"),
-                          measure=lambda k, T: analytic.q_a(T), q0=analytic.q_a(home))
+            res = run_pmp(
+                schema,
+                q_t,
+                home,
+                replace(cfg, feedback="measured"),
+                measure=lambda k, T: analytic.q_a(T),
+                q0=analytic.q_a(home),
+            )
     except PkpmpError as e:  # a schema too poor to start (its q_a at home leaves the stroke), or unstable K
         nan = np.full(1, np.nan)
-        return Row(name, K, target_index, f"refused: {e}", PMPMetrics(nan, nan, nan, nan, nan, nan), np.nan,
-                   False, None)
+        return Row(
+            name, K, target_index, f"refused: {e}", PMPMetrics(nan, nan, nan, nan, nan, nan), np.nan, False, None
+        )
     m = compute_metrics(res, analytic, schema=None if schema is analytic else schema, tracking_window=cfg.tau)
     x = fk_cross_check(robot, res)
     return Row(name, K, target_index, res.status[0], m, float(x.position_disagreement[0]), bool(x.same_mode[0]), res)
@@ -113,8 +140,11 @@ def table1(robot: Robot, schemas: dict[str, BodySchema], Ks=TABLE1_K) -> list[Ro
 def table2(robot: Robot, schemas: dict[str, BodySchema], K: float = 300.0) -> list[Row]:
     """Seven targets at K = 300 (two inside, five outside the training workspace)."""
     analytic = ClosedFormKinematics(robot)
-    return [_run(n, s, analytic, robot, torch.as_tensor(T, dtype=torch.float64), K, i + 1)
-            for i, T in enumerate(TABLE2_TARGETS) for n, s in schemas.items()]
+    return [
+        _run(n, s, analytic, robot, torch.as_tensor(T, dtype=torch.float64), K, i + 1)
+        for i, T in enumerate(TABLE2_TARGETS)
+        for n, s in schemas.items()
+    ]
 
 
 def _cell(row: Row, value: float, fmt: str = "9.4f") -> str:
@@ -134,9 +164,11 @@ def format_table1(rows: list[Row]) -> str:
             r = next(x for x in rows if x.K == K and x.schema == n)
             m = r.metrics
             st = f"{m.settling_time[0]:8.3f}" if np.isfinite(m.settling_time[0]) else "       -"
-            cells.append(f"| {_cell(r, m.final_mae[0], '9.1e')} {_cell(r, m.final_rmse[0], '10.1e')} "
-                         f"{_cell(r, m.tracking_mae[0])} "
-                         f"{_cell(r, m.tracking_rmse[0])} {st}")
+            cells.append(
+                f"| {_cell(r, m.final_mae[0], '9.1e')} {_cell(r, m.final_rmse[0], '10.1e')} "
+                f"{_cell(r, m.tracking_mae[0])} "
+                f"{_cell(r, m.tracking_rmse[0])} {st}"
+            )
         p = PAPER_TABLE1.get(int(K))
         paper = f"| {p[4]:.4f} {p[6]:.4f} {p[7]:.4f}" if p else ""
         lines.append(f"{K:<7g}" + "".join(cells) + paper)
@@ -145,9 +177,11 @@ def format_table1(rows: list[Row]) -> str:
 
 def format_table2(rows: list[Row]) -> str:
     names = list(dict.fromkeys(r.schema for r in rows))
-    lines = ["Table II (mm; K = 300, tracking over the 1.5 s reference)",
-             "target " + "".join(f"| {n:^20s}" for n in names) + "| paper ANN MAE, PINN MAE",
-             "       " + "|   MAE      RMSE    " * len(names)]
+    lines = [
+        "Table II (mm; K = 300, tracking over the 1.5 s reference)",
+        "target " + "".join(f"| {n:^20s}" for n in names) + "| paper ANN MAE, PINN MAE",
+        "       " + "|   MAE      RMSE    " * len(names),
+    ]
     for t in dict.fromkeys(r.target for r in rows):
         cells = []
         for n in names:

@@ -56,7 +56,11 @@ def test_shipped_dbc_is_the_layout_and_cantools_decodes_it():
     assert DBC.read_text() == dbc_text(6)
     db = cantools.database.load_file(DBC)
     assert db.get_message_by_frame_id(L.REPLY_BASE + 4).decode(L.encode_reply(0x27, -0.25, 9, 0)) == {
-        "Statusword_4": 0x27, "Actual_4": -250000, "SequenceEcho_4": 9, "ErrorRegister_4": 0}
+        "Statusword_4": 0x27,
+        "Actual_4": -250000,
+        "SequenceEcho_4": 9,
+        "ErrorRegister_4": 0,
+    }
 
 
 def test_lockstep_250hz_six_axes_is_loss_free_and_every_reply_checks_out(stewart):
@@ -97,15 +101,18 @@ def test_independent_cantools_decoder_agrees_with_the_log(stewart, tmp_path):
         assert actual[n][-100:] == streamed and echo[n][-100:] == list(range(1, 101))
 
 
-@pytest.mark.parametrize("fault, check", [
-    (Fault("drop_setpoint", 3, 60, 2), "lost2"),
-    (Fault("drop_reply", 2, 60, 1), "lost1"),
-    (Fault("drop_reply", 2, 60, 3), "watchdog"),
-    (Fault("delay_reply", 1, 60, 2), "late2"),
-    (Fault("drive_fault", 4, 80), "emcy"),
-    (Fault("heartbeat_loss", 5, 0, 10_000), "heartbeat"),
-    (Fault("frozen_feedback", 6, 10, 10_000), "frozen"),
-])
+@pytest.mark.parametrize(
+    "fault, check",
+    [
+        (Fault("drop_setpoint", 3, 60, 2), "lost2"),
+        (Fault("drop_reply", 2, 60, 1), "lost1"),
+        (Fault("drop_reply", 2, 60, 3), "watchdog"),
+        (Fault("delay_reply", 1, 60, 2), "late2"),
+        (Fault("drive_fault", 4, 80), "emcy"),
+        (Fault("heartbeat_loss", 5, 0, 10_000), "heartbeat"),
+        (Fault("frozen_feedback", 6, 10, 10_000), "frozen"),
+    ],
+)
 def test_fault_reactions_leave_no_unaccounted_setpoint(stewart, fault, check):
     robot, _, q = stewart
     drives, streamer = _bus(robot, faults=[fault])
@@ -117,15 +124,15 @@ def test_fault_reactions_leave_no_unaccounted_setpoint(stewart, fault, check):
     k0 = fault.frame - 4  # the enable sequence takes 4 SYNCs before the first set-point
     if check.startswith("lost"):
         n = int(check[-1])
-        assert c["lost"] == n and c["not sent"] == 0 and (log.outcome[k0:k0 + n, axis] == LOST).all()
+        assert c["lost"] == n and c["not sent"] == 0 and (log.outcome[k0 : k0 + n, axis] == LOST).all()
     elif check == "late2":
-        assert c["late"] == 2 and (log.outcome[k0:k0 + 2, axis] == LATE).all() and log.stopped_at is None
+        assert c["late"] == 2 and (log.outcome[k0 : k0 + 2, axis] == LATE).all() and log.stopped_at is None
     elif check == "watchdog":
         assert log.stopped_at == k0 + 2 and "no reply from leg2_actuator for 3 periods" in log.events[-1][1]
     elif check == "emcy":
         assert log.stopped_at == k0
         assert any("EMCY from node 4: 0xff01" in e for _, e in log.events)
-        assert (log.outcome[k0 + 1:] == NOT_SENT).all()
+        assert (log.outcome[k0 + 1 :] == NOT_SENT).all()
     elif check == "heartbeat":
         assert log.stopped_at is not None and "heartbeat lost from node(s) [5]" in log.events[-1][1]
     elif check == "frozen":
@@ -146,11 +153,14 @@ def test_fault_reset_re_enables_at_the_actual_position_without_a_jump(stewart):
     assert (streamer.status & L.Statusword.MASK == L.Statusword.OPERATION_ENABLED).all()
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda q: q.__setitem__((50, 1), np.nan), "not finite"),
-    (lambda q: q.__setitem__((50, 2), 0.9), "leg3_actuator = 900.0000 mm is outside"),
-    (lambda q: q.__setitem__((slice(50, None), 0), q[50:, 0] + 0.01), "trajectory too fast: leg1_actuator"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda q: q.__setitem__((50, 1), np.nan), "not finite"),
+        (lambda q: q.__setitem__((50, 2), 0.9), "leg3_actuator = 900.0000 mm is outside"),
+        (lambda q: q.__setitem__((slice(50, None), 0), q[50:, 0] + 0.01), "trajectory too fast: leg1_actuator"),
+    ],
+)
 def test_bad_trajectories_are_refused_before_anything_is_sent(stewart, mutate, match):
     robot, _, q = stewart
     q = q.copy()
@@ -172,8 +182,9 @@ def test_closed_loop_with_lag_quantisation_and_geometry_error(stewart):
     T[1] -= 0.03
     drives, streamer = _bus(robot, real_robot=real, encoder_offsets=np.full(6, 0.001))
     with drives, streamer:
-        res, log = run_pmp_on_bus(cf, cf.q_a(T), torch.as_tensor(robot.home_pose), PMPConfig(K=50.0, duration=3.0),
-                                  streamer)
+        res, log = run_pmp_on_bus(
+            cf, cf.q_a(T), torch.as_tensor(robot.home_pose), PMPConfig(K=50.0, duration=3.0), streamer
+        )
         tracker = drives.tracker_pose()
     assert res.status == ("ok",) and log.counts()["lost"] == 0
     # The drives report the target to encoder resolution ...

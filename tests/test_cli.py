@@ -22,8 +22,7 @@ def test_check_good_robot(capsys):
 def test_check_bad_robot_one_line_no_traceback(tmp_path):
     bad = tmp_path / "bad.urdf"
     bad.write_text("<robot name='x'><link name='a'/></robot>")
-    p = subprocess.run([sys.executable, "-m", "pkpmp.cli", "check", str(bad)],
-                       capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "pkpmp.cli", "check", str(bad)], capture_output=True, text=True)
     assert p.returncode == 2
     assert p.stderr.strip().count("\n") == 0
     assert "has no <pkpmp> block" in p.stderr and "Traceback" not in p.stderr
@@ -31,8 +30,9 @@ def test_check_bad_robot_one_line_no_traceback(tmp_path):
 
 def test_move_good_and_bad(tmp_path, capsys):
     out = tmp_path / "mv"
-    assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "2", "-3", "4",
-                 "--out", str(out)]) == 0
+    assert (
+        main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "2", "-3", "4", "--out", str(out)]) == 0
+    )
     text = capsys.readouterr().out
     assert "status ok" in text and "same mode True" in text
     worst = float(text.split("sigma_min/sigma_max, 0 = singular): worst ")[1].split(";")[0])
@@ -40,11 +40,31 @@ def test_move_good_and_bad(tmp_path, capsys):
     assert (out / "trajectory.csv").is_file() and (out / "motion.png").is_file()
     assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "--out", str(out)]) == 2
     assert "--target-pose needs 6 values" in capsys.readouterr().err
-    assert main(["move", "stewart_sim", "--target-lengths", "0.5", "0.5", "0.5", "0.5", "0.5", "0.9",
-                 "--out", str(out)]) == 2
+    assert (
+        main(["move", "stewart_sim", "--target-lengths", "0.5", "0.5", "0.5", "0.5", "0.5", "0.9", "--out", str(out)])
+        == 2
+    )
     assert "leg6_actuator = 900.0000 mm is outside" in capsys.readouterr().err
-    assert main(["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "2", "-3", "4", "--K", "900",
-                 "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "move",
+                "stewart_sim",
+                "--target-pose",
+                "0.01",
+                "0.02",
+                "0.47",
+                "2",
+                "-3",
+                "4",
+                "--K",
+                "900",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert "largest stable gain for this dt is K < " in capsys.readouterr().err
 
 
@@ -56,8 +76,25 @@ def test_reproduce_table2_analytic_only(tmp_path, capsys):
 
 def test_train_and_evaluate_commands(tmp_path, capsys):
     ckpt = tmp_path / "d.pt"
-    assert main(["train", "delta_kr3_legs", "--model", "pinn", "--recipe", "quick", "--epochs", "2",
-                 "--samples", "3000", "--out", str(ckpt)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "delta_kr3_legs",
+                "--model",
+                "pinn",
+                "--recipe",
+                "quick",
+                "--epochs",
+                "2",
+                "--samples",
+                "3000",
+                "--out",
+                str(ckpt),
+            ]
+        )
+        == 0
+    )
     assert ckpt.is_file() and (tmp_path / "d_curve.png").is_file() and (tmp_path / "d_curve.csv").is_file()
     assert main(["evaluate", "delta_kr3_legs", str(ckpt), "--poses", "500"]) == 0
     text = capsys.readouterr().out
@@ -68,8 +105,26 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
 
 def test_stream_good_and_bad(tmp_path, capsys):
     out = tmp_path / "mv"
-    assert main(["move", "stewart_sim", "--target-pose", "0", "0.01", "0.46", "0", "2", "0", "--duration", "1",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "move",
+                "stewart_sim",
+                "--target-pose",
+                "0",
+                "0.01",
+                "0.46",
+                "0",
+                "2",
+                "0",
+                "--duration",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["stream", "stewart_sim", str(out / "trajectory.npz"), "--log", str(tmp_path / "f.log")]) == 0
     text = capsys.readouterr().out
@@ -93,15 +148,17 @@ def test_demo_runs_end_to_end(tmp_path, monkeypatch):
 
     monkeypatch.setenv("PKPMP_CACHE", str(tmp_path / "cache"))
     lines = []
-    out = run_demo(out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3),
-                   print_fn=lines.append)
+    out = run_demo(
+        out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3), print_fn=lines.append
+    )
     text = "\n".join(lines)
     assert "trained now" in text and text.count("analytic  ") == 5 and "outside" in text
     for name in ("report.md", "robot_3d.png", "training_curve.png", "trajectory_in1_PINN.csv", "motion_in1_PINN.png"):
         assert (out / name).is_file(), name
     lines.clear()
-    run_demo(out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3),
-             print_fn=lines.append)
+    run_demo(
+        out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3), print_fn=lines.append
+    )
     assert "reused from cache" in "\n".join(lines)
 
 

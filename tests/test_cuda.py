@@ -38,8 +38,9 @@ def test_batched_pmp_on_cuda_equals_cpu(sps6, dtype, atol):
 def test_learned_schema_trains_and_runs_on_cuda(sps6):
     robot, cf, q_t = sps6
     model = build_model(robot, "pinn", seed=0)
-    res = train_schema(robot, model, RECIPES["quick"].with_overrides(n_samples=4000, epochs=2), progress=False,
-                       device="cuda")
+    res = train_schema(
+        robot, model, RECIPES["quick"].with_overrides(n_samples=4000, epochs=2), progress=False, device="cuda"
+    )
     assert res.model.q_lo.device.type == "cuda" and np.isfinite(res.val_rmse)
     q, J = res.model.q_a_and_J_inv(torch.as_tensor(robot.home_pose, device="cuda")[None])
     q_cpu, J_cpu = res.model.cpu().q_a_and_J_inv(torch.as_tensor(robot.home_pose)[None])

@@ -20,7 +20,8 @@ def test_committed_file_equals_generator(name):
     committed = (ROOT / "urdf" / f"{name}.urdf").read_text()
     assert committed == designs.bundled_urdf(name), (
         f"urdf/{name}.urdf differs from the generator: run "
-        "python -c \"from pkpmp.robot.designs import write_bundled; write_bundled('urdf')\"")
+        "python -c \"from pkpmp.robot.designs import write_bundled; write_bundled('urdf')\""
+    )
 
 
 def _polar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -29,12 +30,20 @@ def _polar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return r, a
 
 
-@pytest.mark.parametrize("name, r_base, a_base, r_plat, a_plat, home_z", [
-    ("stewart_sim", 0.225, [7.5, 112.5, 127.5, 232.5, 247.5, 352.5],
-     0.175, [52.5, 67.5, 172.5, 187.5, 292.5, 307.5], 0.456),
-    ("sps6_prototype", 0.300, [0, 60, 120, 180, 240, 300],
-     0.275, [15, 45, 135, 165, 255, 285], 1.23887723),
-])
+@pytest.mark.parametrize(
+    "name, r_base, a_base, r_plat, a_plat, home_z",
+    [
+        (
+            "stewart_sim",
+            0.225,
+            [7.5, 112.5, 127.5, 232.5, 247.5, 352.5],
+            0.175,
+            [52.5, 67.5, 172.5, 187.5, 292.5, 307.5],
+            0.456,
+        ),
+        ("sps6_prototype", 0.300, [0, 60, 120, 180, 240, 300], 0.275, [15, 45, 135, 165, 255, 285], 1.23887723),
+    ],
+)
 def test_stewart_geometry_as_in_design_doc(name, r_base, a_base, r_plat, a_plat, home_z):
     """Read back from the Pinocchio model: radii, angles, pairing (leg i), home height."""
     robot = load_robot(ROOT / "urdf" / f"{name}.urdf")
@@ -94,9 +103,15 @@ def test_generator_accepts_any_anchor_layout():
     base = tuple(float(a) for a in np.sort(rng.uniform(0, 360, 6)))
     plat = tuple(float(a) for a in np.sort(rng.uniform(0, 360, 6)))
     d = designs.LinearLegDesign(
-        name="irregular", comment="test", base_radius=0.4, base_angles_deg=base,
-        platform_radius=0.2, platform_angles_deg=plat, home=(0, 0, 0.7, 0, 0, 0),
-        workspace=((-0.03, 0.03),) * 2 + ((0.65, 0.75),) + ((-0.1, 0.1),) * 3)
+        name="irregular",
+        comment="test",
+        base_radius=0.4,
+        base_angles_deg=base,
+        platform_radius=0.2,
+        platform_angles_deg=plat,
+        home=(0, 0, 0.7, 0, 0, 0),
+        workspace=((-0.03, 0.03),) * 2 + ((0.65, 0.75),) + ((-0.1, 0.1),) * 3,
+    )
     robot = parse_robot(d.urdf())
     rep = cross_check(robot, n_poses=30, seed=1)
     assert rep.q_a_closed_vs_pinocchio < FLOAT64

@@ -126,8 +126,11 @@ def test_fk_refuses_bad_input(ref):
     r = ref.robot
     q = ref.q_a[0].copy()
     q[1] = r.actuators[1].upper + 0.01
-    with pytest.raises(LimitError, match=rf"{r.actuators[1].joint} = .* outside .* by 10\.0000 mm|"
-                       rf"{r.actuators[1].joint} = .* outside .* by 0\.5730 deg"):
+    with pytest.raises(
+        LimitError,
+        match=rf"{r.actuators[1].joint} = .* outside .* by 10\.0000 mm|"
+        rf"{r.actuators[1].joint} = .* outside .* by 0\.5730 deg",
+    ):
         solve_fk(r, q)
     q[1] = np.nan
     with pytest.raises(LimitError, match="not finite"):

@@ -35,8 +35,9 @@ def test_transform_layer_matches_pinocchio_anchors(name, evaluator):
     ref = reference_for(name)
     layer = TransformLayer(ref.robot, evaluator)
     P = layer(torch.as_tensor(ref.poses[:200])).numpy()
-    np.testing.assert_allclose(P, PinocchioKinematics(ref.robot).anchors_world(ref.poses[:200]),
-                               atol=PK_FLOAT32_OFFSETS, rtol=0)
+    np.testing.assert_allclose(
+        P, PinocchioKinematics(ref.robot).anchors_world(ref.poses[:200]), atol=PK_FLOAT32_OFFSETS, rtol=0
+    )
 
 
 def test_direct_evaluator_equals_pytorch_kinematics_and_is_twice_differentiable():
@@ -74,9 +75,14 @@ def _perturbed(name: str, rng: np.random.Generator):
     """The 'real' robot: anchors moved by ~2 mm and leg offsets of ~1 mm (a geometry that differs)."""
     d = designs.BUNDLED[name]()
     da = rng.normal(0, 0.5, len(d.base_angles_deg))
-    real = designs.LinearLegDesign(**{**d.__dict__, "base_radius": d.base_radius + 0.002,
-                                      "platform_radius": d.platform_radius - 0.0015,
-                                      "base_angles_deg": tuple(a + x for a, x in zip(d.base_angles_deg, da))})
+    real = designs.LinearLegDesign(
+        **{
+            **d.__dict__,
+            "base_radius": d.base_radius + 0.002,
+            "platform_radius": d.platform_radius - 0.0015,
+            "base_angles_deg": tuple(a + x for a, x in zip(d.base_angles_deg, da)),
+        }
+    )
     return parse_robot(real.urdf())
 
 
@@ -88,8 +94,7 @@ def test_training_from_measured_data_beats_nominal_model(tmp_path, kind):
     leg_offsets = rng.normal(0, 0.002, 6)  # encoder zero errors [m]
     n = 22000
     poses = sample_workspace(nominal, n, seed=5)
-    q_real = (ClosedFormKinematics(real).q_a(torch.as_tensor(poses)).numpy() + leg_offsets
-              + rng.normal(0, 1e-6, (n, 6)))
+    q_real = ClosedFormKinematics(real).q_a(torch.as_tensor(poses)).numpy() + leg_offsets + rng.normal(0, 1e-6, (n, 6))
     path = save_measured(nominal, tmp_path / "measured.csv", poses[:20000], q_real[:20000])
     data = load_measured(nominal, path)
     assert data.J_inv is None and len(data) == 20000
@@ -98,8 +103,10 @@ def test_training_from_measured_data_beats_nominal_model(tmp_path, kind):
     test_T, test_q = torch.as_tensor(poses[20000:]), torch.as_tensor(q_real[20000:])
     err_learned = (res.model.q_a(test_T) - test_q).pow(2).mean().sqrt().item()
     err_nominal = (ClosedFormKinematics(nominal).q_a(test_T) - test_q).pow(2).mean().sqrt().item()
-    print(f"\n{kind}: held-out RMSE on the perturbed robot: learned {err_learned * 1e3:.3f} mm vs nominal "
-          f"analytic {err_nominal * 1e3:.3f} mm ({err_nominal / err_learned:.1f}x better)")
+    print(
+        f"\n{kind}: held-out RMSE on the perturbed robot: learned {err_learned * 1e3:.3f} mm vs nominal "
+        f"analytic {err_nominal * 1e3:.3f} mm ({err_nominal / err_learned:.1f}x better)"
+    )
     assert err_learned < 0.5 * err_nominal
 
 

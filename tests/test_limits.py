@@ -16,8 +16,11 @@ def test_stroke_violation_names_actuator_and_excess():
     v = stroke_violations(r, q)
     assert len(v) == 1 and v[0].sample == (1,) and v[0].name == "leg4_actuator"
     assert v[0].excess == pytest.approx(0.002)
-    with pytest.raises(LimitError, match=r"sample \(1,\): leg4_actuator = 652\.0000 mm is outside "
-                       r"\[336\.0000, 650\.0000\] mm by 2\.0000 mm"):
+    with pytest.raises(
+        LimitError,
+        match=r"sample \(1,\): leg4_actuator = 652\.0000 mm is outside "
+        r"\[336\.0000, 650\.0000\] mm by 2\.0000 mm",
+    ):
         check_stroke(r, q)
 
 

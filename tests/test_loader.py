@@ -47,14 +47,17 @@ def test_unknown_joint_lists_joints():
     _bad(text, r"unknown joint 'leg2_act'; the robot has: .*leg2_actuator")
 
 
-_DANGLING = ('  <link name="dangling"/>\n  <joint name="dangling_slide" type="prismatic"><parent '
-             'link="base"/><child link="dangling"/><axis xyz="0 0 1"/><limit lower="0" upper="1" '
-             'effort="1" velocity="1"/></joint>\n  <pkpmp')
+_DANGLING = (
+    '  <link name="dangling"/>\n  <joint name="dangling_slide" type="prismatic"><parent '
+    'link="base"/><child link="dangling"/><axis xyz="0 0 1"/><limit lower="0" upper="1" '
+    'effort="1" velocity="1"/></joint>\n  <pkpmp'
+)
 
 
 def test_actuator_not_in_any_loop():
     text = GOOD.replace("  <pkpmp", _DANGLING).replace(
-        '<actuator joint="leg6_actuator"', '<actuator joint="dangling_slide"')
+        '<actuator joint="leg6_actuator"', '<actuator joint="dangling_slide"'
+    )
     _bad(text, r"actuator 'dangling_slide' is not in any loop: no closure's leg passes through it")
 
 
@@ -74,22 +77,30 @@ def test_leg_with_extra_joint_breaks_mobility():
     text = GOOD.replace(
         '<joint name="leg1_tip_fixed" type="fixed">',
         '<joint name="leg1_tip_fixed" type="revolute"><axis xyz="1 0 0"/><limit lower="-1" '
-        'upper="1" effort="1" velocity="1"/>')
+        'upper="1" effort="1" velocity="1"/>',
+    )
     _bad(text, r"6 closures impose 18 constraints but the legs have 19 joint DoF")
 
 
 def test_duplicate_names():
-    _bad(GOOD.replace('<link name="leg2_cardan"/>', '<link name="leg2_cardan"/>\n  <link name="leg2_cardan"/>'),
-         r"duplicate link name 'leg2_cardan'")
+    _bad(
+        GOOD.replace('<link name="leg2_cardan"/>', '<link name="leg2_cardan"/>\n  <link name="leg2_cardan"/>'),
+        r"duplicate link name 'leg2_cardan'",
+    )
     _bad(GOOD.replace('name="leg2_u2"', 'name="leg2_u1"'), r"duplicate joint name 'leg2_u1'")
     _bad(GOOD.replace('<closure name="leg2"', '<closure name="leg1"'), r"duplicate closure name 'leg1'")
-    _bad(GOOD.replace('<actuator joint="leg2_actuator"', '<actuator joint="leg1_actuator"'),
-         r"joint 'leg1_actuator' is declared as an actuator twice")
+    _bad(
+        GOOD.replace('<actuator joint="leg2_actuator"', '<actuator joint="leg1_actuator"'),
+        r"joint 'leg1_actuator' is declared as an actuator twice",
+    )
 
 
 def test_non_positive_stroke():
-    text = re.sub(r'(<actuator joint="leg4_actuator" offset="[^"]+" min=")([^"]+)(" max=")([^"]+)"',
-                  lambda m: f'{m.group(1)}{m.group(4)}{m.group(3)}{m.group(4)}"', GOOD)
+    text = re.sub(
+        r'(<actuator joint="leg4_actuator" offset="[^"]+" min=")([^"]+)(" max=")([^"]+)"',
+        lambda m: f'{m.group(1)}{m.group(4)}{m.group(3)}{m.group(4)}"',
+        GOOD,
+    )
     _bad(text, r"actuator 'leg4_actuator': stroke max .* must be greater than min .* \(non-positive stroke\)")
 
 
@@ -103,25 +114,37 @@ def test_loop_closing_joint_as_second_parent():
     text = GOOD.replace(
         "  <pkpmp",
         '  <joint name="leg1_close" type="fixed"><parent link="leg1_tip"/>'
-        '<child link="platform_anchor1"/></joint>\n  <pkpmp')
-    _bad(text, r"link 'platform_anchor1' has two parent joints \('platform_anchor1_fixed' and "
-         r"'leg1_close'\); URDF is a tree: close the loop with a <closure")
+        '<child link="platform_anchor1"/></joint>\n  <pkpmp',
+    )
+    _bad(
+        text,
+        r"link 'platform_anchor1' has two parent joints \('platform_anchor1_fixed' and "
+        r"'leg1_close'\); URDF is a tree: close the loop with a <closure",
+    )
 
 
 def test_pose_chain_order_and_types():
-    _bad(GOOD.replace('<coordinate name="roll" joint="pose_roll"', '<coordinate name="roll" joint="pose_yaw"'),
-         r"pose coordinate 'roll': joint 'pose_yaw' is JointModelRZ; it must be revolute about the X axis")
+    _bad(
+        GOOD.replace('<coordinate name="roll" joint="pose_roll"', '<coordinate name="roll" joint="pose_yaw"'),
+        r"pose coordinate 'roll': joint 'pose_yaw' is JointModelRZ; it must be revolute about the X axis",
+    )
     _bad(GOOD.replace('name="pitch" joint', 'name="pitchh" joint'), r"pose chain coordinates are")
 
 
 def test_offset_that_contradicts_geometry():
     from pkpmp.kinematics import ClosedFormKinematics
 
-    text = re.sub(r'(<actuator joint="leg2_actuator" offset=")([^"]+)"',
-                  lambda m: f'{m.group(1)}{float(m.group(2)) + 0.01}"', GOOD)
+    text = re.sub(
+        r'(<actuator joint="leg2_actuator" offset=")([^"]+)"',
+        lambda m: f'{m.group(1)}{float(m.group(2)) + 0.01}"',
+        GOOD,
+    )
     robot = parse_robot(text)
-    with pytest.raises(RobotDescriptionError, match=r"leg 'leg2': actuator 'leg2_actuator' offset .* "
-                       r"does not match the geometry"):
+    with pytest.raises(
+        RobotDescriptionError,
+        match=r"leg 'leg2': actuator 'leg2_actuator' offset .* "
+        r"does not match the geometry",
+    ):
         ClosedFormKinematics(robot)
 
 

@@ -74,6 +74,7 @@ def test_learned_kernels_equal_autograd(kind, name):
 
 # --- the one-robot loop against the batched loop -------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def sps6():
     return central_targets("sps6_prototype", 2, seed=21, fraction=0.4)[:3]
@@ -89,8 +90,12 @@ def _both_loops(schema, q_t, pose0, cfg, **kw):
 def _assert_same_run(one, two, atol=1e-10, dt=0.004):
     """Same status and trajectories: states to ``atol``, rates (force, pose rate) to ``atol / dt``."""
     assert one.status == two.status[:1] and one.valid_steps[0] == two.valid_steps[0]
-    for a, b, tol in ((one.pose, two.pose, atol), (one.q_a, two.q_a, atol), (one.force, two.force, atol / dt),
-                      (one.pose_rate, two.pose_rate, atol / dt)):
+    for a, b, tol in (
+        (one.pose, two.pose, atol),
+        (one.q_a, two.q_a, atol),
+        (one.force, two.force, atol / dt),
+        (one.pose_rate, two.pose_rate, atol / dt),
+    ):
         np.testing.assert_allclose(a[:, 0].numpy(), b[:, 0].numpy(), atol=tol, rtol=0)
 
 
@@ -122,8 +127,7 @@ def test_one_robot_loop_equals_batched_loop(sps6, name):
 def test_one_robot_loop_with_learned_schema_and_measured_feedback(sps6):
     robot, cf, q_t = sps6
     pinn = build_model(robot, "pinn", seed=1)
-    train_schema(robot, pinn, RECIPES["quick"].with_overrides(n_samples=4000, epochs=3, batch_size=256),
-                 progress=False)
+    train_schema(robot, pinn, RECIPES["quick"].with_overrides(n_samples=4000, epochs=3, batch_size=256), progress=False)
     cfg = PMPConfig(K=100.0, duration=1.0)
     one, two = _both_loops(pinn, q_t[0], torch.as_tensor(robot.home_pose), cfg)
     assert one.ok.all(), one.status
@@ -143,10 +147,13 @@ def test_one_robot_loop_with_learned_schema_and_measured_feedback(sps6):
     assert calls[0] == (1, 6) and calls[-1] == (2, 6)
 
 
-@pytest.mark.parametrize("cfg, reason", [
-    (PMPConfig(K=900.0, check_stability=False), "diverged: "),
-    (PMPConfig(K=100.0, divergence_factor=1e-3), "diverged: error growing without bound at step 1"),
-])
+@pytest.mark.parametrize(
+    "cfg, reason",
+    [
+        (PMPConfig(K=900.0, check_stability=False), "diverged: "),
+        (PMPConfig(K=100.0, divergence_factor=1e-3), "diverged: error growing without bound at step 1"),
+    ],
+)
 def test_one_robot_guard_decides_as_batched_guard(sps6, cfg, reason):
     robot, cf, q_t = sps6
     one, two = _both_loops(cf, q_t[0], torch.as_tensor(robot.home_pose), cfg)
@@ -155,7 +162,7 @@ def test_one_robot_guard_decides_as_batched_guard(sps6, cfg, reason):
     for x in (one.pose, one.q_a, one.force, one.pose_rate):
         assert torch.isfinite(x).all()
     k = one.valid_steps[0]
-    assert (one.pose[k + 1:] == one.pose[k]).all() and (one.force[k:] == 0).all()
+    assert (one.pose[k + 1 :] == one.pose[k]).all() and (one.force[k:] == 0).all()
 
 
 def test_one_robot_singular_jacobian_is_stopped(sps6):
@@ -182,10 +189,12 @@ def test_one_robot_singular_jacobian_is_stopped(sps6):
                 q, J = kernel(T)
                 J[:, 5] = 0.0
                 return q, J
+
             return k
 
-    one, two = _both_loops(Singular(), q_t[0], torch.as_tensor(robot.home_pose),
-                           PMPConfig(K=100.0, check_stability=False))
+    one, two = _both_loops(
+        Singular(), q_t[0], torch.as_tensor(robot.home_pose), PMPConfig(K=100.0, check_stability=False)
+    )
     assert one.status[0] == "diverged: non-finite state at step 1" == two.status[0]
     assert torch.isfinite(one.pose).all()
 

@@ -80,8 +80,9 @@ class _BrokenForSample:
 
 def test_guard_stops_one_sample_and_keeps_the_others(sps6):
     robot, cf, q_t, _ = sps6
-    res = run_pmp(_BrokenForSample(cf), q_t[:4], torch.as_tensor(robot.home_pose),
-                  PMPConfig(K=100.0, check_stability=False))
+    res = run_pmp(
+        _BrokenForSample(cf), q_t[:4], torch.as_tensor(robot.home_pose), PMPConfig(K=100.0, check_stability=False)
+    )
     assert res.status[1].startswith("diverged: non-finite state at step 1")
     assert [s for i, s in enumerate(res.status) if i != 1] == ["ok"] * 3
     assert torch.isfinite(res.pose).all() and torch.isfinite(res.q_a).all()
@@ -105,8 +106,11 @@ def test_final_pose_agrees_with_casadi_fk(sps6):
 
 def test_damping_and_other_mappings_also_converge(sps6):
     robot, cf, q_t, _ = sps6
-    for cfg in (PMPConfig(K=100.0, D=0.5, B_Q=0.1), PMPConfig(K=100.0, mapping="dls", dls_lambda=1e-4),
-                PMPConfig(K=100.0, admittance="metric")):
+    for cfg in (
+        PMPConfig(K=100.0, D=0.5, B_Q=0.1),
+        PMPConfig(K=100.0, mapping="dls", dls_lambda=1e-4),
+        PMPConfig(K=100.0, admittance="metric"),
+    ):
         res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), cfg)
         assert res.ok.all(), (cfg, res.status)
         assert compute_metrics(res, cf).final_mad.max() < 1e-9
@@ -136,8 +140,10 @@ def test_bad_targets_refused(sps6):
 
 def test_terminal_attractor_time_base_and_vtgs_reach_target(sps6):
     robot, cf, q_t, _ = sps6
-    for cfg in (PMPConfig(K=1.0, reference="constant", time_base="terminal_attractor"),
-                PMPConfig(K=100.0, reference="vtgs")):
+    for cfg in (
+        PMPConfig(K=1.0, reference="constant", time_base="terminal_attractor"),
+        PMPConfig(K=100.0, reference="vtgs"),
+    ):
         res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), cfg)
         assert res.ok.all(), (cfg, res.status)
         assert compute_metrics(res, cf).final_mad.max() < 1e-9
@@ -148,8 +154,9 @@ def test_explicit_pose_primitive_reference_is_tracked(sps6):
 
     robot, cf, _, _ = sps6
     home = torch.as_tensor(robot.home_pose)
-    t, T_ref, dT_ref = primitive_sequence("CBA", home, 0.004, 1.0, {"A": (0.02, 0.05), "B": (0.02, 0.05),
-                                                                    "C": (0.03,)}, cycles=1.0)
+    t, T_ref, dT_ref = primitive_sequence(
+        "CBA", home, 0.004, 1.0, {"A": (0.02, 0.05), "B": (0.02, 0.05), "C": (0.03,)}, cycles=1.0
+    )
     q_ref, dq_ref = pose_reference_to_actuator(cf, T_ref, dT_ref)
     cfg = PMPConfig(K=200.0, duration=float(t[-1]))
     res = run_pmp(cf, q_ref[-1], home, cfg, reference=(q_ref, dq_ref))
@@ -209,6 +216,8 @@ def test_fk_cross_check_and_exports(sps6, tmp_path):
     np.testing.assert_array_equal(z["q_a"], res.q_a.numpy())
     np.testing.assert_array_equal(z["conditioning"], cond)
     assert '"robot": "sps6_prototype"' in str(z["units"])
-    for p in (plot_motion(res, robot, tmp_path / "fig3.png"),
-              plot_tracking({"analytic": res}, robot, tmp_path / "fig5.png")):
+    for p in (
+        plot_motion(res, robot, tmp_path / "fig3.png"),
+        plot_tracking({"analytic": res}, robot, tmp_path / "fig5.png"),
+    ):
         assert p.read_bytes()[:4] == b"\x89PNG"

@@ -40,6 +40,7 @@ class NoisySchema:
         def noisy(T):
             q, J = kernel(T)
             return q, J + self.scale * rng.standard_normal(J.shape)
+
         return noisy
 
 
@@ -63,9 +64,16 @@ class UntrainedMLP:
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(K=st.floats(0.1, 3000.0), dt=st.floats(1e-4, 0.02), margin=st.floats(-0.5, 0.5),
-       schema_kind=st.sampled_from(["analytic", "noisy", "untrained"]), check=st.booleans(),
-       seed=st.integers(0, 10_000), D=st.sampled_from([0.0, 0.3]), one_robot=st.booleans())
+@given(
+    K=st.floats(0.1, 3000.0),
+    dt=st.floats(1e-4, 0.02),
+    margin=st.floats(-0.5, 0.5),
+    schema_kind=st.sampled_from(["analytic", "noisy", "untrained"]),
+    check=st.booleans(),
+    seed=st.integers(0, 10_000),
+    D=st.sampled_from([0.0, 0.3]),
+    one_robot=st.booleans(),
+)
 def test_pmp_never_returns_nan(K, dt, margin, schema_kind, check, seed, D, one_robot):
     """``one_robot``: a single target, which runs the one-robot numpy loop for the schemas that have a
     one-pose kernel (analytic, noisy) and the batched loop for the others."""

@@ -37,8 +37,10 @@ def test_terminal_attractor_gain_is_guarded():
         terminal_attractor_gain(T, 1.5, 0.0)
 
 
-@pytest.mark.parametrize("name, amp, wave", [("A", (0.02, 0.1), "sine"), ("B", (0.02, 0.1), "triangle"),
-                                             ("C", (0.03,), "sine"), ("D", (0.02, 0.05), "sine")])
+@pytest.mark.parametrize(
+    "name, amp, wave",
+    [("A", (0.02, 0.1), "sine"), ("B", (0.02, 0.1), "triangle"), ("C", (0.03,), "sine"), ("D", (0.02, 0.05), "sine")],
+)
 def test_primitive_rate_matches_differences_and_starts_at_center(name, amp, wave):
     center = torch.tensor([0.0, 0.0, 1.2, 0.0, 0.0, 0.0], dtype=torch.float64)
     t = torch.arange(0, 2.0, 1e-4, dtype=torch.float64)

@@ -8,6 +8,20 @@ from pkpmp.bus.drives import FAULT_KINDS, DriveParams, FakeDrives, Fault
 from pkpmp.bus.layout import EncodingError, dbc_text
 from pkpmp.bus.streamer import OUTCOMES, Streamer, StreamError, StreamLog, validate_trajectory
 
-__all__ = ["DriveParams", "EncodingError", "FAULT_KINDS", "FakeDrives", "Fault", "OUTCOMES", "StreamError",
-           "StreamLog", "Streamer", "collect_calibration", "dbc_text", "run_pmp_on_bus", "stream_result",
-           "stream_trajectory", "validate_trajectory"]
+__all__ = [
+    "DriveParams",
+    "EncodingError",
+    "FAULT_KINDS",
+    "FakeDrives",
+    "Fault",
+    "OUTCOMES",
+    "StreamError",
+    "StreamLog",
+    "Streamer",
+    "collect_calibration",
+    "dbc_text",
+    "run_pmp_on_bus",
+    "stream_result",
+    "stream_trajectory",
+    "validate_trajectory",
+]

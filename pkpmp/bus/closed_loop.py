@@ -25,15 +25,21 @@ from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
 __all__ = ["run_pmp_on_bus", "collect_calibration"]
 
 
-def run_pmp_on_bus(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig,
-                   streamer: Streamer) -> tuple[PMPResult, StreamLog]:
+def run_pmp_on_bus(
+    schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig, streamer: Streamer
+) -> tuple[PMPResult, StreamLog]:
     """PMP with measured feedback from the drives (one target; the bus carries one robot)."""
     robot = schema.robot
     n = robot.n_act
     start = streamer.enable()
     steps = cfg.steps
-    log = StreamLog(np.arange(steps) * cfg.dt, np.full((steps, n), np.nan), np.full((steps, n), np.nan),
-                    np.full((steps, n), -1), np.full((steps, n), NOT_SENT))
+    log = StreamLog(
+        np.arange(steps) * cfg.dt,
+        np.full((steps, n), np.nan),
+        np.full((steps, n), np.nan),
+        np.full((steps, n), -1),
+        np.full((steps, n), NOT_SENT),
+    )
     last = {"q": start.copy()}
     S = L.Statusword
 
@@ -83,8 +89,9 @@ def run_pmp_on_bus(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tens
     return res, log
 
 
-def collect_calibration(streamer: Streamer, drives, q_path: np.ndarray, dt: float, tracker_noise: float = 0.0
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def collect_calibration(
+    streamer: Streamer, drives, q_path: np.ndarray, dt: float, tracker_noise: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Stream a set-point path and record, at every step, the tracker pose and the reported positions.
 
     Both are taken at the same instant, so every step is a valid (pose, actuator) pair of the real
@@ -106,8 +113,17 @@ def collect_calibration(streamer: Streamer, drives, q_path: np.ndarray, dt: floa
     return np.array(poses), np.array(qs)
 
 
-def stream_trajectory(robot, q: np.ndarray, dt: float, interface: str = "virtual", channel: str = "pkpmp",
-                      clock: str = "lockstep", faults=(), recover: bool = False, drives=None) -> StreamLog:
+def stream_trajectory(
+    robot,
+    q: np.ndarray,
+    dt: float,
+    interface: str = "virtual",
+    channel: str = "pkpmp",
+    clock: str = "lockstep",
+    faults=(),
+    recover: bool = False,
+    drives=None,
+) -> StreamLog:
     """Stream a set-point trajectory ``(steps, n_act)``; on the virtual bus, to fake drives started here.
 
     With a real ``interface`` (e.g. ``socketcan``) no fake drives are created: the real drives answer.
@@ -116,12 +132,24 @@ def stream_trajectory(robot, q: np.ndarray, dt: float, interface: str = "virtual
 
     own = drives is None and interface == "virtual"
     if own:
-        drives = FakeDrives(robot, channel=channel, interface=interface, params=DriveParams(period=dt),
-                            faults=faults, initial_reported=np.asarray(q)[0])
+        drives = FakeDrives(
+            robot,
+            channel=channel,
+            interface=interface,
+            params=DriveParams(period=dt),
+            faults=faults,
+            initial_reported=np.asarray(q)[0],
+        )
     if clock == "wall" and drives is not None:
         drives.start()
-    streamer = Streamer(robot, channel=channel, interface=interface, clock=clock,
-                        drives=drives if clock == "lockstep" else None, reply_timeout=0.8 * dt)
+    streamer = Streamer(
+        robot,
+        channel=channel,
+        interface=interface,
+        clock=clock,
+        drives=drives if clock == "lockstep" else None,
+        reply_timeout=0.8 * dt,
+    )
     try:
         return streamer.stream(q, dt, recover=recover)
     finally:

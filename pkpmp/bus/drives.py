@@ -109,8 +109,10 @@ class Fault:
                 return cls.at_time(parts[0], int(parts[1]), float(parts[2][:-1]), dur, period)
             return cls(parts[0], int(parts[1]), int(parts[2]), int(parts[3]) if len(parts) == 4 else 1)
         except ValueError as e:
-            raise PkpmpError(f"fault {text!r}: write kind:node:frame[:count] (SYNC frames) or "
-                             f"kind:node:START s[:DURATION s] with kind in {', '.join(FAULT_KINDS)}") from e
+            raise PkpmpError(
+                f"fault {text!r}: write kind:node:frame[:count] (SYNC frames) or "
+                f"kind:node:START s[:DURATION s] with kind in {', '.join(FAULT_KINDS)}"
+            ) from e
 
 
 @dataclass
@@ -142,10 +144,18 @@ class FakeDrives:
         seed: seed of the encoder noise.
     """
 
-    def __init__(self, robot: Robot, channel: str = "pkpmp", interface: str = "virtual",
-                 params: DriveParams = DriveParams(), faults: tuple[Fault, ...] | list[Fault] = (),
-                 real_robot: Robot | None = None, encoder_offsets: np.ndarray | None = None,
-                 initial_reported: np.ndarray | None = None, seed: int = 0):
+    def __init__(
+        self,
+        robot: Robot,
+        channel: str = "pkpmp",
+        interface: str = "virtual",
+        params: DriveParams = DriveParams(),
+        faults: tuple[Fault, ...] | list[Fault] = (),
+        real_robot: Robot | None = None,
+        encoder_offsets: np.ndarray | None = None,
+        initial_reported: np.ndarray | None = None,
+        seed: int = 0,
+    ):
         self.robot = robot
         self.real_robot = real_robot or robot
         if self.real_robot.n_act != robot.n_act:
@@ -161,8 +171,10 @@ class FakeDrives:
             from pkpmp.kinematics.closed_form import ClosedFormKinematics
 
             initial_reported = ClosedFormKinematics(robot).q_a(torch.as_tensor(robot.home_pose)).numpy()
-        self.nodes = [_Node(i, position=float(q - o)) for i, (q, o) in
-                      enumerate(zip(np.asarray(initial_reported, float), self.offsets))]
+        self.nodes = [
+            _Node(i, position=float(q - o))
+            for i, (q, o) in enumerate(zip(np.asarray(initial_reported, float), self.offsets))
+        ]
         self.sync_count = 0
         self._last_sync_time: float | None = None
         self._thread: threading.Thread | None = None
@@ -266,8 +278,11 @@ class FakeDrives:
             elif not frozen:
                 node.frozen = None
             reported = self._reported(node)
-            if node.state == S.OPERATION_ENABLED and node.latched is not None and \
-                    abs(node.latched - reported) > p.following_error_limit:
+            if (
+                node.state == S.OPERATION_ENABLED
+                and node.latched is not None
+                and abs(node.latched - reported) > p.following_error_limit
+            ):
                 self._fault(node, 0x8611)
             reply = (L.REPLY_BASE + nid, L.encode_reply(node.state, reported, node.sequence, node.error_register))
             for msg in node.delayed:
@@ -277,8 +292,9 @@ class FakeDrives:
                 node.delayed.append(reply)
             elif not any(f.kind == "drop_reply" and f.active(nid, k) for f in self.faults):
                 self._send(*reply)
-            if k % p.heartbeat_every == 0 and not any(f.kind == "heartbeat_loss" and f.active(nid, k)
-                                                       for f in self.faults):
+            if k % p.heartbeat_every == 0 and not any(
+                f.kind == "heartbeat_loss" and f.active(nid, k) for f in self.faults
+            ):
                 self._send(L.HEARTBEAT_BASE + nid, L.encode_heartbeat(L.NMT.OPERATIONAL))
         self.sync_count += 1
 

@@ -23,10 +23,29 @@ from dataclasses import dataclass
 from pkpmp.errors import PkpmpError
 
 __all__ = [
-    "EncodingError", "SYNC_ID", "SETPOINT_BASE", "REPLY_BASE", "EMCY_BASE", "HEARTBEAT_BASE",
-    "Controlword", "Statusword", "NMT", "EMCY_CODES", "POSITION_SCALE",
-    "encode_sync", "encode_setpoint", "decode_setpoint", "encode_reply", "decode_reply", "encode_emcy",
-    "decode_emcy", "encode_heartbeat", "position_to_counts", "counts_to_position", "dbc_text", "MAX_NODES",
+    "EncodingError",
+    "SYNC_ID",
+    "SETPOINT_BASE",
+    "REPLY_BASE",
+    "EMCY_BASE",
+    "HEARTBEAT_BASE",
+    "Controlword",
+    "Statusword",
+    "NMT",
+    "EMCY_CODES",
+    "POSITION_SCALE",
+    "encode_sync",
+    "encode_setpoint",
+    "decode_setpoint",
+    "encode_reply",
+    "decode_reply",
+    "encode_emcy",
+    "decode_emcy",
+    "encode_heartbeat",
+    "position_to_counts",
+    "counts_to_position",
+    "dbc_text",
+    "MAX_NODES",
 ]
 
 SYNC_ID = 0x080
@@ -65,8 +84,14 @@ class Statusword:
     FAULT = 0x0008
     MASK = 0x006F
 
-    NAMES = {0x0040: "switch on disabled", 0x0021: "ready to switch on", 0x0023: "switched on",
-             0x0027: "operation enabled", 0x0007: "quick stop active", 0x0008: "fault"}
+    NAMES = {
+        0x0040: "switch on disabled",
+        0x0021: "ready to switch on",
+        0x0023: "switched on",
+        0x0027: "operation enabled",
+        0x0007: "quick stop active",
+        0x0008: "fault",
+    }
 
     @classmethod
     def name(cls, word: int) -> str:
@@ -100,8 +125,10 @@ def position_to_counts(value: float, name: str = "position") -> int:
         raise EncodingError(f"{name} = {value!r} is not finite; nothing non-finite goes on the bus")
     counts = round(value * POSITION_SCALE)
     if not I32[0] <= counts <= I32[1]:
-        raise EncodingError(f"{name} = {value!r} is outside the i32 field "
-                            f"[{I32[0] / POSITION_SCALE}, {I32[1] / POSITION_SCALE}] (m or rad)")
+        raise EncodingError(
+            f"{name} = {value!r} is outside the i32 field "
+            f"[{I32[0] / POSITION_SCALE}, {I32[1] / POSITION_SCALE}] (m or rad)"
+        )
     return int(counts)
 
 
@@ -115,8 +142,9 @@ def encode_sync(counter: int) -> bytes:
 
 def encode_setpoint(controlword: int, target: float, sequence: int) -> bytes:
     """7 bytes: controlword u16, target i32 [counts], sequence u8."""
-    return struct.pack("<HiB", _u(controlword, 16, "controlword"), position_to_counts(target, "target"),
-                       _u(sequence, 8, "sequence"))
+    return struct.pack(
+        "<HiB", _u(controlword, 16, "controlword"), position_to_counts(target, "target"), _u(sequence, 8, "sequence")
+    )
 
 
 def decode_setpoint(data: bytes) -> tuple[int, float, int]:
@@ -126,8 +154,13 @@ def decode_setpoint(data: bytes) -> tuple[int, float, int]:
 
 def encode_reply(statusword: int, actual: float, sequence: int, error_register: int) -> bytes:
     """8 bytes: statusword u16, actual i32 [counts], sequence echo u8, error register u8."""
-    return struct.pack("<HiBB", _u(statusword, 16, "statusword"), position_to_counts(actual, "actual"),
-                       _u(sequence, 8, "sequence"), _u(error_register, 8, "error register"))
+    return struct.pack(
+        "<HiBB",
+        _u(statusword, 16, "statusword"),
+        position_to_counts(actual, "actual"),
+        _u(sequence, 8, "sequence"),
+        _u(error_register, 8, "error register"),
+    )
 
 
 def decode_reply(data: bytes) -> tuple[int, float, int, int]:
@@ -164,8 +197,9 @@ def _dbc_message(frame_id: int, name: str, dlc: int, node: str, signals: list[_S
         sign = "-" if s.signed else "+"
         lo = -(2 ** (s.length - 1)) * s.scale if s.signed else 0
         hi = (2 ** (s.length - 1) - 1) * s.scale if s.signed else (2**s.length - 1) * s.scale
-        out.append(f' SG_ {s.name} : {s.start}|{s.length}@1{sign} ({s.scale:g},0) [{lo:g}|{hi:g}] '
-                   f'"{s.unit}" Vector__XXX')
+        out.append(
+            f' SG_ {s.name} : {s.start}|{s.length}@1{sign} ({s.scale:g},0) [{lo:g}|{hi:g}] "{s.unit}" Vector__XXX'
+        )
     return out + [""]
 
 
@@ -173,18 +207,49 @@ def dbc_text(n_nodes: int = 6, unit: str = "um") -> str:
     """The layout as DBC text for ``n_nodes`` drives (positions in ``unit``: ``um`` or ``urad``)."""
     if not 1 <= n_nodes <= MAX_NODES:
         raise EncodingError(f"n_nodes must be in [1, {MAX_NODES}], got {n_nodes}")
-    lines = ['VERSION ""', "", "NS_ :", "", "BS_:", "", "BU_: HOST " + " ".join(f"DRIVE{n}" for n in
-                                                                               range(1, n_nodes + 1)), ""]
+    lines = [
+        'VERSION ""',
+        "",
+        "NS_ :",
+        "",
+        "BS_:",
+        "",
+        "BU_: HOST " + " ".join(f"DRIVE{n}" for n in range(1, n_nodes + 1)),
+        "",
+    ]
     lines += _dbc_message(SYNC_ID, "SYNC", 1, "HOST", [_Signal("SyncCounter", 0, 8, False)])
     for n in range(1, n_nodes + 1):
-        lines += _dbc_message(SETPOINT_BASE + n, f"SETPOINT_{n}", 7, "HOST", [
-            _Signal(f"Controlword_{n}", 0, 16, False), _Signal(f"Target_{n}", 16, 32, True, 1, unit),
-            _Signal(f"Sequence_{n}", 48, 8, False)])
-        lines += _dbc_message(REPLY_BASE + n, f"REPLY_{n}", 8, f"DRIVE{n}", [
-            _Signal(f"Statusword_{n}", 0, 16, False), _Signal(f"Actual_{n}", 16, 32, True, 1, unit),
-            _Signal(f"SequenceEcho_{n}", 48, 8, False), _Signal(f"ErrorRegister_{n}", 56, 8, False)])
-        lines += _dbc_message(EMCY_BASE + n, f"EMCY_{n}", 8, f"DRIVE{n}", [
-            _Signal(f"EmcyCode_{n}", 0, 16, False), _Signal(f"EmcyRegister_{n}", 16, 8, False)])
-        lines += _dbc_message(HEARTBEAT_BASE + n, f"HEARTBEAT_{n}", 1, f"DRIVE{n}", [
-            _Signal(f"NmtState_{n}", 0, 8, False)])
+        lines += _dbc_message(
+            SETPOINT_BASE + n,
+            f"SETPOINT_{n}",
+            7,
+            "HOST",
+            [
+                _Signal(f"Controlword_{n}", 0, 16, False),
+                _Signal(f"Target_{n}", 16, 32, True, 1, unit),
+                _Signal(f"Sequence_{n}", 48, 8, False),
+            ],
+        )
+        lines += _dbc_message(
+            REPLY_BASE + n,
+            f"REPLY_{n}",
+            8,
+            f"DRIVE{n}",
+            [
+                _Signal(f"Statusword_{n}", 0, 16, False),
+                _Signal(f"Actual_{n}", 16, 32, True, 1, unit),
+                _Signal(f"SequenceEcho_{n}", 48, 8, False),
+                _Signal(f"ErrorRegister_{n}", 56, 8, False),
+            ],
+        )
+        lines += _dbc_message(
+            EMCY_BASE + n,
+            f"EMCY_{n}",
+            8,
+            f"DRIVE{n}",
+            [_Signal(f"EmcyCode_{n}", 0, 16, False), _Signal(f"EmcyRegister_{n}", 16, 8, False)],
+        )
+        lines += _dbc_message(
+            HEARTBEAT_BASE + n, f"HEARTBEAT_{n}", 1, f"DRIVE{n}", [_Signal(f"NmtState_{n}", 0, 8, False)]
+        )
     return "\n".join(lines) + "\n"

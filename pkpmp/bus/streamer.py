@@ -75,12 +75,15 @@ class StreamLog:
 
     def summary(self) -> str:
         c = self.counts()
-        lines = [f"bus: {c['total']} set-points ({self.outcome.shape[0]} steps x {self.outcome.shape[1]} axes): "
-                 f"sent {c['sent']}, acked {c['acked']}, late {c['late']}, lost {c['lost']}, not sent {c['not sent']}"]
+        lines = [
+            f"bus: {c['total']} set-points ({self.outcome.shape[0]} steps x {self.outcome.shape[1]} axes): "
+            f"sent {c['sent']}, acked {c['acked']}, late {c['late']}, lost {c['lost']}, not sent {c['not sent']}"
+        ]
         if self.latency:
             lat = np.array(self.latency) * 1e3
-            lines.append(f"bus: SYNC->reply latency p50 {np.percentile(lat, 50):.3f} ms, "
-                         f"p99 {np.percentile(lat, 99):.3f} ms")
+            lines.append(
+                f"bus: SYNC->reply latency p50 {np.percentile(lat, 50):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms"
+            )
         if self.send_jitter:
             jit = np.abs(np.array(self.send_jitter)) * 1e3
             lines.append(f"bus: loop jitter p99 {np.percentile(jit, 99):.3f} ms")
@@ -113,9 +116,11 @@ def validate_trajectory(robot: Robot, q: np.ndarray, dt: float, max_velocity: fl
         v = np.abs(np.diff(q, axis=0)) / dt
         k, i = np.unravel_index(np.argmax(v), v.shape)
         if v[k, i] > max_velocity:
-            raise LimitError(f"trajectory too fast: {robot.actuators[i].joint} moves at {v[k, i]:.4g} "
-                             f"{robot.actuators[i].unit}/s between steps {k} and {k + 1}; the drives allow "
-                             f"{max_velocity:g} {robot.actuators[i].unit}/s")
+            raise LimitError(
+                f"trajectory too fast: {robot.actuators[i].joint} moves at {v[k, i]:.4g} "
+                f"{robot.actuators[i].unit}/s between steps {k} and {k + 1}; the drives allow "
+                f"{max_velocity:g} {robot.actuators[i].unit}/s"
+            )
 
 
 class Streamer:
@@ -135,9 +140,19 @@ class Streamer:
             it catches frozen feedback from a drive that does not fault).
     """
 
-    def __init__(self, robot: Robot, channel: str = "pkpmp", interface: str = "virtual", clock: str = "lockstep",
-                 drives=None, max_velocity: float = 0.5, reply_watchdog: int = 3, heartbeat_timeout: int = 60,
-                 reply_timeout: float | None = None, following_limit: float = 0.005):
+    def __init__(
+        self,
+        robot: Robot,
+        channel: str = "pkpmp",
+        interface: str = "virtual",
+        clock: str = "lockstep",
+        drives=None,
+        max_velocity: float = 0.5,
+        reply_watchdog: int = 3,
+        heartbeat_timeout: int = 60,
+        reply_timeout: float | None = None,
+        following_limit: float = 0.005,
+    ):
         if clock not in ("lockstep", "wall"):
             raise PkpmpError(f"clock must be 'lockstep' or 'wall', got {clock!r}")
         if clock == "wall" and reply_timeout is None:
@@ -203,8 +218,9 @@ class Streamer:
                 self.last_heartbeat[aid - L.HEARTBEAT_BASE - 1] = self.period_index
             # Wall clock: done when every axis answered *this* period (a late reply of the previous
             # period must not end the wait, or the loop settles one period behind).
-            if self.clock == "wall" and all(i in replies and (expect_seq is None or replies[i][2] == expect_seq)
-                                            for i in range(self.n)):
+            if self.clock == "wall" and all(
+                i in replies and (expect_seq is None or replies[i][2] == expect_seq) for i in range(self.n)
+            ):
                 break
         return replies, emcy
 
@@ -247,8 +263,11 @@ class Streamer:
             self._command_all(C.ENABLE_OPERATION)  # target = actual: nothing jumps
             if np.all((self.status & S.MASK) == S.OPERATION_ENABLED):
                 return self.actual.copy()
-        bad = [f"{self.robot.actuators[i].joint}: {S.name(int(s)) if s >= 0 else 'no reply'}"
-               for i, s in enumerate(self.status) if s < 0 or (s & S.MASK) != S.OPERATION_ENABLED]
+        bad = [
+            f"{self.robot.actuators[i].joint}: {S.name(int(s)) if s >= 0 else 'no reply'}"
+            for i, s in enumerate(self.status)
+            if s < 0 or (s & S.MASK) != S.OPERATION_ENABLED
+        ]
         raise StreamError("drives not enabled: " + "; ".join(bad))
 
     def quick_stop(self) -> None:
@@ -261,8 +280,7 @@ class Streamer:
         return self.enable()
 
     # --- streaming ----------------------------------------------------------------------------
-    def stream(self, q: np.ndarray, dt: float, recover: bool = False, enable: bool = True,
-               on_reply=None) -> StreamLog:
+    def stream(self, q: np.ndarray, dt: float, recover: bool = False, enable: bool = True, on_reply=None) -> StreamLog:
         """Send a set-point trajectory ``(steps, n_act)`` at period ``dt``.
 
         Args:
@@ -274,13 +292,20 @@ class Streamer:
         q = np.array(q, dtype=float)
         validate_trajectory(self.robot, q, dt, self.max_velocity)
         steps, n = q.shape
-        log = StreamLog(np.arange(steps) * dt, q.copy(), np.full((steps, n), np.nan), np.full((steps, n), -1),
-                        np.full((steps, n), NOT_SENT))
+        log = StreamLog(
+            np.arange(steps) * dt,
+            q.copy(),
+            np.full((steps, n), np.nan),
+            np.full((steps, n), -1),
+            np.full((steps, n), NOT_SENT),
+        )
         if enable:
             start = self.enable()
             if np.max(np.abs(start - q[0])) > 10 * self.max_velocity * dt:
-                raise LimitError(f"trajectory starts {np.max(np.abs(start - q[0])):.4g} away from the actual "
-                                 f"positions {np.round(start, 6)}: move there first")
+                raise LimitError(
+                    f"trajectory starts {np.max(np.abs(start - q[0])):.4g} away from the actual "
+                    f"positions {np.round(start, 6)}: move there first"
+                )
         # Wall clock: no garbage-collector pauses (several ms with torch loaded) inside the loop.
         gc_was_enabled = gc.isenabled()
         if self.clock == "wall":
@@ -331,14 +356,17 @@ class Streamer:
                 if (sw & S.MASK) == S.FAULT or err:
                     stop_reason = f"{self.robot.actuators[i].joint} in {S.name(sw)} (error register 0x{err:02x})"
                 elif k > 0 and abs(actual - log.commanded[k - 1, i]) > self.following_limit:
-                    stop_reason = (f"{self.robot.actuators[i].joint} reports {actual:.6f}, "
-                                   f"{abs(actual - log.commanded[k - 1, i]):.4g} from its set-point "
-                                   f"(host following limit {self.following_limit:g})")
+                    stop_reason = (
+                        f"{self.robot.actuators[i].joint} reports {actual:.6f}, "
+                        f"{abs(actual - log.commanded[k - 1, i]):.4g} from its set-point "
+                        f"(host following limit {self.following_limit:g})"
+                    )
             for node, code in emcy:
                 log.events.append((k, f"EMCY from node {node}: 0x{code:04x} {L.EMCY_CODES.get(code, '')}".strip()))
                 stop_reason = stop_reason or f"EMCY 0x{code:04x} from node {node}"
-            stale = [i for i in range(n)
-                     if self.period_index - max(self.last_heartbeat[i], hb0) > self.heartbeat_timeout]
+            stale = [
+                i for i in range(n) if self.period_index - max(self.last_heartbeat[i], hb0) > self.heartbeat_timeout
+            ]
             if stale and stop_reason is None:
                 stop_reason = f"heartbeat lost from node(s) {[i + 1 for i in stale]}"
             if on_reply is not None and stop_reason is None:
@@ -353,8 +381,13 @@ class Streamer:
                 self.quick_stop()
                 if recover:
                     positions = self.recover()
-                    log.events.append((k, "fault reset; re-enabled holding the actual position "
-                                          + np.array2string(positions, precision=6)))
+                    log.events.append(
+                        (
+                            k,
+                            "fault reset; re-enabled holding the actual position "
+                            + np.array2string(positions, precision=6),
+                        )
+                    )
                 break
         # Replies that arrive after the loop (delayed ones) still count as late.
         if self.clock == "lockstep" and pending:

@@ -14,7 +14,17 @@ from pkpmp.kinematics.pinocchio_backend import Assembly, PinocchioKinematics
 from pkpmp.kinematics.sampling import sample_workspace
 
 __all__ = [
-    "Assembly", "CasadiFK", "ClosedFormKinematics", "FKResult", "LimitViolation",
-    "PinocchioKinematics", "check_stroke", "check_workspace", "inverse_condition_number",
-    "sample_workspace", "solve_fk", "stroke_violations", "workspace_violations",
+    "Assembly",
+    "CasadiFK",
+    "ClosedFormKinematics",
+    "FKResult",
+    "LimitViolation",
+    "PinocchioKinematics",
+    "check_stroke",
+    "check_workspace",
+    "inverse_condition_number",
+    "sample_workspace",
+    "solve_fk",
+    "stroke_violations",
+    "workspace_violations",
 ]

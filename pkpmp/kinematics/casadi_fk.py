@@ -56,8 +56,7 @@ class FKResult:
     @property
     def status(self) -> np.ndarray:
         """Per sample: ``"ok"``, ``"not converged"`` or ``"wrong assembly mode"``."""
-        s = np.where(self.converged, np.where(self.working_mode, "ok", "wrong assembly mode"),
-                     "not converged")
+        s = np.where(self.converged, np.where(self.working_mode, "ok", "wrong assembly mode"), "not converged")
         return s
 
 
@@ -109,20 +108,18 @@ class CasadiFK:
             R, t = oMi(f.parentJoint)
             return R @ ca.DM(f.placement.translation) + t
 
-        g = ca.vertcat(*[frame_point(leg.tip_frame_id) - frame_point(leg.anchor_frame_id)
-                         for leg in robot.legs])
+        g = ca.vertcat(*[frame_point(leg.tip_frame_id) - frame_point(leg.anchor_frame_id) for leg in robot.legs])
         if g.shape[0] != x.shape[0]:
-            raise KinematicsError(
-                f"FK system is not square: {g.shape[0]} closure equations, {x.shape[0]} unknowns")
+            raise KinematicsError(f"FK system is not square: {g.shape[0]} closure equations, {x.shape[0]} unknowns")
         self._residual = ca.Function("closure_gap", [x, p], [g])
-        self._solver = ca.rootfinder("fk", "newton", {"x": x, "p": p, "g": g},
-                                     {"abstol": tol, "max_iter": max_iter, "error_on_fail": False})
+        self._solver = ca.rootfinder(
+            "fk", "newton", {"x": x, "p": p, "g": g}, {"abstol": tol, "max_iter": max_iter, "error_on_fail": False}
+        )
         self._maps: dict[int, tuple[ca.Function, ca.Function]] = {}
         self._pin = PinocchioKinematics(robot)
         home = self._pin.assemble(robot.home_pose)
         if not home.converged:
-            raise KinematicsError(
-                f"{robot.name}: the home pose does not assemble (closure gap {home.residual:.3g} m)")
+            raise KinematicsError(f"{robot.name}: the home pose does not assemble (closure gap {home.residual:.3g} m)")
         self._home_q = home.q
         self._x_home = np.concatenate([robot.home_pose, home.q[self._passive_q]])
         self._home_sign = np.sign(np.linalg.det(self._pin.J_inv_constraints(home.q)))
@@ -130,6 +127,7 @@ class CasadiFK:
         self._closed_form = None
         try:
             from pkpmp.kinematics.closed_form import ClosedFormKinematics
+
             self._closed_form = ClosedFormKinematics(robot)
         except KinematicsError:
             pass  # generic mechanism: mode check through Pinocchio
@@ -144,8 +142,7 @@ class CasadiFK:
         asm = self._pin.assemble(pose, q_seed=self._home_q)
         return np.concatenate([pose, asm.q[..., self._passive_q]], axis=-1)
 
-    def solve(self, q_a: np.ndarray, seed: np.ndarray | None = None,
-              mapped: bool | None = None) -> FKResult:
+    def solve(self, q_a: np.ndarray, seed: np.ndarray | None = None, mapped: bool | None = None) -> FKResult:
         """See :func:`solve_fk`."""
         r = self.robot
         q_a = np.asarray(q_a, dtype=float)
@@ -161,8 +158,9 @@ class CasadiFK:
             seed = np.asarray(seed, dtype=float)
             nq = r.model.nq
             if seed.shape[-1] not in (r.n_pose, nq) or not np.all(np.isfinite(seed)):
-                raise LimitError(f"seed must be finite poses (..., {r.n_pose}) or configurations "
-                                 f"(..., {nq}), got shape {seed.shape}")
+                raise LimitError(
+                    f"seed must be finite poses (..., {r.n_pose}) or configurations (..., {nq}), got shape {seed.shape}"
+                )
             if seed.shape[-1] == nq:
                 S = np.broadcast_to(seed, (*batch, nq)).reshape(N, nq)
                 X0 = np.concatenate([S[:, r.pose_idx_q], S[:, self._passive_q]], axis=1)
@@ -185,8 +183,13 @@ class CasadiFK:
         converged = residual < 10 * self.tol
         pose = X[:, : r.n_pose]
         mode = self._working_mode(pose, X, Q) & converged
-        return FKResult(pose.reshape(*batch, r.n_pose), residual.reshape(batch),
-                        converged.reshape(batch), iters.reshape(batch), mode.reshape(batch))
+        return FKResult(
+            pose.reshape(*batch, r.n_pose),
+            residual.reshape(batch),
+            converged.reshape(batch),
+            iters.reshape(batch),
+            mode.reshape(batch),
+        )
 
     def _working_mode(self, pose: np.ndarray, X: np.ndarray, q_a: np.ndarray) -> np.ndarray:
         r = self.robot
@@ -197,15 +200,14 @@ class CasadiFK:
         else:
             q = np.broadcast_to(self._home_q, (len(pose), r.model.nq)).copy()
             q[:, r.pose_idx_q] = safe_pose
-            q[:, self._passive_q] = np.where(finite[:, None], X[:, r.n_pose:], 0.0)
+            q[:, self._passive_q] = np.where(finite[:, None], X[:, r.n_pose :], 0.0)
             q[:, r.actuator_idx_q] = q_a - r.actuator_offsets
             J = self._pin.J_inv_constraints(q)
         side = np.sign(safe_pose[:, 2]) == self._home_side
         return finite & side & (np.sign(np.linalg.det(J)) == self._home_sign)
 
 
-def solve_fk(robot: Robot, q_a: np.ndarray, seed: np.ndarray | None = None,
-             mapped: bool | None = None) -> FKResult:
+def solve_fk(robot: Robot, q_a: np.ndarray, seed: np.ndarray | None = None, mapped: bool | None = None) -> FKResult:
     """Forward kinematics: the pose at which the actuators read ``q_a``.
 
     Args:
@@ -229,4 +231,3 @@ def solve_fk(robot: Robot, q_a: np.ndarray, seed: np.ndarray | None = None,
     if "casadi_fk" not in cache:
         cache["casadi_fk"] = CasadiFK(robot)
     return cache["casadi_fk"].solve(q_a, seed=seed, mapped=mapped)
-

@@ -40,8 +40,7 @@ PoseKernel = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 def _skew(v: torch.Tensor) -> torch.Tensor:
     x, y, z = v.unbind(-1)
     o = torch.zeros_like(x)
-    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1),
-                        torch.stack([-y, x, o], -1)], -2)
+    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2)
 
 
 class ClosedFormKinematics:
@@ -74,8 +73,10 @@ class ClosedFormKinematics:
     def _buf(self, ref: torch.Tensor) -> dict[str, torch.Tensor]:
         key = (ref.dtype, ref.device)
         if key not in self._buffers:
-            self._buffers[key] = {k: torch.as_tensor(v, device=ref.device).to(
-                dtype=torch.bool if v.dtype == bool else ref.dtype) for k, v in self._np.items()}
+            self._buffers[key] = {
+                k: torch.as_tensor(v, device=ref.device).to(dtype=torch.bool if v.dtype == bool else ref.dtype)
+                for k, v in self._np.items()
+            }
         return self._buffers[key]
 
     def anchors_world(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

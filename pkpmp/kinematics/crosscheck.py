@@ -53,6 +53,7 @@ class CrossCheckReport:
     def lines(self, robot: Robot) -> list[str]:
         def fmt(v):
             return "n/a (no closed form)" if v is None else f"{v:.2e}"
+
         scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (180 / np.pi, "deg")
         return [
             "home q_a   " + " ".join(f"{v * scale:.3f}" for v in self.home_q_a) + f" {unit}",
@@ -93,13 +94,18 @@ def cross_check(robot: Robot, n_poses: int = 200, seed: int = 0) -> CrossCheckRe
 
         def q_fn(x):
             return pk.assemble(x, q_seed=asm.q).q_a
+
     J_fd = central_difference_jacobian(q_fn, T)
     fk = solve_fk(robot, q_cf, seed=None)
     err = np.abs(fk.pose - T).max(axis=-1)
     home = pk.assemble(robot.home_pose)
     return CrossCheckReport(
-        n_poses=n_poses, home_q_a=home.q_a, assembly_converged=int(asm.converged.sum()),
-        q_a_closed_vs_pinocchio=dq, J_closed_vs_constraints=dJ, J_frames_vs_constraints=dJf,
+        n_poses=n_poses,
+        home_q_a=home.q_a,
+        assembly_converged=int(asm.converged.sum()),
+        q_a_closed_vs_pinocchio=dq,
+        J_closed_vs_constraints=dJ,
+        J_frames_vs_constraints=dJf,
         J_constraints_vs_differences=float(np.abs(J_fd - J_c).max()),
         fk_round_trip=float(err[fk.ok].max()) if fk.ok.any() else float("inf"),
         fk_ok=int(fk.ok.sum()),

@@ -106,7 +106,8 @@ def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
                 if abs(along - act.offset) > 1e-9:
                     raise RobotDescriptionError(
                         f"leg {name!r}: actuator {act.joint!r} offset {act.offset} m does not match the "
-                        f"geometry: the pivot-to-tip distance at zero extension is {along:.9f} m")
+                        f"geometry: the pivot-to-tip distance at zero extension is {along:.9f} m"
+                    )
                 geo = LegGeometry("length", anchor, pivot)
                 cache[name] = geo
                 return geo
@@ -129,7 +130,8 @@ def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
     raise KinematicsError(
         f"leg {name!r} has no closed form (neither a length leg: revolutes through one pivot then a "
         "prismatic along a line through it, nor a rotary leg: motor then an elbow of revolutes "
-        "meeting in one point); use the Pinocchio or CasADi backends")
+        "meeting in one point); use the Pinocchio or CasADi backends"
+    )
 
 
 def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:

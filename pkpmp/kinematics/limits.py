@@ -14,8 +14,14 @@ import numpy as np
 from pkpmp.errors import LimitError
 from pkpmp.robot.description import Robot
 
-__all__ = ["LimitViolation", "stroke_violations", "workspace_violations", "check_stroke",
-           "check_workspace", "inverse_condition_number"]
+__all__ = [
+    "LimitViolation",
+    "stroke_violations",
+    "workspace_violations",
+    "check_stroke",
+    "check_workspace",
+    "inverse_condition_number",
+]
 
 
 @dataclass(frozen=True)
@@ -37,14 +43,15 @@ class LimitViolation:
     excess: float
 
     def describe(self) -> str:
-        scale, unit = (1e3, "mm") if self.name in ("x", "y", "z") or self.unit == "m" else (
-            180 / np.pi, "deg")
+        scale, unit = (1e3, "mm") if self.name in ("x", "y", "z") or self.unit == "m" else (180 / np.pi, "deg")
         where = f"sample {self.sample}: " if self.sample else ""
         if not np.isfinite(self.value):
             return f"{where}{self.name} = {self.value} is not finite"
-        return (f"{where}{self.name} = {self.value * scale:.4f} {unit} is outside "
-                f"[{self.lower * scale:.4f}, {self.upper * scale:.4f}] {unit} by "
-                f"{self.excess * scale:.4f} {unit}")
+        return (
+            f"{where}{self.name} = {self.value * scale:.4f} {unit} is outside "
+            f"[{self.lower * scale:.4f}, {self.upper * scale:.4f}] {unit} by "
+            f"{self.excess * scale:.4f} {unit}"
+        )
 
     unit: str = "m"
 
@@ -57,23 +64,31 @@ def _violations(values, names, lower, upper, units) -> list[LimitViolation]:
         k = idx[-1]
         v = float(values[idx])
         excess = np.inf if not np.isfinite(v) else max(lower[k] - v, v - upper[k])
-        out.append(LimitViolation(tuple(int(i) for i in idx[:-1]), names[k], v, float(lower[k]),
-                                  float(upper[k]), float(excess), units[k]))
+        out.append(
+            LimitViolation(
+                tuple(int(i) for i in idx[:-1]), names[k], v, float(lower[k]), float(upper[k]), float(excess), units[k]
+            )
+        )
     return out
 
 
 def stroke_violations(robot: Robot, q_a: np.ndarray) -> list[LimitViolation]:
     """Actuator coordinates ``(..., n_act)`` outside the stroke or non-finite."""
-    return _violations(q_a, [a.joint for a in robot.actuators], robot.stroke_lower,
-                       robot.stroke_upper, [a.unit for a in robot.actuators])
+    return _violations(
+        q_a,
+        [a.joint for a in robot.actuators],
+        robot.stroke_lower,
+        robot.stroke_upper,
+        [a.unit for a in robot.actuators],
+    )
 
 
-def workspace_violations(robot: Robot, pose: np.ndarray, margin: np.ndarray | float = 0.0
-                         ) -> list[LimitViolation]:
+def workspace_violations(robot: Robot, pose: np.ndarray, margin: np.ndarray | float = 0.0) -> list[LimitViolation]:
     """Pose coordinates ``(..., n_pose)`` outside the workspace box widened by ``margin``."""
     units = ["m" if n in ("x", "y", "z") else "rad" for n in robot.pose_names]
-    return _violations(pose, list(robot.pose_names), robot.workspace_lower - margin,
-                       robot.workspace_upper + margin, units)
+    return _violations(
+        pose, list(robot.pose_names), robot.workspace_lower - margin, robot.workspace_upper + margin, units
+    )
 
 
 def _raise(kind: str, v: list[LimitViolation], valid: str) -> None:
@@ -84,14 +99,20 @@ def _raise(kind: str, v: list[LimitViolation], valid: str) -> None:
 
 def check_stroke(robot: Robot, q_a: np.ndarray) -> None:
     """Raise :class:`LimitError` if any actuator coordinate is non-finite or out of stroke."""
-    _raise("actuator coordinates out of stroke", stroke_violations(robot, q_a),
-           "Valid: each actuator inside its stroke (pkpmp check ROBOT lists them).")
+    _raise(
+        "actuator coordinates out of stroke",
+        stroke_violations(robot, q_a),
+        "Valid: each actuator inside its stroke (pkpmp check ROBOT lists them).",
+    )
 
 
 def check_workspace(robot: Robot, pose: np.ndarray) -> None:
     """Raise :class:`LimitError` if any pose coordinate is non-finite or outside the workspace."""
-    _raise("pose outside the workspace", workspace_violations(robot, pose),
-           "Valid: the workspace box of the robot description.")
+    _raise(
+        "pose outside the workspace",
+        workspace_violations(robot, pose),
+        "Valid: the workspace box of the robot description.",
+    )
 
 
 def inverse_condition_number(J_inv: np.ndarray, characteristic_length: float) -> np.ndarray:

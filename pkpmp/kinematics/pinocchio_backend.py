@@ -70,8 +70,7 @@ class PinocchioKinematics:
         self._constraints = pin.StdVec_ConstraintModel()
         for leg in robot.legs:
             tip, anc = m.frames[leg.tip_frame_id], m.frames[leg.anchor_frame_id]
-            c = pin.PointAnchorConstraintModel(m, tip.parentJoint, tip.placement,
-                                               anc.parentJoint, anc.placement)
+            c = pin.PointAnchorConstraintModel(m, tip.parentJoint, tip.placement, anc.parentJoint, anc.placement)
             self._constraints.append(pin.ConstraintModel(c))
         self._cdatas = pin.StdVec_ConstraintData()
         for c in self._constraints:
@@ -117,8 +116,9 @@ class PinocchioKinematics:
         return q, res, it
 
     # --- public ---------------------------------------------------------------------------
-    def assemble(self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float = 1e-12,
-                 max_iter: int = 50) -> Assembly:
+    def assemble(
+        self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 50
+    ) -> Assembly:
         """Solve the loop closures for the leg joints at fixed poses (Newton, least squares).
 
         Args:
@@ -131,8 +131,9 @@ class PinocchioKinematics:
         pose = np.asarray(pose, dtype=float)
         batch = pose.shape[:-1]
         flat = pose.reshape(-1, pose.shape[-1])
-        seeds = np.broadcast_to(self._q_seed if q_seed is None else np.asarray(q_seed, float),
-                                (*batch, self.model.nq)).reshape(-1, self.model.nq)
+        seeds = np.broadcast_to(
+            self._q_seed if q_seed is None else np.asarray(q_seed, float), (*batch, self.model.nq)
+        ).reshape(-1, self.model.nq)
         qs, res, its = [], [], []
         for T, qs0 in zip(flat, seeds):
             q, r, it = self._assemble_one(T, qs0, tol, max_iter)

@@ -97,8 +97,13 @@ def anchor_kernel(anchors: np.ndarray, n_pose: int) -> Callable[[np.ndarray], tu
     def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _, _, _, r, p, y = T.tolist()
         cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-        Rt = np.array([[cy * cp, sy * cp, -sp], [cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr],
-                       [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr]])  # R^T
+        Rt = np.array(
+            [
+                [cy * cp, sy * cp, -sp],
+                [cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr],
+                [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr],
+            ]
+        )  # R^T
         E = np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])
         RP = anchors @ Rt
         dP = np.empty((n, 3, 6))

@@ -9,8 +9,7 @@ from pkpmp.robot.description import Robot
 __all__ = ["sample_workspace"]
 
 
-def sample_workspace(robot: Robot, n: int, seed: int = 0, margin: np.ndarray | float = 0.0
-                     ) -> np.ndarray:
+def sample_workspace(robot: Robot, n: int, seed: int = 0, margin: np.ndarray | float = 0.0) -> np.ndarray:
     """``(n, n_pose)`` poses uniform in the workspace box widened by ``margin`` [m, rad].
 
     Args:

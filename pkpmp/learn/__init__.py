@@ -7,7 +7,25 @@ from pkpmp.learn.train import RECIPES, Evaluation, Recipe, TrainResult, evaluate
 from pkpmp.learn.transform import TransformLayer
 
 __all__ = [
-    "ANNSchema", "Dataset", "Evaluation", "LearnedSchema", "LegwiseSchema", "MODELS", "PINNSchema", "RECIPES",
-    "Recipe", "TrainResult", "TransformLayer", "build_model", "evaluate_schema", "load_measured", "load_schema",
-    "read_metadata", "save_measured", "save_schema", "self_supervised_dataset", "train_schema", "write_curve",
+    "ANNSchema",
+    "Dataset",
+    "Evaluation",
+    "LearnedSchema",
+    "LegwiseSchema",
+    "MODELS",
+    "PINNSchema",
+    "RECIPES",
+    "Recipe",
+    "TrainResult",
+    "TransformLayer",
+    "build_model",
+    "evaluate_schema",
+    "load_measured",
+    "load_schema",
+    "read_metadata",
+    "save_measured",
+    "save_schema",
+    "self_supervised_dataset",
+    "train_schema",
+    "write_curve",
 ]

@@ -24,8 +24,15 @@ def cache_folder() -> Path:
     return Path(base) / "pkpmp"
 
 
-def cached_schema(robot: Robot, kind: str, recipe: Recipe | str = "quick", seed: int = 0, retrain: bool = False,
-                  progress: bool = True, folder: Path | None = None) -> tuple[LearnedSchema, Path, bool]:
+def cached_schema(
+    robot: Robot,
+    kind: str,
+    recipe: Recipe | str = "quick",
+    seed: int = 0,
+    retrain: bool = False,
+    progress: bool = True,
+    folder: Path | None = None,
+) -> tuple[LearnedSchema, Path, bool]:
     """A trained schema from the cache, or trained now and cached.
 
     Returns:

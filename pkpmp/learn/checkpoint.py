@@ -40,12 +40,16 @@ def save_schema(result: TrainResult | LearnedSchema, path: str | Path, extra: di
         "dtype": str(model.q_lo.dtype).replace("torch.", ""),
     }
     if isinstance(result, TrainResult):
-        meta.update({
-            "recipe": asdict(result.recipe), "seed": result.seed, "data": result.data_source,
-            "validation": {"q_rmse": result.val_rmse, "q_max": result.val_max, "J_rel_error": result.J_rel_error},
-            "train_seconds": result.seconds,
-            "history": result.history.tolist(),
-        })
+        meta.update(
+            {
+                "recipe": asdict(result.recipe),
+                "seed": result.seed,
+                "data": result.data_source,
+                "validation": {"q_rmse": result.val_rmse, "q_max": result.val_max, "J_rel_error": result.J_rel_error},
+                "train_seconds": result.seconds,
+                "history": result.history.tolist(),
+            }
+        )
     meta.update(extra or {})
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -60,8 +64,10 @@ def _read(path: Path) -> dict:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch.load raises many types on damaged input (EOFError, KeyError, ...)
-        raise PkpmpError(f"{path} is not a readable pkpmp checkpoint (truncated or another format): "
-                         f"{type(e).__name__}: {str(e).splitlines()[0][:200]}") from e
+        raise PkpmpError(
+            f"{path} is not a readable pkpmp checkpoint (truncated or another format): "
+            f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+        ) from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise PkpmpError(f"{path} is not a pkpmp schema checkpoint (expected format {FORMAT!r})")
     if blob.get("version") != VERSION:
@@ -86,7 +92,8 @@ def load_schema(path: str | Path, robot: Robot) -> LearnedSchema:
     if meta["geometry_hash"] != robot.geometry_hash:
         raise PkpmpError(
             f"{path} was trained for robot {meta['robot']!r} (geometry {meta['geometry_hash']}); this robot is "
-            f"{robot.name!r} (geometry {robot.geometry_hash}); retrain for this robot")
+            f"{robot.name!r} (geometry {robot.geometry_hash}); retrain for this robot"
+        )
     arch = meta["architecture"]
     model = build_model(robot, arch["kind"], hidden=tuple(arch["hidden"]))
     try:

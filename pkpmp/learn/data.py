@@ -52,8 +52,9 @@ class Dataset:
         n_val = max(1, int(round(val_fraction * len(self))))
         parts = []
         for idx in (perm[n_val:], perm[:n_val]):
-            parts.append(Dataset(self.pose[idx], self.q_a[idx], None if self.J_inv is None else self.J_inv[idx],
-                                 self.source))
+            parts.append(
+                Dataset(self.pose[idx], self.q_a[idx], None if self.J_inv is None else self.J_inv[idx], self.source)
+            )
         return parts[0], parts[1]
 
 
@@ -66,15 +67,20 @@ def self_supervised_dataset(robot: Robot, n: int, seed: int = 0, margin: float |
 
 def _check(robot: Robot, pose: np.ndarray, q: np.ndarray, src: str) -> Dataset:
     if pose.ndim != 2 or pose.shape[1] != robot.n_pose or q.ndim != 2 or q.shape[1] != robot.n_act:
-        raise PkpmpError(f"{src}: need pose (N, {robot.n_pose}) and q_a (N, {robot.n_act}); got "
-                         f"{pose.shape} and {q.shape}")
+        raise PkpmpError(
+            f"{src}: need pose (N, {robot.n_pose}) and q_a (N, {robot.n_act}); got {pose.shape} and {q.shape}"
+        )
     if len(pose) != len(q) or len(pose) < 2:
         raise PkpmpError(f"{src}: {len(pose)} poses and {len(q)} actuator rows; need equal counts >= 2")
     bad = ~(np.isfinite(pose).all(1) & np.isfinite(q).all(1))
     if bad.any():
         raise PkpmpError(f"{src}: rows {np.nonzero(bad)[0][:5].tolist()} contain non-finite values")
-    return Dataset(torch.as_tensor(pose, dtype=torch.float64), torch.as_tensor(q, dtype=torch.float64), None,
-                   f"measured ({src}, {len(pose)} samples)")
+    return Dataset(
+        torch.as_tensor(pose, dtype=torch.float64),
+        torch.as_tensor(q, dtype=torch.float64),
+        None,
+        f"measured ({src}, {len(pose)} samples)",
+    )
 
 
 def load_measured(robot: Robot, path: str | Path) -> Dataset:
@@ -102,8 +108,7 @@ def load_measured(robot: Robot, path: str | Path) -> Dataset:
             raise PkpmpError(f"{path.name}: missing columns {missing}; a measured CSV needs {need}")
         data = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
         col = {h: i for i, h in enumerate(header)}
-        return _check(robot, data[:, [col[c] for c in robot.pose_names]], data[:, [col[c] for c in q_cols]],
-                      path.name)
+        return _check(robot, data[:, [col[c] for c in robot.pose_names]], data[:, [col[c] for c in q_cols]], path.name)
     raise PkpmpError(f"{path.name}: unknown data format {path.suffix!r}; use .csv or .npz")
 
 

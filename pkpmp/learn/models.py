@@ -32,8 +32,17 @@ from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.learn.transform import TransformLayer
 from pkpmp.robot.description import Robot
 
-__all__ = ["mlp_params", "mlp_with_jacobian", "numpy_sigmoid", "LearnedSchema", "ANNSchema", "PINNSchema",
-           "LegwiseSchema", "MODELS", "build_model"]
+__all__ = [
+    "mlp_params",
+    "mlp_with_jacobian",
+    "numpy_sigmoid",
+    "LearnedSchema",
+    "ANNSchema",
+    "PINNSchema",
+    "LegwiseSchema",
+    "MODELS",
+    "build_model",
+]
 
 
 def mlp_params(net: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -41,8 +50,9 @@ def mlp_params(net: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor]]:
     for i, layer in enumerate(net):
         want = nn.Linear if i % 2 == 0 else nn.SiLU
         if not isinstance(layer, want) or len(net) % 2 == 0:
-            raise TypeError(f"expected Linear/SiLU layers alternating and ending in Linear; layer {i} is "
-                            f"{type(layer).__name__}")
+            raise TypeError(
+                f"expected Linear/SiLU layers alternating and ending in Linear; layer {i} is {type(layer).__name__}"
+            )
     return [(layer.weight, layer.bias) for layer in net if isinstance(layer, nn.Linear)]
 
 
@@ -108,8 +118,9 @@ class LearnedSchema(nn.Module):
         base = np.where([a.kind == "prismatic" for a in robot.actuators], np.maximum(base, 0.0), base)
         self.register_buffer("q_base", torch.as_tensor(base, dtype=torch.float32))
         self.register_buffer("pose_lo", torch.as_tensor(robot.workspace_lower, dtype=torch.float32))
-        self.register_buffer("pose_span", torch.as_tensor(robot.workspace_upper - robot.workspace_lower,
-                                                          dtype=torch.float32))
+        self.register_buffer(
+            "pose_span", torch.as_tensor(robot.workspace_upper - robot.workspace_lower, dtype=torch.float32)
+        )
 
     @property
     def architecture(self) -> dict:
@@ -129,8 +140,7 @@ class LearnedSchema(nn.Module):
         """``(..., n_act)`` in the dtype of ``pose``."""
         return self.forward(pose.to(self._model_dtype())).to(pose.dtype)
 
-    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """``q_a`` and ``J_inv = dq_a/dT (..., n_act, n_pose)`` by one batched backward pass."""
         n = self.robot.n_act
         with torch.enable_grad():
@@ -188,8 +198,7 @@ class _AnchorSchema(LearnedSchema):
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
         return self.from_anchors(self.transform(pose))
 
-    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         if create_graph or not self.transform.prismatic_first:
             return super().q_a_and_J_inv(pose, create_graph)
         x = pose.detach().to(self._model_dtype())
@@ -229,8 +238,9 @@ class PINNSchema(_AnchorSchema):
 
     kind = "pinn"
 
-    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256),
-                 evaluator: Literal["direct", "pk"] = "direct"):
+    def __init__(
+        self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256), evaluator: Literal["direct", "pk"] = "direct"
+    ):
         super().__init__(robot, hidden, evaluator)
         n = len(robot.legs)
         # Normalisation of P_g from the workspace (deterministic: box corners + fixed samples).
@@ -272,8 +282,9 @@ class LegwiseSchema(_AnchorSchema):
 
     kind = "legwise"
 
-    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (128, 128, 128),
-                 evaluator: Literal["direct", "pk"] = "direct"):
+    def __init__(
+        self, robot: Robot, hidden: tuple[int, ...] = (128, 128, 128), evaluator: Literal["direct", "pk"] = "direct"
+    ):
         super().__init__(robot, hidden, evaluator)
         pk = PinocchioKinematics(robot)
         pin.forwardKinematics(robot.model, pk.data, robot.neutral_configuration())
@@ -321,7 +332,8 @@ class LegwiseSchema(_AnchorSchema):
         anchors = self.transform.pose_kernel()
         params, dtype = self._numpy_params()
         q_base, q_span, mount_R, mount_p, v_mean, v_std, leg_id = self._numpy(
-            "q_base", "q_span", "mount_R", "mount_p", "v_mean", "v_std", "leg_id")
+            "q_base", "q_span", "mount_R", "mount_p", "v_mean", "v_std", "leg_id"
+        )
 
         def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             P, dP = anchors(T)

@@ -33,8 +33,7 @@ from pkpmp.learn.data import Dataset, self_supervised_dataset
 from pkpmp.learn.models import LearnedSchema
 from pkpmp.robot.description import Robot
 
-__all__ = ["Recipe", "RECIPES", "TrainResult", "train_schema", "Evaluation", "evaluate_schema",
-           "write_curve"]
+__all__ = ["Recipe", "RECIPES", "TrainResult", "train_schema", "Evaluation", "evaluate_schema", "write_curve"]
 
 
 @dataclass(frozen=True)
@@ -58,12 +57,39 @@ class Recipe:
 
 RECIPES = {
     "paper": Recipe("paper", n_samples=500_000),
-    "default": Recipe("default", n_samples=200_000, lr=3e-3, lr_final=1e-6, batch_size=1024, weight_decay=0.0,
-                      epochs=60, jac_weight=0.1, jac_fraction=0.25),
-    "demo": Recipe("demo", n_samples=40_000, lr=3e-3, lr_final=1e-5, batch_size=1024, weight_decay=0.0,
-                   epochs=15, jac_weight=0.1, jac_fraction=0.25),
-    "quick": Recipe("quick", n_samples=20_000, lr=3e-3, lr_final=1e-5, batch_size=512, weight_decay=0.0,
-                    epochs=8, jac_weight=0.1, jac_fraction=0.25),
+    "default": Recipe(
+        "default",
+        n_samples=200_000,
+        lr=3e-3,
+        lr_final=1e-6,
+        batch_size=1024,
+        weight_decay=0.0,
+        epochs=60,
+        jac_weight=0.1,
+        jac_fraction=0.25,
+    ),
+    "demo": Recipe(
+        "demo",
+        n_samples=40_000,
+        lr=3e-3,
+        lr_final=1e-5,
+        batch_size=1024,
+        weight_decay=0.0,
+        epochs=15,
+        jac_weight=0.1,
+        jac_fraction=0.25,
+    ),
+    "quick": Recipe(
+        "quick",
+        n_samples=20_000,
+        lr=3e-3,
+        lr_final=1e-5,
+        batch_size=512,
+        weight_decay=0.0,
+        epochs=8,
+        jac_weight=0.1,
+        jac_fraction=0.25,
+    ),
 }
 
 
@@ -91,9 +117,16 @@ def _jacobian_column_scale(J: torch.Tensor) -> torch.Tensor:
     return J.pow(2).mean(dim=(0, 1)).sqrt().clamp_min(1e-12)
 
 
-def train_schema(robot: Robot, model: LearnedSchema, recipe: Recipe | str = "default", data: Dataset | None = None,
-                 seed: int = 0, progress: bool = True, device: str | torch.device = "cpu",
-                 time_limit: float | None = None) -> TrainResult:
+def train_schema(
+    robot: Robot,
+    model: LearnedSchema,
+    recipe: Recipe | str = "default",
+    data: Dataset | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    device: str | torch.device = "cpu",
+    time_limit: float | None = None,
+) -> TrainResult:
     """Train ``model`` on self-supervised labels (default) or on measured ``data``.
 
     Args:
@@ -114,8 +147,10 @@ def train_schema(robot: Robot, model: LearnedSchema, recipe: Recipe | str = "def
             raise PkpmpError(f"unknown recipe {recipe!r}; valid: {', '.join(RECIPES)}")
         recipe = RECIPES[recipe]
     if model.robot.geometry_hash != robot.geometry_hash:
-        raise PkpmpError(f"model was built for {model.robot.name} ({model.robot.geometry_hash}), "
-                         f"not {robot.name} ({robot.geometry_hash})")
+        raise PkpmpError(
+            f"model was built for {model.robot.name} ({model.robot.geometry_hash}), "
+            f"not {robot.name} ({robot.geometry_hash})"
+        )
     torch.manual_seed(seed)
     if data is None:
         data = self_supervised_dataset(robot, recipe.n_samples, seed=seed)
@@ -147,7 +182,7 @@ def train_schema(robot: Robot, model: LearnedSchema, recipe: Recipe | str = "def
         model.train()
         running = 0.0
         for b in range(n_batches):
-            idx = perm[b * recipe.batch_size:(b + 1) * recipe.batch_size]
+            idx = perm[b * recipe.batch_size : (b + 1) * recipe.batch_size]
             x, y = X[idx], Y[idx]
             if use_J:
                 xj = x[:n_jac]
@@ -186,8 +221,8 @@ def _q_errors(model: LearnedSchema, data: Dataset, chunk: int = 65536) -> tuple[
     errs = []
     with torch.no_grad():
         for i in range(0, len(data), chunk):
-            p = data.pose[i:i + chunk].to(model.q_lo.device)
-            errs.append((model.q_a(p).cpu() - data.q_a[i:i + chunk]).abs())
+            p = data.pose[i : i + chunk].to(model.q_lo.device)
+            errs.append((model.q_a(p).cpu() - data.q_a[i : i + chunk]).abs())
     e = torch.cat(errs)
     return float(e.pow(2).mean().sqrt()), float(e.max())
 
@@ -196,8 +231,8 @@ def _J_rel_error(model: LearnedSchema, pose: torch.Tensor, J_true: torch.Tensor,
     """Median over samples of ``||J_pred - J||_F / ||J||_F``."""
     rel = []
     for i in range(0, len(pose), chunk):
-        J = model.J_inv(pose[i:i + chunk].to(model.q_lo.device)).cpu()
-        Jt = J_true[i:i + chunk]
+        J = model.J_inv(pose[i : i + chunk].to(model.q_lo.device)).cpu()
+        Jt = J_true[i : i + chunk]
         rel.append(torch.linalg.matrix_norm(J - Jt) / torch.linalg.matrix_norm(Jt))
     return float(torch.cat(rel).median())
 
@@ -213,12 +248,13 @@ class Evaluation:
     n: int
 
     def row(self, scale: float) -> str:
-        return (f"RMSE {self.rmse * scale:.4f}  MAE {self.mae * scale:.4f}  max {self.max * scale:.4f}  "
-                f"J_inv rel {self.J_rel_error:.2e}  ({self.n} poses)")
+        return (
+            f"RMSE {self.rmse * scale:.4f}  MAE {self.mae * scale:.4f}  max {self.max * scale:.4f}  "
+            f"J_inv rel {self.J_rel_error:.2e}  ({self.n} poses)"
+        )
 
 
-def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: int = 1, band: float = 0.0
-                    ) -> Evaluation:
+def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: int = 1, band: float = 0.0) -> Evaluation:
     """Compare with the analytic schema on seeded poses.
 
     Args:
@@ -241,8 +277,7 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
     q, J = cf.q_a_and_J_inv(T)
     with torch.no_grad():
         e = (model.q_a(T) - q).abs()
-    return Evaluation(float(e.pow(2).mean().sqrt()), float(e.mean()), float(e.max()),
-                      _J_rel_error(model, T, J), len(T))
+    return Evaluation(float(e.pow(2).mean().sqrt()), float(e.mean()), float(e.max()), _J_rel_error(model, T, J), len(T))
 
 
 def write_curve(result: TrainResult, folder: str | Path, stem: str = "training") -> tuple[Path, Path]:
@@ -250,8 +285,9 @@ def write_curve(result: TrainResult, folder: str | Path, stem: str = "training")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     csv = folder / f"{stem}.csv"
-    np.savetxt(csv, result.history, delimiter=",", fmt="%.8g",
-               header="epoch,train_loss,val_rmse_mm,lr,wall_s", comments="")
+    np.savetxt(
+        csv, result.history, delimiter=",", fmt="%.8g", header="epoch,train_loss,val_rmse_mm,lr,wall_s", comments=""
+    )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -259,8 +295,9 @@ def write_curve(result: TrainResult, folder: str | Path, stem: str = "training")
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
     ax.semilogy(result.history[:, 0], result.history[:, 2], label=f"{result.model.kind} validation RMSE")
-    ax.set(xlabel="epoch", ylabel="validation RMSE [mm]",
-           title=f"{result.model.robot.name}: {result.recipe.name} recipe")
+    ax.set(
+        xlabel="epoch", ylabel="validation RMSE [mm]", title=f"{result.model.robot.name}: {result.recipe.name} recipe"
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -268,6 +305,3 @@ def write_curve(result: TrainResult, folder: str | Path, stem: str = "training")
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return csv, png
-
-
-

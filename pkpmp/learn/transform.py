@@ -87,16 +87,18 @@ class TransformLayer(torch.nn.Module):
         self._cast_cache: dict = {}
         kinds = [k for k, *_ in self._direct[0]]
         # forward_with_jacobian assumes the convention chain: prismatic joints before revolute ones.
-        self.prismatic_first = all(k != "prismatic" for k in kinds[next((i for i, k in enumerate(kinds)
-                                                                          if k == "revolute"), len(kinds)):])
+        self.prismatic_first = all(
+            k != "prismatic" for k in kinds[next((i for i, k in enumerate(kinds) if k == "revolute"), len(kinds)) :]
+        )
 
     def _build_direct(self, names):
         """The platform's serial chain (shared by all anchors) and each anchor's fixed offset."""
         pose_index = {n: i for i, n in enumerate(names)}
 
         def matrix(f):
-            if f.link.offset is not None and not torch.allclose(f.link.offset.get_matrix()[0], torch.eye(4),
-                                                                atol=1e-12):
+            if f.link.offset is not None and not torch.allclose(
+                f.link.offset.get_matrix()[0], torch.eye(4), atol=1e-12
+            ):
                 raise KinematicsError(f"frame {f.name!r} has a link offset; use evaluator='pk'")
             j = f.joint
             return j.offset.get_matrix()[0].double() if j.offset is not None else torch.eye(4, dtype=torch.float64)
@@ -111,9 +113,10 @@ class TransformLayer(torch.nn.Module):
         offsets = []
         for a in self.anchor_names:
             frames = pk.SerialChain(self.chain, a)._serial_frames
-            tail = frames[len(platform_frames):]
+            tail = frames[len(platform_frames) :]
             if [f.name for f in frames[: len(platform_frames)]] != [f.name for f in platform_frames] or any(
-                    f.joint.joint_type != "fixed" for f in tail):
+                f.joint.joint_type != "fixed" for f in tail
+            ):
                 raise KinematicsError(f"anchor {a!r} is not rigidly fixed to the platform")
             M = torch.eye(4, dtype=torch.float64)
             for f in tail:
@@ -142,9 +145,16 @@ class TransformLayer(torch.nn.Module):
             for kind, axis, oR, ot, idx in steps:
                 x, y, z = axis.tolist()
                 K = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=dtype, device=device)
-                cast.append((kind, axis.to(device, dtype), (K, K @ K),
-                             None if torch.equal(oR, torch.eye(3, dtype=oR.dtype)) else oR.to(device, dtype),
-                             None if not ot.abs().max() > 0 else ot.to(device, dtype), idx))
+                cast.append(
+                    (
+                        kind,
+                        axis.to(device, dtype),
+                        (K, K @ K),
+                        None if torch.equal(oR, torch.eye(3, dtype=oR.dtype)) else oR.to(device, dtype),
+                        None if not ot.abs().max() > 0 else ot.to(device, dtype),
+                        idx,
+                    )
+                )
             self._cast_cache[key] = (cast, anchors.to(device, dtype))
         return self._cast_cache[key]
 
@@ -213,7 +223,8 @@ class TransformLayer(torch.nn.Module):
         if self.robot.n_pose == 6:
             expected += [("revolute", unit[c], i) for i, c in ((5, "z"), (4, "y"), (3, "x"))]
         offsets = [(oR, ot) for kind, _, oR, ot, _ in self._direct[0]]
-        if chain != expected or any(not torch.equal(oR, torch.eye(3, dtype=oR.dtype)) or ot.abs().max() > 0
-                                    for oR, ot in offsets):
+        if chain != expected or any(
+            not torch.equal(oR, torch.eye(3, dtype=oR.dtype)) or ot.abs().max() > 0 for oR, ot in offsets
+        ):
             raise KinematicsError(f"pose chain {chain} is not the convention chain {expected}")
         return anchor_kernel(self._direct[1].numpy(), self.robot.n_pose)

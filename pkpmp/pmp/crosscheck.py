@@ -40,6 +40,5 @@ def fk_cross_check(robot: Robot, result: PMPResult) -> FKCrossCheck:
     # PMP's own mode: FK seeded at PMP's final pose says which mode that pose is in.
     own = solve_fk(robot, q_t, seed=final)
     dpos = np.linalg.norm(fk.pose[..., :3] - final[..., :3], axis=-1)
-    drot = (np.abs(fk.pose[..., 3:] - final[..., 3:]).max(-1) if robot.n_pose == 6
-            else np.zeros(len(final)))
+    drot = np.abs(fk.pose[..., 3:] - final[..., 3:]).max(-1) if robot.n_pose == 6 else np.zeros(len(final))
     return FKCrossCheck(fk.pose, dpos, drot, fk.ok, own.working_mode == fk.working_mode)

@@ -142,7 +142,7 @@ class PMPResult:
         loop never pays for an SVD per step (33 ms per step for 10,000 samples here)."""
         flat = self.pose.reshape(-1, self.pose.shape[-1])
         with torch.no_grad():
-            J = [self.schema.J_inv(flat[i:i + 65536]).cpu().numpy() for i in range(0, len(flat), 65536)]
+            J = [self.schema.J_inv(flat[i : i + 65536]).cpu().numpy() for i in range(0, len(flat), 65536)]
         cond = inverse_condition_number(np.concatenate(J), self.schema.robot.characteristic_length)
         return cond.reshape(self.pose.shape[:2])
 
@@ -193,15 +193,16 @@ def _admittance(cfg: PMPConfig, J0: torch.Tensor) -> torch.Tensor | None:
     n_pose = J0.shape[-1]
     if isinstance(cfg.admittance, str):
         if cfg.admittance not in ("metric", "metric_updated"):
-            raise LimitError(f"admittance must be 'metric', 'metric_updated', a scalar or {n_pose} values, "
-                             f"got {cfg.admittance!r}")
+            raise LimitError(
+                f"admittance must be 'metric', 'metric_updated', a scalar or {n_pose} values, got {cfg.admittance!r}"
+            )
         return _metric(J0)
-    return torch.diag_embed(_vec(cfg.admittance, n_pose, J0, "admittance")).expand_as(
-        J0.transpose(-1, -2) @ J0)
+    return torch.diag_embed(_vec(cfg.admittance, n_pose, J0, "admittance")).expand_as(J0.transpose(-1, -2) @ J0)
 
 
-def stable_gain_limit(cfg: PMPConfig, J0: torch.Tensor, A: torch.Tensor | None, bq: torch.Tensor,
-                      c: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+def stable_gain_limit(
+    cfg: PMPConfig, J0: torch.Tensor, A: torch.Tensor | None, bq: torch.Tensor, c: torch.Tensor, K: torch.Tensor
+) -> torch.Tensor:
     """Per sample, the factor by which ``K`` may be scaled before explicit Euler is unstable.
 
     ``dt * max|eig(J G diag(K))| < 2`` with ``G = (I - B_Q) C M(J)`` at the start pose.
@@ -212,10 +213,15 @@ def stable_gain_limit(cfg: PMPConfig, J0: torch.Tensor, A: torch.Tensor | None, 
     return 2.0 / (cfg.dt * lam)
 
 
-def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig = PMPConfig(),
-            measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
-            reference: tuple[torch.Tensor, torch.Tensor] | None = None,
-            q0: torch.Tensor | None = None) -> PMPResult:
+def run_pmp(
+    schema: BodySchema,
+    q_target: torch.Tensor,
+    pose0: torch.Tensor,
+    cfg: PMPConfig = PMPConfig(),
+    measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
+    reference: tuple[torch.Tensor, torch.Tensor] | None = None,
+    q0: torch.Tensor | None = None,
+) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
     One robot (batch 1) on the CPU in float64 with a schema that has ``pose_kernel()`` runs through
@@ -245,8 +251,10 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
     q_target = torch.as_tensor(q_target)
     pose0 = torch.as_tensor(pose0, dtype=q_target.dtype, device=q_target.device)
     if q_target.shape[-1] != n_act or pose0.shape[-1] != n_pose:
-        raise LimitError(f"q_target must be (..., {n_act}) and pose0 (..., {n_pose}); got "
-                         f"{tuple(q_target.shape)} and {tuple(pose0.shape)}")
+        raise LimitError(
+            f"q_target must be (..., {n_act}) and pose0 (..., {n_pose}); got "
+            f"{tuple(q_target.shape)} and {tuple(pose0.shape)}"
+        )
     q_target, pose0 = q_target.reshape(-1, n_act), pose0.reshape(-1, n_pose)
     if q_target.shape[0] != pose0.shape[0] and 1 not in (q_target.shape[0], pose0.shape[0]):
         raise LimitError(f"{q_target.shape[0]} targets and {pose0.shape[0]} start poses do not broadcast")
@@ -272,8 +280,10 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
         raise LimitError("K and D must be >= 0 and B_Q in [0, 1)")
 
     if cfg.reference not in ("min_jerk", "vtgs", "constant") or cfg.time_base not in ("none", "terminal_attractor"):
-        raise LimitError(f"reference must be 'min_jerk', 'vtgs' or 'constant' and time_base 'none' or "
-                         f"'terminal_attractor'; got {cfg.reference!r}, {cfg.time_base!r}")
+        raise LimitError(
+            f"reference must be 'min_jerk', 'vtgs' or 'constant' and time_base 'none' or "
+            f"'terminal_attractor'; got {cfg.reference!r}, {cfg.time_base!r}"
+        )
     steps = cfg.steps
     t = torch.arange(steps + 1, dtype=q_target.dtype, device=q_target.device) * cfg.dt
     if cfg.time_base == "terminal_attractor":
@@ -284,8 +294,11 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
 
     with torch.no_grad():
         q0_schema, J0 = schema.q_a_and_J_inv(pose0)
-        q0 = q0_schema if q0 is None else torch.as_tensor(q0, dtype=q0_schema.dtype,
-                                                          device=q0_schema.device).expand_as(q0_schema).clone()
+        q0 = (
+            q0_schema
+            if q0 is None
+            else torch.as_tensor(q0, dtype=q0_schema.dtype, device=q0_schema.device).expand_as(q0_schema).clone()
+        )
         try:
             check_stroke(robot, q0.cpu().numpy())
         except LimitError as e:
@@ -299,10 +312,13 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
                 raise UnstableGainError(
                     f"explicit Euler is unstable for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample {k}: "
                     f"dt * K * lambda_max(J M) = {2.0 / float(limit[k]):.3f} >= 2); the largest stable gain "
-                    f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)")
+                    f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)"
+                )
         if reference is not None:
-            q_ref, dq_ref = (x if x.dim() == 3 else x.unsqueeze(1) for x in
-                             (torch.as_tensor(r_, dtype=q0.dtype, device=q0.device) for r_ in reference))
+            q_ref, dq_ref = (
+                x if x.dim() == 3 else x.unsqueeze(1)
+                for x in (torch.as_tensor(r_, dtype=q0.dtype, device=q0.device) for r_ in reference)
+            )
             if q_ref.shape[0] != steps + 1 or dq_ref.shape[0] != steps + 1:
                 raise LimitError(f"the explicit reference needs {steps + 1} time steps, got {q_ref.shape[0]}")
             q_ref, dq_ref = q_ref.expand(steps + 1, B, n_act), dq_ref.expand(steps + 1, B, n_act)
@@ -317,10 +333,22 @@ def run_pmp(schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg
             q_ref, dq_ref = min_jerk_reference(q0, q_target, t, cfg.tau)
         # Largest excursion the motion itself asks for: start error and reference excursion.
         e0 = torch.maximum((q_target - q0).abs().amax(-1), (q_ref - q_target).abs().amax(0).amax(-1))
-        plan = _Plan(cfg=cfg, schema=schema, measure=measure, K=K, D=D, S=(1 - bq) * c, gain=gain, A=A,
-                     q_ref=q_ref, dq_ref=dq_ref, q_target=q_target, bound=cfg.divergence_factor * e0 + 0.01,
-                     lo=torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device),
-                     hi=torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device))
+        plan = _Plan(
+            cfg=cfg,
+            schema=schema,
+            measure=measure,
+            K=K,
+            D=D,
+            S=(1 - bq) * c,
+            gain=gain,
+            A=A,
+            q_ref=q_ref,
+            dq_ref=dq_ref,
+            q_target=q_target,
+            bound=cfg.divergence_factor * e0 + 0.01,
+            lo=torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device),
+            hi=torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device),
+        )
         kernel = getattr(schema, "pose_kernel", None)
         if B == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64 and kernel is not None:
             pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, kernel(), pose0, q0, J0)
@@ -357,13 +385,21 @@ class _Plan:
     def exact_inverse(self) -> bool:
         """With the updated metric and a square ``J``, ``M = (J^T J)^-1 J^T = J^-1``: solve, don't invert."""
         cfg = self.cfg
-        return (cfg.mapping == "admittance" and cfg.admittance == "metric_updated"
-                and self.schema.robot.n_act == self.schema.robot.n_pose)
+        return (
+            cfg.mapping == "admittance"
+            and cfg.admittance == "metric_updated"
+            and self.schema.robot.n_act == self.schema.robot.n_pose
+        )
 
 
 def _divergence_reason(finite: bool, in_stroke: bool) -> str:
-    return "non-finite state" if not finite else "actuator left its stroke" if not in_stroke else \
-        "error growing without bound"
+    return (
+        "non-finite state"
+        if not finite
+        else "actuator left its stroke"
+        if not in_stroke
+        else "error growing without bound"
+    )
 
 
 def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
@@ -417,8 +453,11 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
             q_new = torch.as_tensor(plan.measure(k, T_new), dtype=q0.dtype, device=q0.device)
             J_new = schema.J_inv(T_new)
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
-        good = (torch.isfinite(T_new).all(-1) & ((q_new >= lo) & (q_new <= hi)).all(-1)
-                & ((q_target - q_new).abs().amax(-1) <= bound))
+        good = (
+            torch.isfinite(T_new).all(-1)
+            & ((q_new >= lo) & (q_new <= hi)).all(-1)
+            & ((q_target - q_new).abs().amax(-1) <= bound)
+        )
         bad = alive & ~good
         any_bad = bool(bad.any())
         if any_bad:
@@ -518,12 +557,19 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
         if not (finite and in_stroke and np.abs(q_target - q_new).max() <= bound):
             finite = finite and bool(np.isfinite(q_new).all())
             status, valid = f"diverged: {_divergence_reason(finite, in_stroke)} at step {k + 1}", k
-            pose[k + 1:], qs[k + 1:] = T, q  # the trajectory holds its last valid state
+            pose[k + 1 :], qs[k + 1 :] = T, q  # the trajectory holds its last valid state
             force[k:], rate[k:] = 0.0, 0.0
             steps_run = k + 1
             break
         T, q, J = T_new, q_new, J_new
         pose[k + 1], qs[k + 1], force[k], rate[k] = T, q, F, dT
     step_time = (time.perf_counter() - t_start) / max(steps_run, 1)
-    return (torch.from_numpy(pose)[:, None], torch.from_numpy(qs)[:, None], torch.from_numpy(force)[:, None],
-            torch.from_numpy(rate)[:, None], [status], np.array([valid]), step_time)
+    return (
+        torch.from_numpy(pose)[:, None],
+        torch.from_numpy(qs)[:, None],
+        torch.from_numpy(force)[:, None],
+        torch.from_numpy(rate)[:, None],
+        [status],
+        np.array([valid]),
+        step_time,
+    )

@@ -31,17 +31,24 @@ def write_csv(result: PMPResult, robot: Robot, path: str | Path) -> Path:
     steps, B = result.pose.shape[:2]
     t = np.repeat(result.time.cpu().numpy(), B)
     sample = np.tile(np.arange(B), steps)
-    data = np.column_stack([
-        t, sample,
-        result.pose.cpu().numpy().reshape(-1, robot.n_pose),
-        result.q_a.cpu().numpy().reshape(-1, robot.n_act),
-        result.q_ref.cpu().numpy().reshape(-1, robot.n_act),
-        result.force.cpu().numpy().reshape(-1, robot.n_act),
-        result.conditioning.reshape(-1),
-    ])
+    data = np.column_stack(
+        [
+            t,
+            sample,
+            result.pose.cpu().numpy().reshape(-1, robot.n_pose),
+            result.q_a.cpu().numpy().reshape(-1, robot.n_act),
+            result.q_ref.cpu().numpy().reshape(-1, robot.n_act),
+            result.force.cpu().numpy().reshape(-1, robot.n_act),
+            result.conditioning.reshape(-1),
+        ]
+    )
     cols = trajectory_columns(robot)
-    header = (f"pkpmp PMP trajectory of {robot.name}; units: " + ", ".join(f"{n} [{u}]" for n, u in cols)
-              + "\n" + ",".join(n for n, _ in cols))
+    header = (
+        f"pkpmp PMP trajectory of {robot.name}; units: "
+        + ", ".join(f"{n} [{u}]" for n, u in cols)
+        + "\n"
+        + ",".join(n for n, _ in cols)
+    )
     np.savetxt(path, data, delimiter=",", header=header, comments="# ", fmt="%.12g")
     return path
 
@@ -50,11 +57,24 @@ def write_npz(result: PMPResult, robot: Robot, path: str | Path) -> Path:
     """Arrays ``time (S,)``, ``pose (S, B, n_pose)``, ``q_a``, ``q_ref``, ``force``, ``pose_rate``,
     ``conditioning (S, B)``, ``q_target (B, n_act)``, ``status (B,)`` and a JSON ``units`` string."""
     path = Path(path)
-    units = {"time": "s", "pose": [u for _, u in trajectory_columns(robot)[2:2 + robot.n_pose]],
-             "q_a": [a.unit for a in robot.actuators], "robot": robot.name, "geometry_hash": robot.geometry_hash}
-    np.savez(path, time=result.time.cpu().numpy(), pose=result.pose.cpu().numpy(),
-             q_a=result.q_a.cpu().numpy(), q_ref=result.q_ref.cpu().numpy(), force=result.force.cpu().numpy(),
-             pose_rate=result.pose_rate.cpu().numpy(), conditioning=result.conditioning,
-             q_target=result.q_target.cpu().numpy(),
-             status=np.array(result.status), units=json.dumps(units))
+    units = {
+        "time": "s",
+        "pose": [u for _, u in trajectory_columns(robot)[2 : 2 + robot.n_pose]],
+        "q_a": [a.unit for a in robot.actuators],
+        "robot": robot.name,
+        "geometry_hash": robot.geometry_hash,
+    }
+    np.savez(
+        path,
+        time=result.time.cpu().numpy(),
+        pose=result.pose.cpu().numpy(),
+        q_a=result.q_a.cpu().numpy(),
+        q_ref=result.q_ref.cpu().numpy(),
+        force=result.force.cpu().numpy(),
+        pose_rate=result.pose_rate.cpu().numpy(),
+        conditioning=result.conditioning,
+        q_target=result.q_target.cpu().numpy(),
+        status=np.array(result.status),
+        units=json.dumps(units),
+    )
     return path

@@ -43,8 +43,13 @@ class PMPMetrics:
     J_rel_error: np.ndarray | None = None  # max over the path of ||J_s - J_a||_F / ||J_a||_F
 
 
-def compute_metrics(result: PMPResult, analytic: BodySchema, schema: BodySchema | None = None,
-                    band: float = 2e-5, tracking_window: float | None = None) -> PMPMetrics:
+def compute_metrics(
+    result: PMPResult,
+    analytic: BodySchema,
+    schema: BodySchema | None = None,
+    band: float = 2e-5,
+    tracking_window: float | None = None,
+) -> PMPMetrics:
     """Metrics of ``result``.
 
     Args:
@@ -67,16 +72,24 @@ def compute_metrics(result: PMPResult, analytic: BodySchema, schema: BodySchema 
             q_an, J_an = analytic.q_a_and_J_inv(result.pose)
             dev = (q_s - q_an).abs().amax(-1)
             rel = torch.linalg.matrix_norm(J_s - J_an) / torch.linalg.matrix_norm(J_an)
-            extra = dict(internal_deviation=dev.amax(0).cpu().numpy(), model_discrepancy=dev[-1].cpu().numpy(),
-                         J_rel_error=rel.amax(0).cpu().numpy())
+            extra = dict(
+                internal_deviation=dev.amax(0).cpu().numpy(),
+                model_discrepancy=dev[-1].cpu().numpy(),
+                J_rel_error=rel.amax(0).cpu().numpy(),
+            )
     outside = dist > band
     last_out = np.where(outside.any(0), outside.shape[0] - 1 - np.argmax(outside[::-1], axis=0), -1)
     t = result.time.cpu().numpy()
     settle = np.where(last_out < len(t) - 1, t[np.minimum(last_out + 1, len(t) - 1)], np.inf)
     return PMPMetrics(
-        final_rmse=np.sqrt((e_final**2).mean(-1)), final_mae=np.abs(e_final).mean(-1),
-        final_mad=np.abs(e_final).max(-1), tracking_mae=np.abs(r).mean((0, 2)),
-        tracking_rmse=np.sqrt((r**2).mean((0, 2))), settling_time=settle, **extra)
+        final_rmse=np.sqrt((e_final**2).mean(-1)),
+        final_mae=np.abs(e_final).mean(-1),
+        final_mad=np.abs(e_final).max(-1),
+        tracking_mae=np.abs(r).mean((0, 2)),
+        tracking_rmse=np.sqrt((r**2).mean((0, 2))),
+        settling_time=settle,
+        **extra,
+    )
 
 
 def conditioning_along(result: PMPResult, schema: BodySchema) -> np.ndarray:

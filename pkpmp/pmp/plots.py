@@ -50,9 +50,16 @@ def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int =
     return Path(path)
 
 
-def plot_tracking(results: dict[str, PMPResult], robot: Robot, path: str | Path, band: float = 2e-5,
-                  actuator: int = 0, sample: int = 0, settling: dict[str, float] | None = None,
-                  title: str | None = None) -> Path:
+def plot_tracking(
+    results: dict[str, PMPResult],
+    robot: Robot,
+    path: str | Path,
+    band: float = 2e-5,
+    actuator: int = 0,
+    sample: int = 0,
+    settling: dict[str, float] | None = None,
+    title: str | None = None,
+) -> Path:
     """Fig. 5: one actuator against its reference for several schemas, with the settling band."""
     plt = _plt()
     s, unit = _scale(robot)
@@ -67,8 +74,11 @@ def plot_tracking(results: dict[str, PMPResult], robot: Robot, path: str | Path,
             ax.axvline(settling[label], ls="--", lw=0.8)
     for sign in (-1, 1):
         ax.axhline(target + sign * band * s, color="0.6", ls=":", lw=0.8)
-    ax.set(xlabel="t [s]", ylabel=f"q{actuator + 1} [{unit}]",
-           title=(f"{title}: " if title else "") + f"leg-space tracking (band +-{band * s:g} {unit})")
+    ax.set(
+        xlabel="t [s]",
+        ylabel=f"q{actuator + 1} [{unit}]",
+        title=(f"{title}: " if title else "") + f"leg-space tracking (band +-{band * s:g} {unit})",
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -55,8 +55,9 @@ def _broadcast_time(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return x.reshape((-1,) + (1,) * like.dim())
 
 
-def min_jerk_reference(q0: torch.Tensor, q_target: torch.Tensor, t: torch.Tensor, tau: float
-                       ) -> tuple[torch.Tensor, torch.Tensor]:
+def min_jerk_reference(
+    q0: torch.Tensor, q_target: torch.Tensor, t: torch.Tensor, tau: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``q_ref (steps, ..., n_act)`` and ``dq_ref`` from ``q0`` to ``q_target`` over ``tau`` [s].
 
     Args:
@@ -91,8 +92,9 @@ def terminal_attractor_gain(t: torch.Tensor, tau: float, dt: float) -> torch.Ten
     return torch.minimum(gamma, torch.full_like(gamma, cap))
 
 
-def vtgs_reference(q0: torch.Tensor, q_target: torch.Tensor, t: torch.Tensor, tau: float
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+def vtgs_reference(
+    q0: torch.Tensor, q_target: torch.Tensor, t: torch.Tensor, tau: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Virtual trajectory: ``q_v' = Gamma(t) (q_T - q_v)``, integrated by explicit Euler on ``t``.
 
     In continuous time this reproduces the minimum-jerk path exactly; the discrete version
@@ -133,9 +135,15 @@ def _wave(phase: torch.Tensor, kind: str) -> tuple[torch.Tensor, torch.Tensor]:
     raise ValueError(f"wave must be 'sine' or 'triangle', got {kind!r}")
 
 
-def pose_primitive(name: str, center: torch.Tensor, t: torch.Tensor, duration: float,
-                   amplitude: tuple[float, ...], wave: Literal["sine", "triangle"] = "sine",
-                   cycles: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def pose_primitive(
+    name: str,
+    center: torch.Tensor,
+    t: torch.Tensor,
+    duration: float,
+    amplitude: tuple[float, ...],
+    wave: Literal["sine", "triangle"] = "sine",
+    cycles: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One oscillatory primitive around ``center`` (6-DoF pose) over ``duration`` [s].
 
     Args:
@@ -179,9 +187,15 @@ def pose_primitive(name: str, center: torch.Tensor, t: torch.Tensor, duration: f
     return T, dT
 
 
-def primitive_sequence(names: str, start: torch.Tensor, dt: float, segment_duration: float,
-                       amplitudes: dict[str, tuple[float, ...]], wave: Literal["sine", "triangle"] = "sine",
-                       cycles: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def primitive_sequence(
+    names: str,
+    start: torch.Tensor,
+    dt: float,
+    segment_duration: float,
+    amplitudes: dict[str, tuple[float, ...]],
+    wave: Literal["sine", "triangle"] = "sine",
+    cycles: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A sequence such as ``"CBA"``: each segment starts where the previous one ended.
 
     Returns:
@@ -189,8 +203,10 @@ def primitive_sequence(names: str, start: torch.Tensor, dt: float, segment_durat
     """
     for name in names or " ":
         if name not in PRIMITIVES or name not in amplitudes:
-            raise ValueError(f"unknown primitive {name!r} in sequence {names!r} (or no amplitude for it); valid: "
-                             + ", ".join(f"{k} ({v})" for k, v in PRIMITIVES.items()))
+            raise ValueError(
+                f"unknown primitive {name!r} in sequence {names!r} (or no amplitude for it); valid: "
+                + ", ".join(f"{k} ({v})" for k, v in PRIMITIVES.items())
+            )
     n = int(round(segment_duration / dt))
     t_seg = torch.arange(n, dtype=start.dtype) * dt
     Ts, dTs = [], []
@@ -198,8 +214,15 @@ def primitive_sequence(names: str, start: torch.Tensor, dt: float, segment_durat
     for name in names:
         T, dT = pose_primitive(name, center, t_seg, segment_duration, amplitudes[name], wave, cycles)
         # End pose of this segment = start of the next.
-        T_end, _ = pose_primitive(name, center, torch.tensor([segment_duration], dtype=start.dtype),
-                                  segment_duration, amplitudes[name], wave, cycles)
+        T_end, _ = pose_primitive(
+            name,
+            center,
+            torch.tensor([segment_duration], dtype=start.dtype),
+            segment_duration,
+            amplitudes[name],
+            wave,
+            cycles,
+        )
         Ts.append(T)
         dTs.append(dT)
         center = T_end[0]
@@ -209,8 +232,7 @@ def primitive_sequence(names: str, start: torch.Tensor, dt: float, segment_durat
     return torch.arange(len(T_all), dtype=start.dtype) * dt, T_all, dT_all
 
 
-def pose_reference_to_actuator(schema, T_ref: torch.Tensor, dT_ref: torch.Tensor
-                               ) -> tuple[torch.Tensor, torch.Tensor]:
+def pose_reference_to_actuator(schema, T_ref: torch.Tensor, dT_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Map a pose reference through a schema: ``q_ref = q_a(T_ref)``, ``dq_ref = J_inv dT_ref``."""
     q, J = schema.q_a_and_J_inv(T_ref)
     return q, (J @ dT_ref.unsqueeze(-1)).squeeze(-1)

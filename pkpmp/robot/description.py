@@ -173,8 +173,7 @@ class Robot:
     @property
     def characteristic_length(self) -> float:
         """Mean platform-anchor radius [m]: scales rotation columns for conditioning."""
-        r = [np.linalg.norm(self.model.frames[leg.anchor_frame_id].placement.translation)
-             for leg in self.legs]
+        r = [np.linalg.norm(self.model.frames[leg.anchor_frame_id].placement.translation) for leg in self.legs]
         return float(max(np.mean(r), 1e-3))
 
     @property
@@ -211,9 +210,11 @@ class Robot:
         """A few lines describing the robot (used by ``pkpmp check``)."""
         unit = {"prismatic": "mm", "revolute": "deg"}
         scale = {"prismatic": 1e3, "revolute": 180.0 / np.pi}
-        lines = [f"robot      {self.name}  ({self.source})",
-                 f"legs       {len(self.legs)} closures, {self.n_act} actuators ({self.actuator_kind}), "
-                 f"pose {'[x y z]' if self.translation_only else '[x y z roll pitch yaw]'}"]
+        lines = [
+            f"robot      {self.name}  ({self.source})",
+            f"legs       {len(self.legs)} closures, {self.n_act} actuators ({self.actuator_kind}), "
+            f"pose {'[x y z]' if self.translation_only else '[x y z roll pitch yaw]'}",
+        ]
         for a in self.actuators:
             s, u = scale[a.kind], unit[a.kind]
             lines.append(f"  {a.joint:<16s} stroke {a.lower * s:9.3f} .. {a.upper * s:9.3f} {u}")

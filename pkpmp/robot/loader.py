@@ -53,7 +53,8 @@ def load_robot(path_or_name: str | Path) -> Robot:
         return parse_robot(designs.bundled_urdf(name), source=f"bundled:{name}")
     raise RobotDescriptionError(
         f"no robot file {str(p)!r}; give a path to a .urdf file or a bundled robot: "
-        + ", ".join(designs.bundled_names()))
+        + ", ".join(designs.bundled_names())
+    )
 
 
 def _num(el: ET.Element, attr: str, what: str) -> float:
@@ -98,7 +99,8 @@ def _check_tree(root: ET.Element) -> tuple[set[str], dict[str, ET.Element]]:
         if child in parent_of:
             raise RobotDescriptionError(
                 f"link {child!r} has two parent joints ({parent_of[child]!r} and {n!r}); URDF is a "
-                "tree: close the loop with a <closure tip=... anchor=...> in the pkpmp block instead")
+                "tree: close the loop with a <closure tip=... anchor=...> in the pkpmp block instead"
+            )
         parent_of[child] = n
     roots = [n for n in seen if n not in parent_of]
     if len(roots) != 1:
@@ -113,14 +115,14 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
     except ET.ParseError as e:
         raise RobotDescriptionError(f"{source} is not a URDF file: XML parse error ({e})") from e
     if root.tag != "robot":
-        raise RobotDescriptionError(
-            f"{source} is not a URDF file: root element is <{root.tag}>, expected <robot>")
+        raise RobotDescriptionError(f"{source} is not a URDF file: root element is <{root.tag}>, expected <robot>")
     links, joints = _check_tree(root)
     block = root.find("pkpmp")
     if block is None:
         raise RobotDescriptionError(
             f"{source} has no <pkpmp> block: a parallel robot needs its pose chain, closures and "
-            "actuators declared (see docs/robot-format.md)")
+            "actuators declared (see docs/robot-format.md)"
+        )
     try:
         model = pin.buildModelFromXML(text)
     except Exception as e:  # Pinocchio raises bare RuntimeError / ValueError
@@ -133,11 +135,13 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
     if len(closures) < n_pose:
         raise RobotDescriptionError(
             f"fewer closures than needed: {len(closures)} closures for a {n_pose}-DoF platform; "
-            f"each of the {n_pose} actuated legs needs a <closure> (3-D point constraint)")
+            f"each of the {n_pose} actuated legs needs a <closure> (3-D point constraint)"
+        )
     if len(actuators) != n_pose:
         raise RobotDescriptionError(
             f"{len(actuators)} actuators for a {n_pose}-DoF pose; the robot needs exactly "
-            f"{n_pose} (one per pose coordinate)")
+            f"{n_pose} (one per pose coordinate)"
+        )
     legs = _build_legs(model, closures, actuators, pose_joint_ids, platform)
     # Mobility (Gruebler): with the pose fixed, the leg joints must be exactly determined by
     # the 3 point constraints of each closure.
@@ -146,12 +150,24 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         raise RobotDescriptionError(
             f"{len(closures)} closures impose {3 * len(closures)} constraints but the legs have "
             f"{n_leg_dof} joint DoF; with the pose fixed every leg must be exactly constrained "
-            "(3 joint DoF per closed leg, e.g. universal + prismatic, or motor + universal elbow)")
+            "(3 joint DoF per closed leg, e.g. universal + prismatic, or motor + universal elbow)"
+        )
     name = root.get("name") or Path(source).stem
     return Robot(
-        name=name, source=source, urdf_xml=text, model=model, pose_names=pose_names,
-        pose_joint_ids=pose_joint_ids, platform=platform, closures=closures, actuators=actuators,
-        legs=legs, workspace_lower=lower, workspace_upper=upper, home_pose=home)
+        name=name,
+        source=source,
+        urdf_xml=text,
+        model=model,
+        pose_names=pose_names,
+        pose_joint_ids=pose_joint_ids,
+        platform=platform,
+        closures=closures,
+        actuators=actuators,
+        legs=legs,
+        workspace_lower=lower,
+        workspace_upper=upper,
+        home_pose=home,
+    )
 
 
 def _parse_pose_chain(block, model, joints):
@@ -159,17 +175,20 @@ def _parse_pose_chain(block, model, joints):
     if chain is None:
         raise RobotDescriptionError(
             "the pkpmp block has no <pose_chain>: declare the virtual joints x, y, z[, roll, pitch, "
-            "yaw] that carry the platform (see docs/robot-format.md)")
+            "yaw] that carry the platform (see docs/robot-format.md)"
+        )
     coords = chain.findall("coordinate")
     names = tuple(c.get("name", "") for c in coords)
     if names not in (_POSE6, _POSE3):
         raise RobotDescriptionError(
-            f"pose chain coordinates are {list(names)}; expected {list(_POSE6)} or {list(_POSE3)} "
-            "in that order")
+            f"pose chain coordinates are {list(names)}; expected {list(_POSE6)} or {list(_POSE3)} in that order"
+        )
     platform = chain.get("platform")
     if not platform or not model.existBodyName(platform):
-        raise RobotDescriptionError("pose_chain platform: " + did_you_mean(
-            "link", str(platform), (f.name for f in model.frames if f.type == pin.FrameType.BODY)))
+        raise RobotDescriptionError(
+            "pose_chain platform: "
+            + did_you_mean("link", str(platform), (f.name for f in model.frames if f.type == pin.FrameType.BODY))
+        )
     ids, lo, hi, home = [], [], [], []
     for c, n in zip(coords, names):
         jn = c.get("joint", "")
@@ -180,11 +199,13 @@ def _parse_pose_chain(block, model, joints):
         if kind != f"JointModel{_POSE_JOINT[n]}":
             raise RobotDescriptionError(
                 f"pose coordinate {n!r}: joint {jn!r} is {kind}; it must be "
-                f"{'prismatic' if n in _POSE3 else 'revolute'} about the {_POSE_JOINT[n][1]} axis")
+                f"{'prismatic' if n in _POSE3 else 'revolute'} about the {_POSE_JOINT[n][1]} axis"
+            )
         if not np.allclose(model.jointPlacements[jid].homogeneous, np.eye(4), atol=1e-12):
             raise RobotDescriptionError(
                 f"pose joint {jn!r} has a non-identity <origin>; pose-chain joints must have "
-                "identity origins so that joint values equal pose coordinates")
+                "identity origins so that joint values equal pose coordinates"
+            )
         what = f"pose coordinate {n!r}"
         lo.append(_num(c, "min", what))
         hi.append(_num(c, "max", what))
@@ -200,15 +221,18 @@ def _parse_pose_chain(block, model, joints):
         if model.parents[by_name[b]] != by_name[a]:
             raise RobotDescriptionError(
                 f"pose chain order: joint of {b!r} must be the child of the joint of {a!r}; the tree "
-                f"order must be {' -> '.join(order)} so that R = Rz(yaw) Ry(pitch) Rx(roll)")
+                f"order must be {' -> '.join(order)} so that R = Rz(yaw) Ry(pitch) Rx(roll)"
+            )
     if model.parents[by_name[order[0]]] != 0:
         raise RobotDescriptionError("the pose chain must start at the root (base) link")
     fid = model.getFrameId(platform, pin.FrameType.BODY)
     if model.frames[fid].parentJoint != by_name[order[-1]] or not np.allclose(
-            model.frames[fid].placement.homogeneous, np.eye(4), atol=1e-12):
+        model.frames[fid].placement.homogeneous, np.eye(4), atol=1e-12
+    ):
         raise RobotDescriptionError(
             f"platform link {platform!r} must be the child of the last pose joint "
-            f"({model.names[by_name[order[-1]]]!r}) with an identity origin")
+            f"({model.names[by_name[order[-1]]]!r}) with an identity origin"
+        )
     return names, tuple(ids), platform, np.array(lo), np.array(hi), np.array(home)
 
 
@@ -225,8 +249,9 @@ def _parse_closures(block, model, links) -> tuple[Closure, ...]:
         tip, anchor = el.get("tip", ""), el.get("anchor", "")
         for role, fr in (("tip", tip), ("anchor", anchor)):
             if fr not in links or not model.existBodyName(fr):
-                raise RobotDescriptionError(f"closure {name!r} {role}: " + did_you_mean(
-                    "frame", fr, _body_frames(model)))
+                raise RobotDescriptionError(
+                    f"closure {name!r} {role}: " + did_you_mean("frame", fr, _body_frames(model))
+                )
         out.append(Closure(name, tip, anchor))
     if not out:
         raise RobotDescriptionError("the pkpmp block declares no <closure>; a parallel robot needs one per leg")
@@ -249,12 +274,12 @@ def _parse_actuators(block, model, joints) -> tuple[Actuator, ...]:
             kind = "revolute"
         else:
             raise RobotDescriptionError(
-                f"actuator joint {jn!r} is {short}; actuators must be prismatic or (bounded) revolute")
+                f"actuator joint {jn!r} is {short}; actuators must be prismatic or (bounded) revolute"
+            )
         what = f"actuator {jn!r}"
         lo, hi = _num(el, "min", what), _num(el, "max", what)
         if not hi > lo:
-            raise RobotDescriptionError(
-                f"{what}: stroke max {hi} must be greater than min {lo} (non-positive stroke)")
+            raise RobotDescriptionError(f"{what}: stroke max {hi} must be greater than min {lo} (non-positive stroke)")
         if kind == "prismatic" and lo <= 0:
             raise RobotDescriptionError(f"{what}: leg-length stroke min {lo} m must be positive")
         out.append(Actuator(jn, kind, _num(el, "offset", what), lo, hi))
@@ -268,39 +293,49 @@ def _build_legs(model, closures, actuators, pose_joint_ids, platform) -> tuple[L
     platform_joint = model.frames[model.getFrameId(platform, pin.FrameType.BODY)].parentJoint
     pose_set = set(pose_joint_ids)
     act_ids = {model.getJointId(a.joint): i for i, a in enumerate(actuators)}
-    supports = {c.name: {j for j in model.supports[model.frames[model.getFrameId(
-        c.tip, pin.FrameType.BODY)].parentJoint] if j != 0} for c in closures}
+    supports = {
+        c.name: {
+            j for j in model.supports[model.frames[model.getFrameId(c.tip, pin.FrameType.BODY)].parentJoint] if j != 0
+        }
+        for c in closures
+    }
     for a in actuators:
         jid = model.getJointId(a.joint)
         if not any(jid in s for s in supports.values()):
             raise RobotDescriptionError(
                 f"actuator {a.joint!r} is not in any loop: no closure's leg passes through it "
-                f"(closures: {', '.join(c.name for c in closures)})")
+                f"(closures: {', '.join(c.name for c in closures)})"
+            )
     legs_by_act: dict[int, Leg] = {}
     for c in closures:
         tip_id = model.getFrameId(c.tip, pin.FrameType.BODY)
         anc_id = model.getFrameId(c.anchor, pin.FrameType.BODY)
         if model.frames[anc_id].parentJoint != platform_joint:
             raise RobotDescriptionError(
-                f"closure {c.name!r}: anchor {c.anchor!r} must be fixed to the platform link {platform!r}")
+                f"closure {c.name!r}: anchor {c.anchor!r} must be fixed to the platform link {platform!r}"
+            )
         support = [j for j in model.supports[model.frames[tip_id].parentJoint] if j != 0]
         if not support or any(j in pose_set for j in support):
             raise RobotDescriptionError(
                 f"closure {c.name!r}: tip {c.tip!r} must be on a leg that hangs from the base, not on "
-                "the platform or the pose chain")
+                "the platform or the pose chain"
+            )
         acts = [act_ids[j] for j in support if j in act_ids]
         if len(acts) != 1:
             names = [actuators[i].joint for i in acts]
             raise RobotDescriptionError(
-                f"closure {c.name!r}: its leg must contain exactly one actuator, found {names or 'none'}")
+                f"closure {c.name!r}: its leg must contain exactly one actuator, found {names or 'none'}"
+            )
         for j in support:
             if model.joints[j].nq != 1 or model.joints[j].nv != 1:
                 raise RobotDescriptionError(
                     f"leg joint {model.names[j]!r} is {model.joints[j].shortname()}; leg joints must be "
-                    "1-DoF revolute or prismatic (write a universal joint as two revolutes)")
+                    "1-DoF revolute or prismatic (write a universal joint as two revolutes)"
+                )
         if acts[0] in legs_by_act:
             raise RobotDescriptionError(
                 f"actuator {actuators[acts[0]].joint!r} is in two closures "
-                f"({legs_by_act[acts[0]].closure.name!r}, {c.name!r})")
+                f"({legs_by_act[acts[0]].closure.name!r}, {c.name!r})"
+            )
         legs_by_act[acts[0]] = Leg(c, acts[0], tuple(support), tip_id, anc_id)
     return tuple(legs_by_act[i] for i in range(len(actuators)))
