@@ -15,6 +15,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 import pkpmp  # noqa: E402
 from pkpmp.kinematics import PinocchioKinematics, sample_workspace  # noqa: E402
 
+# One torch thread: the suite's tensors are small, and on two cores intra-op threads only add
+# synchronisation (a batched B = 8 PMP step went from 5.2 ms to 1.3 ms).
+torch.set_num_threads(1)
+
 ROOT = Path(__file__).resolve().parents[1]
 ROBOTS = ("stewart_sim", "sps6_prototype", "delta_kr3_legs", "delta_rotary")
 N_POSES = 1000

@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 
+import pytest
 from conftest import ROOT
 
 from pkpmp.cli import main
@@ -74,6 +75,7 @@ def test_reproduce_table2_analytic_only(tmp_path, capsys):
     assert "Table II" in text and text.count("\n7 ") == 1 and "unstable, 0.3574" in text
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_commands(tmp_path, capsys):
     ckpt = tmp_path / "d.pt"
     assert (
@@ -142,6 +144,7 @@ def test_demo_bad_device_is_one_line(capsys):
     assert err.startswith("pkpmp: error: device 'cuda:7' is not available here; valid: cpu")
 
 
+@pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path, monkeypatch):
     from pkpmp.demo import run_demo
     from pkpmp.learn import RECIPES

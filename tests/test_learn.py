@@ -86,6 +86,7 @@ def _perturbed(name: str, rng: np.random.Generator):
     return parse_robot(real.urdf())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pinn", "legwise"])
 def test_training_from_measured_data_beats_nominal_model(tmp_path, kind):
     rng = np.random.default_rng(0)

@@ -44,6 +44,7 @@ def test_table1_analytic_matches_paper_tracking_shape(sps6):
     assert "Table I" in paper.format_table1(rows)
 
 
+@pytest.mark.slow
 def test_table2_with_learned_schemas_small(sps6):
     recipe = RECIPES["quick"].with_overrides(n_samples=6000, epochs=2)
     pinn = train_schema(sps6, build_model(sps6, "pinn"), recipe, progress=False).model
