@@ -6,7 +6,17 @@ Pinocchio ground truth, CasADi FK), learned body schemas, the PMP engine, the fa
 
 from pkpmp import paper
 from pkpmp.bus import FakeDrives, Fault, Streamer, run_pmp_on_bus, stream_result
-from pkpmp.errors import KinematicsError, LimitError, PkpmpError, RobotDescriptionError
+from pkpmp.errors import (
+    BudgetError,
+    ConfigError,
+    InputFileError,
+    KinematicsError,
+    LimitError,
+    OutputError,
+    PkpmpError,
+    PkpmpWarning,
+    RobotDescriptionError,
+)
 from pkpmp.kinematics import (
     ClosedFormKinematics,
     FKResult,
@@ -26,6 +36,11 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BodySchema",
+    "BudgetError",
+    "ConfigError",
+    "InputFileError",
+    "OutputError",
+    "PkpmpWarning",
     "ClosedFormKinematics",
     "FKResult",
     "FakeDrives",

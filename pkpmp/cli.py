@@ -1,13 +1,20 @@
 """The ``pkpmp`` command: parse arguments, call the public API, turn errors into exit codes.
 
-Every command catches :class:`~pkpmp.errors.PkpmpError` and prints one line
-(``pkpmp: error: ...``) with exit code 2; any other exception keeps its traceback.
+Exit codes: 0 done; 1 done but the result is not good (methods disagree, a run diverged, a stream
+stopped on a fault); 2 bad input -- a :class:`~pkpmp.errors.PkpmpError`, printed as one line
+``pkpmp: error: ...``, or an argument argparse refuses; 130 interrupted (Ctrl-C or SIGTERM: files
+are complete or untouched, drives are quick-stopped, a stream's log is written). Warnings print as
+one line ``pkpmp: warning: ...``. Anything else is a bug in pkpmp: one line saying so, exit code 3
+(``PKPMP_DEBUG=1`` shows the traceback).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import warnings
 
 from pkpmp.errors import PkpmpError
 
@@ -46,15 +53,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from pkpmp.learn import RECIPES, build_model, load_measured, save_schema, train_schema, write_curve
+    from pkpmp.outputs import check_writable
     from pkpmp.robot.loader import load_robot
 
+    out = Path(args.out)
+    curve = [out.parent / f"{out.stem}_curve.csv", out.parent / f"{out.stem}_curve.png"]
+    check_writable([out, *curve], force=args.force)  # before the training, not after it
     robot = load_robot(args.robot)
     data = load_measured(robot, args.data) if args.data else None
     recipe = RECIPES[args.recipe].with_overrides(epochs=args.epochs, n_samples=args.samples)
     result = train_schema(robot, build_model(robot, args.model, seed=args.seed), recipe, data=data, seed=args.seed)
-    path = save_schema(result, args.out)
-    csv, png = write_curve(result, path.parent, stem=path.stem + "_curve")
+    path = save_schema(result, out, force=args.force)
+    csv, png = write_curve(result, path.parent, stem=path.stem + "_curve", force=args.force)
     scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     jrel = "n/a (measured data)" if result.J_rel_error is None else f"{result.J_rel_error:.2e}"
     print(
@@ -93,14 +106,22 @@ def _cmd_move(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from pkpmp.bus import StreamInterrupted
     from pkpmp.errors import LimitError
     from pkpmp.kinematics.casadi_fk import solve_fk
     from pkpmp.kinematics.closed_form import ClosedFormKinematics
     from pkpmp.kinematics.limits import check_stroke, workspace_violations
+    from pkpmp.outputs import plan_outputs
     from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
     from pkpmp.pmp.plots import plot_motion
     from pkpmp.robot.loader import load_robot
 
+    csv_path, npz_path, png_path = plan_outputs(
+        args.out, ("trajectory.csv", "trajectory.npz", "motion.png"), force=args.force
+    )
+    cfg = PMPConfig(
+        K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau, mapping=args.mapping
+    )
     robot = load_robot(args.robot)
     analytic = ClosedFormKinematics(robot)
     if args.target_pose is not None:
@@ -128,17 +149,12 @@ def _cmd_move(args: argparse.Namespace) -> int:
         if not fk.ok:
             raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
     schema = _schema_from_arg(robot, args.schema)
-    cfg = PMPConfig(
-        K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau, mapping=args.mapping
-    )
     res = run_pmp(schema, torch.as_tensor(q_t), torch.as_tensor(robot.home_pose), cfg)
     m = compute_metrics(res, analytic, schema=None if args.schema == "analytic" else schema, tracking_window=args.tau)
     x = fk_cross_check(robot, res)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(res, robot, out / "trajectory.csv")
-    write_npz(res, robot, out / "trajectory.npz")
-    plot_motion(res, robot, out / "motion.png")
+    write_csv(res, robot, csv_path, force=args.force)
+    write_npz(res, robot, npz_path, force=args.force)
+    plot_motion(res, robot, png_path, force=args.force)
     s, u = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     print(f"schema {args.schema}, K {args.K:g}, dt {args.dt:g} s, status {res.status[0]}")
     print(f"final    MAE {m.final_mae[0] * s:.3e} RMSE {m.final_rmse[0] * s:.3e} MAD {m.final_mad[0] * s:.3e} {u}")
@@ -154,70 +170,62 @@ def _cmd_move(args: argparse.Namespace) -> int:
     if args.bus:
         from pkpmp.bus import stream_result
 
-        log = stream_result(robot, res, interface=args.interface, channel=args.channel, clock=args.clock)
-        print(log.summary())
-    print(f"wrote {out}/trajectory.csv, trajectory.npz, motion.png")
+        if res.status[0] != "ok":
+            print("bus: not streamed: the run did not reach its target")
+        else:
+            try:
+                log = stream_result(robot, res, interface=args.interface, channel=args.channel, clock=args.clock)
+            except StreamInterrupted as e:
+                print(e.log.summary())
+                raise
+            print(log.summary())
+    print(f"wrote {Path(args.out)}/trajectory.csv, trajectory.npz, motion.png")
     return 0 if res.status[0] == "ok" else 1
 
 
 def _cmd_stream(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    import numpy as np
-
-    from pkpmp.bus import Fault, stream_trajectory
-    from pkpmp.errors import PkpmpError
+    from pkpmp.bus import Fault, StreamInterrupted, stream_trajectory
+    from pkpmp.outputs import check_writable
+    from pkpmp.pmp.export import read_trajectory
     from pkpmp.robot.loader import load_robot
 
-    robot = load_robot(args.robot)
-    path = Path(args.trajectory)
-    if not path.is_file():
-        raise PkpmpError(f"no trajectory file {str(path)!r} (write one with pkpmp move: trajectory.npz or .csv)")
-    if path.suffix == ".npz":
-        z = np.load(path, allow_pickle=False)
-        if "q_a" not in z or "time" not in z:
-            raise PkpmpError(f"{path.name}: an NPZ trajectory needs arrays 'time' and 'q_a' (pkpmp move writes them)")
-        q = z["q_a"][:, args.sample] if z["q_a"].ndim == 3 else z["q_a"]
-        t = z["time"]
-    elif path.suffix == ".csv":
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-        header_line = next(ln for ln in lines if not ln.startswith("#") or "t,sample" in ln)
-        names = header_line.lstrip("# ").split(",")
-        data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
-        col = {n: i for i, n in enumerate(names)}
-        if "t" not in col or any(f"q{i + 1}" not in col for i in range(robot.n_act)):
-            raise PkpmpError(f"{path.name}: a CSV trajectory needs columns t and q1..q{robot.n_act}")
-        if "sample" in col:
-            data = data[data[:, col["sample"]] == args.sample]
-        q = data[:, [col[f"q{i + 1}"] for i in range(robot.n_act)]]
-        t = data[:, col["t"]]
-    else:
-        raise PkpmpError(f"{path.name}: unknown trajectory format {path.suffix!r}; use .npz or .csv")
-    if len(t) < 2:
-        raise PkpmpError(f"{path.name}: a trajectory needs at least 2 steps")
-    dt = float(t[1] - t[0])
-    faults = [Fault.parse(f, period=dt) for f in args.fault]
-    log = stream_trajectory(
-        robot,
-        q,
-        dt,
-        interface=args.interface,
-        channel=args.channel,
-        clock=args.clock,
-        faults=faults,
-        recover=args.recover,
-    )
-    print(log.summary())
     if args.log:
-        log.write_candump(args.log)
-        print(f"frames written to {args.log} (candump format; decode with pkpmp/bus/pkpmp.dbc)")
+        check_writable([args.log], force=args.force)  # before anything moves
+    robot = load_robot(args.robot)
+    traj = read_trajectory(robot, args.trajectory, sample=args.sample)
+    faults = [Fault.parse(f, period=traj.dt) for f in args.fault]
+    for f in faults:
+        f.check_nodes(robot.n_act)
+
+    def write_log(log) -> None:
+        if args.log:
+            log.write_candump(args.log, force=args.force)
+            print(f"frames written to {args.log} (candump format; decode with pkpmp/bus/pkpmp.dbc)")
+
+    try:
+        log = stream_trajectory(
+            robot,
+            traj.q_a,
+            traj.dt,
+            interface=args.interface,
+            channel=args.channel,
+            clock=args.clock,
+            faults=faults,
+            recover=args.recover,
+        )
+    except StreamInterrupted as e:
+        print(e.log.summary())
+        write_log(e.log)
+        raise
+    print(log.summary())
+    write_log(log)
     return 0 if log.stopped_at is None else 1
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pkpmp.demo import run_demo
 
-    run_demo(args.robot, out=args.out, seed=args.seed, device=args.device, retrain=args.retrain)
+    run_demo(args.robot, out=args.out, seed=args.seed, device=args.device, retrain=args.retrain, force=args.force)
     return 0
 
 
@@ -227,9 +235,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pkpmp import paper
     from pkpmp.kinematics.closed_form import ClosedFormKinematics
     from pkpmp.learn.cache import cached_schema
+    from pkpmp.outputs import plan_outputs
     from pkpmp.pmp.plots import plot_tracking
     from pkpmp.robot.loader import load_robot
 
+    panels = plan_outputs(args.out, [f"fig5_K{int(K)}.png" for K in paper.TABLE1_K], force=args.force)
     robot = load_robot("sps6_prototype")
     schemas = {}
     for kind, ckpt in (("ann", args.ann), ("pinn", args.pinn)):
@@ -242,19 +252,20 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             print(f"{kind.upper()} schema {'trained' if trained else 'from cache'}: {path}")
             schemas[kind.upper()] = model
     schemas["analytic"] = ClosedFormKinematics(robot)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if args.table == "table1":
         rows = paper.table1(robot, schemas)
         print(paper.format_table1(rows))
-        for K in paper.TABLE1_K:
+        for K, panel in zip(paper.TABLE1_K, panels):
             res = {r.schema: r.result for r in rows if r.K == K and r.result is not None}
             settle = {r.schema: float(r.metrics.settling_time[0]) for r in rows if r.K == K}
-            plot_tracking(res, robot, out / f"fig5_K{int(K)}.png", settling=settle, title=f"K = {K:g}")
-        print(f"wrote Fig. 5 panels to {out}/fig5_K*.png")
+            plot_tracking(res, robot, panel, settling=settle, title=f"K = {K:g}", force=args.force)
+        print(f"wrote Fig. 5 panels to {Path(args.out)}/fig5_K*.png")
     else:
         print(paper.format_table2(paper.table2(robot, schemas)))
     return 0
+
+
+_FORCE_HELP = "replace existing files even if pkpmp did not write them (default: refuse)"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -276,6 +287,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0, help="seed of the targets and the training (default 0)")
     d.add_argument("--device", default="cpu", help="torch device for training and PMP (default cpu)")
     d.add_argument("--retrain", action="store_true", help="train a new PINN even if one is cached")
+    d.add_argument("--force", action="store_true", help=_FORCE_HELP)
     d.set_defaults(func=_cmd_demo)
 
     c = sub.add_parser(
@@ -304,7 +316,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, help="override the recipe's epochs")
     t.add_argument("--samples", type=int, help="override the recipe's number of poses")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", required=True, help="checkpoint path (.pt)")
+    t.add_argument("--out", required=True, help="checkpoint path (.pt); the curve goes beside it (STEM_curve.csv/png)")
+    t.add_argument("--force", action="store_true", help=_FORCE_HELP)
     t.set_defaults(func=_cmd_train)
 
     e = sub.add_parser(
@@ -346,6 +359,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--channel", default="pkpmp", help="python-can channel (default pkpmp)")
     m.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
     m.add_argument("--out", default="pkpmp_move", help="output folder (default ./pkpmp_move)")
+    m.add_argument("--force", action="store_true", help=_FORCE_HELP)
     m.set_defaults(func=_cmd_move)
 
     st = sub.add_parser(
@@ -371,7 +385,8 @@ def _parser() -> argparse.ArgumentParser:
         help="e.g. drop_reply:2:100:3 (SYNC frames) or drive_fault:4:1.5s (seconds); repeatable",
     )
     st.add_argument("--recover", action="store_true", help="after a quick stop, reset and re-enable in place")
-    st.add_argument("--log", help="write every frame to this candump log")
+    st.add_argument("--log", help="write every frame to this candump log (also after a fault or Ctrl-C)")
+    st.add_argument("--force", action="store_true", help=_FORCE_HELP)
     st.set_defaults(func=_cmd_stream)
 
     r = sub.add_parser(
@@ -388,18 +403,53 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--analytic-only", action="store_true", help="skip the learned schemas")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", default="pkpmp_reproduce")
+    r.add_argument("--force", action="store_true", help=_FORCE_HELP)
     r.set_defaults(func=_cmd_reproduce)
     return p
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"pkpmp: warning: {str(message).splitlines()[0] if str(message) else category.__name__}", file=sys.stderr)
+
+
+def _sigterm_as_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``pkpmp`` console script; returns the exit code."""
+    """Entry point of the ``pkpmp`` console script; returns the exit code (module docstring)."""
     args = _parser().parse_args(argv)
+    restore = {}
     try:
-        return args.func(args)
+        restore[signal.SIGTERM] = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    except ValueError:  # not the main thread (main() called from a worker): no handler to install
+        pass
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = _one_line_warning
+            return args.func(args)
     except PkpmpError as e:
-        print(f"pkpmp: error: {e}", file=sys.stderr)
+        print(f"pkpmp: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("pkpmp: interrupted (files are complete or untouched; drives were quick-stopped)", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("pkpmp: error: out of memory; ask for less (fewer poses, samples or steps)", file=sys.stderr)
+        return 2
+    except Exception as e:  # a bug in pkpmp: say so in one line, keep the traceback for PKPMP_DEBUG
+        if os.environ.get("PKPMP_DEBUG"):
+            raise
+        print(
+            f"pkpmp: internal error: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''} "
+            "-- this is a bug in pkpmp; please report it with the command line (PKPMP_DEBUG=1 shows the traceback)",
+            file=sys.stderr,
+        )
+        return 3
+    finally:
+        for sig, handler in restore.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

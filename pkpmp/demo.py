@@ -28,6 +28,7 @@ from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.kinematics.limits import check_stroke, workspace_violations
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.learn.cache import cached_schema
+from pkpmp.outputs import atomic_write, plan_outputs, save_figure
 from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
 from pkpmp.pmp.plots import plot_motion
 from pkpmp.robot.description import Robot
@@ -46,6 +47,23 @@ class DemoRow:
     settling: float
     fk_disagreement: float
     bus: dict | None
+
+
+_SCHEMAS = ("PINN", "analytic")
+
+
+def _check_device(device: str) -> None:
+    """Refuse a torch device that does not exist here, in one line."""
+    valid = "cpu" + (f", cuda (cuda:0..cuda:{torch.cuda.device_count() - 1})" if torch.cuda.is_available() else "")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise PkpmpError(f"device {device!r} is not a torch device; valid here: {valid}") from e
+    ok = dev.type == "cpu" or (
+        dev.type == "cuda" and torch.cuda.is_available() and (dev.index or 0) < torch.cuda.device_count()
+    )
+    if not ok:
+        raise PkpmpError(f"device {device!r} is not available here; valid: {valid}")
 
 
 def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:
@@ -70,7 +88,7 @@ def _fmt_pose(robot: Robot, T: np.ndarray) -> str:
     return "[" + ", ".join(parts) + "]"
 
 
-def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path) -> None:
+def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path, force: bool = False) -> None:
     """3-D picture (base, legs, platform) from Pinocchio's assembly at each pose."""
     import matplotlib
 
@@ -96,8 +114,7 @@ def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path) -> None:
             ax.plot(r[:, 0], r[:, 1], r[:, 2], color=color)
         ax.set(title=label, xlabel="x [mm]", ylabel="y [mm]", zlabel="z [mm]")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90, force=force)
 
 
 def run_demo(
@@ -108,16 +125,23 @@ def run_demo(
     retrain: bool = False,
     recipe: str = "demo",
     print_fn=print,
+    force: bool = False,
 ) -> Path:
-    """Run the demo and return the output folder (see the module docstring)."""
+    """Run the demo and return the output folder (see the module docstring).
+
+    Raises:
+        PkpmpError: an unknown device or robot; :class:`~pkpmp.errors.OutputError` when ``out`` is a
+            file or holds files of the same names that pkpmp did not write (``force`` replaces them).
+    """
     t_start = time.perf_counter()
-    if device != "cpu" and not (device.startswith("cuda") and torch.cuda.is_available()):
-        raise PkpmpError(
-            f"device {device!r} is not available here; valid: cpu" + (", cuda" if torch.cuda.is_available() else "")
-        )
+    _check_device(device)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     robot = load_robot(robot_name)
+    targets = demo_targets(robot, seed)
+    stems = [f"{name.replace(' ', '')}_{sname}" for name, _ in targets for sname in _SCHEMAS]
+    names = [f"trajectory_{stem}.{ext}" for stem in stems for ext in ("csv", "npz")]
+    names += [f"motion_{stem}.png" for stem in stems if stem.endswith("_PINN")]
+    plan_outputs(out, [*names, "robot_3d.png", "training_curve.png", "report.md"], force=force)
     s, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     print_fn(f"== {robot.name}: {len(robot.legs)} legs, {robot.actuator_kind} actuators, loaded through Pinocchio")
     rep = cross_check(robot, n_poses=50, seed=seed)
@@ -140,11 +164,10 @@ def run_demo(
     pinn = pinn.to(device)
     print_fn(f"PINN schema {'trained now' if trained else 'reused from cache'}: {ckpt}")
     analytic = ClosedFormKinematics(robot)
-    schemas = {"PINN": pinn, "analytic": analytic}
+    schemas = dict(zip(_SCHEMAS, (pinn, analytic)))
     home = torch.as_tensor(robot.home_pose, device=device)
     cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=4.0, tau=1.5)
     rows: list[DemoRow] = []
-    targets = demo_targets(robot, seed)
     motion_poses = {"start (home)": robot.home_pose}
     for name, T in targets:
         q_t = analytic.q_a(torch.as_tensor(T, device=device))
@@ -160,10 +183,10 @@ def run_demo(
             x = fk_cross_check(robot, res)
             bus = None
             stem = f"{name.replace(' ', '')}_{sname}"
-            write_csv(res, robot, out / f"trajectory_{stem}.csv")
-            write_npz(res, robot, out / f"trajectory_{stem}.npz")
+            write_csv(res, robot, out / f"trajectory_{stem}.csv", force=force)
+            write_npz(res, robot, out / f"trajectory_{stem}.npz", force=force)
             if sname == "PINN":
-                plot_motion(res, robot, out / f"motion_{stem}.png")
+                plot_motion(res, robot, out / f"motion_{stem}.png", force=force)
                 if res.status[0] == "ok":
                     log = stream_result(robot, res, channel=f"demo-{stem}")
                     bus = log.counts()
@@ -180,10 +203,11 @@ def run_demo(
                     bus,
                 )
             )
-    _plot_robot(robot, motion_poses, out / "robot_3d.png")
+    _plot_robot(robot, motion_poses, out / "robot_3d.png", force=force)
     curve = ckpt.parent / f"{ckpt.stem}_curve.png"
     if curve.is_file():
-        (out / "training_curve.png").write_bytes(curve.read_bytes())
+        with atomic_write(out / "training_curve.png", "wb", force=force) as f:
+            f.write(curve.read_bytes())
 
     head = (
         f"{'schema':9s} {'target':9s} {'status':7s} {'final err':>10s} {'track MAE':>10s} {'settle':>7s} "
@@ -237,6 +261,7 @@ def run_demo(
         "- `training_curve.png`: the PINN's validation RMSE per epoch",
         "",
     ]
-    (out / "report.md").write_text("\n".join(report))
+    with atomic_write(out / "report.md", "w", force=force) as f:
+        f.write("\n".join(report))
     print_fn(f"\nwrote {out.resolve()} (report.md, trajectories, plots) in {elapsed:.1f} s")
     return out

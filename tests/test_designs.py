@@ -16,12 +16,15 @@ from pkpmp.robot import designs, parse_robot
 
 
 @pytest.mark.parametrize("name", ROBOTS)
-def test_committed_file_equals_generator(name):
+def test_committed_file_equals_generator_and_is_what_load_robot_reads(name):
     committed = (ROOT / "urdf" / f"{name}.urdf").read_text()
     assert committed == designs.bundled_urdf(name), (
         f"urdf/{name}.urdf differs from the generator: run "
-        "python -c \"from pkpmp.robot.designs import write_bundled; write_bundled('urdf')\""
+        "python -c \"from pkpmp.robot.designs import write_bundled; write_bundled('urdf', force=True)\""
     )
+    # load_robot("<name>") reads the shipped file (pkpmp.urdf), not the generator
+    assert load_robot(name).urdf_xml == committed
+    assert load_robot(name).geometry_hash == load_robot(ROOT / "urdf" / f"{name}.urdf").geometry_hash
 
 
 def _polar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -120,7 +120,7 @@ def test_measured_file_errors(tmp_path):
     with pytest.raises(PkpmpError, match="unknown data format '.txt'"):
         (tmp_path / "d.txt").write_text("1")
         load_measured(robot, tmp_path / "d.txt")
-    np.savez(tmp_path / "nan.npz", pose=np.full((3, 6), np.nan), q_a=np.zeros((3, 6)))
+    np.savez(tmp_path / "nan.npz", pose=np.full((12, 6), np.nan), q_a=np.zeros((12, 6)))
     with pytest.raises(PkpmpError, match="non-finite"):
         load_measured(robot, tmp_path / "nan.npz")
 

@@ -78,14 +78,47 @@ class _BrokenForSample:
         return self.q_a(pose), self.J_inv(pose)
 
 
-def test_guard_stops_one_sample_and_keeps_the_others(sps6):
+@pytest.mark.parametrize("check", [True, False])
+def test_guard_stops_one_sample_and_keeps_the_others(sps6, check):
     robot, cf, q_t, _ = sps6
-    res = run_pmp(
-        _BrokenForSample(cf), q_t[:4], torch.as_tensor(robot.home_pose), PMPConfig(K=100.0, check_stability=False)
-    )
-    assert res.status[1].startswith("diverged: non-finite state at step 1")
+    home = torch.as_tensor(robot.home_pose)
+    res = run_pmp(_BrokenForSample(cf), q_t[:4], home, PMPConfig(K=100.0, check_stability=check))
+    assert res.status[1] == "diverged: non-finite J_inv from the schema at the start pose at step 0"
+    assert res.valid_steps[1] == 0 and (res.pose[:, 1] == home).all()
     assert [s for i, s in enumerate(res.status) if i != 1] == ["ok"] * 3
     assert torch.isfinite(res.pose).all() and torch.isfinite(res.q_a).all()
+    # the conditioning is NaN exactly where the schema's J_inv is (row 1 of the flattened poses)
+    assert np.isnan(res.conditioning).sum() == 1 and np.isnan(res.conditioning[0, 1])
+
+
+class _NaNBeyond:
+    """A schema whose J_inv is NaN once the platform has risen 2 mm above home (mid-way to the target)."""
+
+    def __init__(self, cf):
+        self.cf, self.robot = cf, cf.robot
+        self.z = float(cf.robot.home_pose[2]) + 0.002
+
+    def q_a(self, pose):
+        return self.cf.q_a(pose)
+
+    def J_inv(self, pose):
+        J = self.cf.J_inv(pose)
+        return torch.where((pose[..., 2] > self.z)[..., None, None], torch.nan, J)
+
+    def q_a_and_J_inv(self, pose):
+        return self.q_a(pose), self.J_inv(pose)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_guard_names_a_nan_jacobian_mid_way(sps6, batch):
+    robot, cf, _, _ = sps6
+    home = torch.as_tensor(robot.home_pose)
+    up = home.clone()
+    up[2] += 0.02
+    res = run_pmp(_NaNBeyond(cf), cf.q_a(up).expand(batch, -1), home, PMPConfig(K=100.0, duration=2.0))
+    for s, k in zip(res.status, res.valid_steps):
+        assert s == f"diverged: non-finite J_inv from the schema at step {k + 1}" and 0 < k < res.time.numel() - 1
+    assert torch.isfinite(res.pose).all() and (res.pose[:, :, 2] <= float(up[2])).all()
 
 
 def test_unstable_run_never_produces_nan(sps6):

@@ -17,10 +17,11 @@ import numpy as np
 import torch
 
 from pkpmp.bus import layout as L
-from pkpmp.bus.streamer import ACKED, LATE, LOST, NOT_SENT, Streamer, StreamLog
-from pkpmp.errors import LimitError
+from pkpmp.bus.streamer import ACKED, LATE, LOST, NOT_SENT, Streamer, StreamInterrupted, StreamLog
+from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
+from pkpmp.validation import integer
 
 __all__ = ["run_pmp_on_bus", "collect_calibration"]
 
@@ -84,7 +85,14 @@ def run_pmp_on_bus(
         return torch.as_tensor(q_meas)[None]
 
     cfg = replace(cfg, feedback="measured")
-    res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start))
+    try:
+        res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start))
+    except BaseException as e:  # Ctrl-C or an error mid-run: the drives are stopped before anything else
+        k = int(np.argmax(log.outcome[:, 0] == NOT_SENT)) if (log.outcome == NOT_SENT).any() else steps - 1
+        streamer._stop_on_interrupt(log, k, len(streamer.frames), interrupted=isinstance(e, KeyboardInterrupt))
+        if isinstance(e, KeyboardInterrupt):
+            raise StreamInterrupted(log) from None
+        raise
     log.frames = list(streamer.frames)
     return res, log
 
@@ -130,6 +138,11 @@ def stream_trajectory(
     """
     from pkpmp.bus.drives import DriveParams, FakeDrives
 
+    if faults and drives is None and interface != "virtual":
+        raise ConfigError(
+            f"fault injection needs the fake drives (interface 'virtual'); on {interface!r} the real drives answer "
+            "and the faults would do nothing"
+        )
     own = drives is None and interface == "virtual"
     if own:
         drives = FakeDrives(
@@ -159,6 +172,16 @@ def stream_trajectory(
 
 
 def stream_result(robot, result: PMPResult, sample: int = 0, **kw) -> StreamLog:
-    """Stream one sample of a PMP result (its actuator states) at the result's time step."""
+    """Stream one sample of a PMP result (its actuator states) at the result's time step.
+
+    Raises:
+        ConfigError: a result of another robot, or a sample it does not have.
+    """
+    if result.schema.robot.geometry_hash != robot.geometry_hash:
+        raise ConfigError(
+            f"the result was made for {result.schema.robot.name} (geometry {result.schema.robot.geometry_hash}), "
+            f"not {robot.name} ({robot.geometry_hash})"
+        )
+    sample = integer("sample", sample, lo=0, hi=result.q_a.shape[1] - 1)
     dt = float(result.time[1] - result.time[0])
     return stream_trajectory(robot, result.q_a[:, sample].detach().cpu().numpy(), dt, **kw)

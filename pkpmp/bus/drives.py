@@ -28,12 +28,27 @@ import can
 import numpy as np
 
 from pkpmp.bus import layout as L
-from pkpmp.errors import PkpmpError
+from pkpmp.errors import ConfigError, PkpmpError
 from pkpmp.robot.description import Robot
+from pkpmp.validation import integer, number, vector
 
-__all__ = ["DriveParams", "Fault", "FakeDrives", "FAULT_KINDS"]
+__all__ = ["DriveParams", "Fault", "FakeDrives", "FAULT_KINDS", "open_bus"]
 
 FAULT_KINDS = ("drop_setpoint", "drop_reply", "delay_reply", "drive_fault", "heartbeat_loss", "frozen_feedback")
+
+
+def open_bus(interface: str, channel: str) -> can.BusABC:
+    """A python-can bus, or :class:`~pkpmp.errors.ConfigError` saying why it cannot be opened."""
+    if not isinstance(interface, str) or not isinstance(channel, str) or not channel:
+        raise ConfigError(f"a CAN interface and channel are names; got {interface!r}, {channel!r}")
+    try:
+        return can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+    except (can.CanError, ImportError, OSError, ValueError, NotImplementedError) as e:
+        first = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+        raise ConfigError(
+            f"cannot open the CAN bus (interface {interface!r}, channel {channel!r}): {first}; the fake drives "
+            "use interface 'virtual', a real adapter e.g. 'socketcan' with channel 'can0'"
+        ) from e
 
 
 @dataclass(frozen=True)
@@ -60,6 +75,19 @@ class DriveParams:
     watchdog_syncs: int = 5
     heartbeat_every: int = 25
 
+    def __post_init__(self):
+        for name, hi in (
+            ("period", 1.0),
+            ("lag_time", 1e3),
+            ("max_velocity", 1e3),
+            ("following_error_limit", 1e3),
+            ("encoder_resolution", 1.0),
+        ):
+            object.__setattr__(self, name, number(name, getattr(self, name), lo=0.0, lo_open=True, hi=hi))
+        object.__setattr__(self, "encoder_noise", number("encoder_noise", self.encoder_noise, lo=0.0, hi=1.0))
+        for name in ("watchdog_syncs", "heartbeat_every"):
+            object.__setattr__(self, name, integer(name, getattr(self, name), lo=1, hi=1_000_000))
+
 
 @dataclass(frozen=True)
 class Fault:
@@ -80,15 +108,28 @@ class Fault:
 
     def __post_init__(self):
         if self.kind not in FAULT_KINDS:
-            raise PkpmpError(f"unknown fault {self.kind!r}; valid: {', '.join(FAULT_KINDS)}")
-        if self.frame < 0 or self.count < 1 or self.node < 0:
-            raise PkpmpError(f"fault {self.kind}: need node >= 0, frame >= 0, count >= 1; got {self}")
+            raise ConfigError(f"unknown fault {self.kind!r}; valid: {', '.join(FAULT_KINDS)}")
+        object.__setattr__(self, "node", integer(f"fault {self.kind}: node", self.node, lo=0, hi=127))
+        object.__setattr__(self, "frame", integer(f"fault {self.kind}: frame", self.frame, lo=0, hi=2**62))
+        object.__setattr__(self, "count", integer(f"fault {self.kind}: count", self.count, lo=1, hi=2**62))
+
+    def check_nodes(self, n_nodes: int) -> None:
+        """Refuse a fault on a node the bus does not have (it would silently do nothing).
+
+        Raises:
+            ConfigError: ``node`` is not 0 (every node) or 1..``n_nodes``.
+        """
+        if self.node > n_nodes:
+            raise ConfigError(
+                f"fault {self.kind} on node {self.node}: this robot has nodes 1..{n_nodes} (0 = every node)"
+            )
 
     @classmethod
     def at_time(cls, kind: str, node: int, start: float, duration: float, period: float) -> Fault:
         """A fault scripted by time [s since power-up] and duration [s], for SYNC ``period`` [s]."""
-        if not (start >= 0 and duration >= 0 and period > 0):
-            raise PkpmpError(f"fault {kind}: need start >= 0, duration >= 0 and period > 0 (seconds)")
+        start = number(f"fault {kind}: start", start, lo=0.0, hi=1e9, unit="s")
+        duration = number(f"fault {kind}: duration", duration, lo=0.0, hi=1e9, unit="s")
+        period = number(f"fault {kind}: period", period, lo=0.0, lo_open=True, hi=1.0, unit="s")
         return cls(kind, node, int(round(start / period)), max(1, int(round(duration / period))))
 
     def active(self, node: int, frame: int) -> bool:
@@ -108,8 +149,10 @@ class Fault:
                 dur = float(parts[3].rstrip("s")) if len(parts) == 4 else period
                 return cls.at_time(parts[0], int(parts[1]), float(parts[2][:-1]), dur, period)
             return cls(parts[0], int(parts[1]), int(parts[2]), int(parts[3]) if len(parts) == 4 else 1)
-        except ValueError as e:
-            raise PkpmpError(
+        except (ValueError, OverflowError) as e:
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(
                 f"fault {text!r}: write kind:node:frame[:count] (SYNC frames) or "
                 f"kind:node:START s[:DURATION s] with kind in {', '.join(FAULT_KINDS)}"
             ) from e
@@ -162,9 +205,15 @@ class FakeDrives:
             raise PkpmpError("the real robot must have as many actuators as the nominal one")
         self.params = params
         self.faults = tuple(faults)
-        self.offsets = np.zeros(robot.n_act) if encoder_offsets is None else np.asarray(encoder_offsets, float)
-        self.rng = np.random.default_rng(seed)
-        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+        for f in self.faults:
+            f.check_nodes(robot.n_act)
+        self.offsets = (
+            np.zeros(robot.n_act)
+            if encoder_offsets is None
+            else vector("encoder_offsets", encoder_offsets, robot.n_act, lo=-1.0, hi=1.0)
+        )
+        self.rng = np.random.default_rng(integer("seed", seed, lo=0))
+        self.bus = open_bus(interface, channel)
         if initial_reported is None:
             import torch
 

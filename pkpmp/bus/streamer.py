@@ -16,7 +16,10 @@ and axis, the drive states over time, the events, and every frame sent and recei
 
 from __future__ import annotations
 
+import contextlib
 import gc
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -24,11 +27,14 @@ import can
 import numpy as np
 
 from pkpmp.bus import layout as L
-from pkpmp.errors import LimitError, PkpmpError
+from pkpmp.bus.drives import open_bus
+from pkpmp.errors import ConfigError, LimitError, PkpmpError
 from pkpmp.kinematics.limits import check_stroke
+from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
+from pkpmp.validation import integer, number
 
-__all__ = ["OUTCOMES", "StreamLog", "Streamer", "StreamError", "validate_trajectory"]
+__all__ = ["OUTCOMES", "StreamLog", "Streamer", "StreamError", "StreamInterrupted", "validate_trajectory"]
 
 #: per set-point outcome codes
 OUTCOMES = {0: "acked", 1: "late", 2: "lost", 3: "not sent"}
@@ -37,6 +43,32 @@ ACKED, LATE, LOST, NOT_SENT = 0, 1, 2, 3
 
 class StreamError(PkpmpError):
     """The drives could not be enabled or recovered."""
+
+
+class StreamInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) or SIGTERM arrived during a stream: every enabled axis was sent a quick stop,
+    and :attr:`log` holds every frame sent and received so far with its accounting. A
+    ``KeyboardInterrupt``, so a script that does not catch it still stops."""
+
+    def __init__(self, log: StreamLog):
+        super().__init__("stream interrupted: every axis quick-stopped")
+        self.log = log
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Let a quick stop finish: SIGINT/SIGTERM arriving meanwhile are noted, not raised (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda *_: None)
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 @dataclass
@@ -54,6 +86,7 @@ class StreamLog:
         latency: SYNC -> reply delays [s] (wall clock only).
         send_jitter: actual minus scheduled send time per step [s] (wall clock only).
         stopped_at: step of the quick stop, or ``None``.
+        interrupted: the stream was stopped by Ctrl-C / SIGTERM.
     """
 
     time: np.ndarray
@@ -66,6 +99,7 @@ class StreamLog:
     latency: list = field(default_factory=list)
     send_jitter: list = field(default_factory=list)
     stopped_at: int | None = None
+    interrupted: bool = False
 
     def counts(self) -> dict[str, int]:
         c = {name: int((self.outcome == code).sum()) for code, name in OUTCOMES.items()}
@@ -93,9 +127,14 @@ class StreamLog:
             lines.append(f"bus: ... {len(self.events) - 12} more events")
         return "\n".join(lines)
 
-    def write_candump(self, path) -> None:
-        """Write every frame in candump log format (``(t) can0 ID#DATA``), readable by python-can and cantools."""
-        with open(path, "w") as f:
+    def write_candump(self, path, force: bool = False) -> None:
+        """Write every frame in candump log format (``(t) can0 ID#DATA``), readable by python-can and
+        cantools; atomically (a complete log or none).
+
+        Raises:
+            OutputError: ``path`` exists and pkpmp did not write it (without ``force``), or cannot be written.
+        """
+        with atomic_write(path, "w", force=force) as f:
             for t, _, aid, data in self.frames:
                 f.write(f"({t:.6f}) can0 {aid:03X}#{bytes(data).hex().upper()}\n")
 
@@ -106,11 +145,13 @@ def validate_trajectory(robot: Robot, q: np.ndarray, dt: float, max_velocity: fl
     Raises:
         LimitError: wrong shape, non-finite values, out of stroke, or faster than ``max_velocity``.
     """
-    q = np.asarray(q, dtype=float)
+    try:
+        q = np.asarray(q, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise LimitError(f"trajectory must be numbers (steps, {robot.n_act})") from e
     if q.ndim != 2 or q.shape[1] != robot.n_act or len(q) < 1:
         raise LimitError(f"trajectory must be (steps, {robot.n_act}), got {q.shape}")
-    if not dt > 0:
-        raise LimitError(f"dt must be positive, got {dt}")
+    dt = number("period dt", dt, lo=0.0, lo_open=True, hi=1.0, unit="s")
     check_stroke(robot, q)
     if len(q) > 1:
         v = np.abs(np.diff(q, axis=0)) / dt
@@ -154,19 +195,21 @@ class Streamer:
         following_limit: float = 0.005,
     ):
         if clock not in ("lockstep", "wall"):
-            raise PkpmpError(f"clock must be 'lockstep' or 'wall', got {clock!r}")
+            raise ConfigError(f"clock must be 'lockstep' or 'wall', got {clock!r}")
         if clock == "wall" and reply_timeout is None:
-            raise PkpmpError("the wall clock needs reply_timeout (e.g. 0.8 * period)")
+            raise ConfigError("the wall clock needs reply_timeout (e.g. 0.8 * period)")
         if clock == "lockstep" and drives is None:
-            raise PkpmpError("the lockstep clock needs the drives object to process after each SYNC")
+            raise ConfigError("the lockstep clock needs the drives object to process after each SYNC")
         self.robot, self.clock, self.drives = robot, clock, drives
         self.n = robot.n_act
-        self.max_velocity = max_velocity
-        self.reply_watchdog = reply_watchdog
-        self.heartbeat_timeout = heartbeat_timeout
-        self.reply_timeout = reply_timeout
-        self.following_limit = following_limit
-        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+        self.max_velocity = number("max_velocity", max_velocity, lo=0.0, lo_open=True, hi=1e3)
+        self.reply_watchdog = integer("reply_watchdog", reply_watchdog, lo=1, hi=1_000_000)
+        self.heartbeat_timeout = integer("heartbeat_timeout", heartbeat_timeout, lo=1, hi=1_000_000)
+        self.reply_timeout = (
+            None if reply_timeout is None else number("reply_timeout", reply_timeout, lo=0.0, lo_open=True, hi=10.0)
+        )
+        self.following_limit = number("following_limit", following_limit, lo=0.0, lo_open=True, hi=1e3)
+        self.bus = open_bus(interface, channel)
         self.sync_counter = 0
         self.seq = 0
         self.t0 = time.perf_counter()
@@ -289,8 +332,8 @@ class Streamer:
             on_reply: ``on_reply(k, actual (n,))`` after each period (closed loop); may return a new
                 set-point row for step ``k + 1``.
         """
-        q = np.array(q, dtype=float)
         validate_trajectory(self.robot, q, dt, self.max_velocity)
+        q = np.array(q, dtype=float)
         steps, n = q.shape
         log = StreamLog(
             np.arange(steps) * dt,
@@ -300,8 +343,14 @@ class Streamer:
             np.full((steps, n), NOT_SENT),
         )
         if enable:
-            start = self.enable()
+            try:
+                start = self.enable()
+            except KeyboardInterrupt:
+                self._stop_on_interrupt(log, 0, len(self.frames))
+                raise StreamInterrupted(log) from None
             if np.max(np.abs(start - q[0])) > 10 * self.max_velocity * dt:
+                with _signals_held():
+                    self.quick_stop()  # enabled and holding: stop them before refusing
                 raise LimitError(
                     f"trajectory starts {np.max(np.abs(start - q[0])):.4g} away from the actual "
                     f"positions {np.round(start, 6)}: move there first"
@@ -323,72 +372,84 @@ class Streamer:
         pending: dict[tuple[int, int], int] = {}  # (axis, seq) -> step, awaiting acknowledgement
         t_start = time.perf_counter()
         hb0 = self.period_index
-        for k in range(steps):
-            if self.clock == "wall":
-                target_t = t_start + k * dt
-                while (now := time.perf_counter()) < target_t:
-                    if target_t - now > 0.002:
-                        time.sleep(0.0005)
-                log.send_jitter.append(time.perf_counter() - target_t)
-            seq = (k + 1) % 256
-            log.outcome[k] = LOST  # until a reply proves otherwise
-            for i in range(n):
-                pending[(i, seq)] = k
-            replies, emcy = self._period(L.Controlword.ENABLE_OPERATION, log.commanded[k], seq)
-            stop_reason = None
-            for i in range(n):
-                r = replies.get(i)
-                extras = replies.get(("extra", i), [])
-                for reply in extras + ([r] if r else []):
-                    step_of = pending.pop((i, reply[2]), None)
-                    if step_of is not None:
-                        log.outcome[step_of, i] = ACKED if step_of == k else LATE
-                if r is None:
-                    missing[i] += 1
-                    if missing[i] >= self.reply_watchdog:
-                        stop_reason = f"no reply from {self.robot.actuators[i].joint} for {missing[i]} periods"
-                    continue
-                missing[i] = 0
-                sw, actual, s, err, lat = r
-                log.actual[k, i], log.statusword[k, i] = actual, sw
+        k, frames_at_step = 0, len(self.frames)
+        try:
+            for k in range(steps):
+                frames_at_step = len(self.frames)
                 if self.clock == "wall":
-                    log.latency.append(lat)
-                if (sw & S.MASK) == S.FAULT or err:
-                    stop_reason = f"{self.robot.actuators[i].joint} in {S.name(sw)} (error register 0x{err:02x})"
-                elif k > 0 and abs(actual - log.commanded[k - 1, i]) > self.following_limit:
-                    stop_reason = (
-                        f"{self.robot.actuators[i].joint} reports {actual:.6f}, "
-                        f"{abs(actual - log.commanded[k - 1, i]):.4g} from its set-point "
-                        f"(host following limit {self.following_limit:g})"
-                    )
-            for node, code in emcy:
-                log.events.append((k, f"EMCY from node {node}: 0x{code:04x} {L.EMCY_CODES.get(code, '')}".strip()))
-                stop_reason = stop_reason or f"EMCY 0x{code:04x} from node {node}"
-            stale = [
-                i for i in range(n) if self.period_index - max(self.last_heartbeat[i], hb0) > self.heartbeat_timeout
-            ]
-            if stale and stop_reason is None:
-                stop_reason = f"heartbeat lost from node(s) {[i + 1 for i in stale]}"
-            if on_reply is not None and stop_reason is None:
-                row = on_reply(k, log.actual[k].copy())
-                if row is not None and k + 1 < steps:
-                    row = np.asarray(row, dtype=float)
-                    validate_trajectory(self.robot, np.stack([log.commanded[k], row]), dt, self.max_velocity)
-                    log.commanded[k + 1] = row
-            if stop_reason is not None:
-                log.events.append((k, f"quick stop: {stop_reason}"))
-                log.stopped_at = k
-                self.quick_stop()
-                if recover:
-                    positions = self.recover()
-                    log.events.append(
-                        (
-                            k,
-                            "fault reset; re-enabled holding the actual position "
-                            + np.array2string(positions, precision=6),
+                    target_t = t_start + k * dt
+                    while (now := time.perf_counter()) < target_t:
+                        if target_t - now > 0.002:
+                            time.sleep(0.0005)
+                    log.send_jitter.append(time.perf_counter() - target_t)
+                seq = (k + 1) % 256
+                log.outcome[k] = LOST  # until a reply proves otherwise
+                for i in range(n):
+                    pending[(i, seq)] = k
+                replies, emcy = self._period(L.Controlword.ENABLE_OPERATION, log.commanded[k], seq)
+                stop_reason = None
+                for i in range(n):
+                    r = replies.get(i)
+                    extras = replies.get(("extra", i), [])
+                    for reply in extras + ([r] if r else []):
+                        step_of = pending.pop((i, reply[2]), None)
+                        if step_of is not None:
+                            log.outcome[step_of, i] = ACKED if step_of == k else LATE
+                    if r is None:
+                        missing[i] += 1
+                        if missing[i] >= self.reply_watchdog:
+                            stop_reason = f"no reply from {self.robot.actuators[i].joint} for {missing[i]} periods"
+                        continue
+                    missing[i] = 0
+                    sw, actual, s, err, lat = r
+                    log.actual[k, i], log.statusword[k, i] = actual, sw
+                    if self.clock == "wall":
+                        log.latency.append(lat)
+                    if (sw & S.MASK) == S.FAULT or err:
+                        stop_reason = f"{self.robot.actuators[i].joint} in {S.name(sw)} (error register 0x{err:02x})"
+                    elif k > 0 and abs(actual - log.commanded[k - 1, i]) > self.following_limit:
+                        stop_reason = (
+                            f"{self.robot.actuators[i].joint} reports {actual:.6f}, "
+                            f"{abs(actual - log.commanded[k - 1, i]):.4g} from its set-point "
+                            f"(host following limit {self.following_limit:g})"
                         )
-                    )
-                break
+                for node, code in emcy:
+                    log.events.append((k, f"EMCY from node {node}: 0x{code:04x} {L.EMCY_CODES.get(code, '')}".strip()))
+                    stop_reason = stop_reason or f"EMCY 0x{code:04x} from node {node}"
+                stale = [
+                    i for i in range(n) if self.period_index - max(self.last_heartbeat[i], hb0) > self.heartbeat_timeout
+                ]
+                if stale and stop_reason is None:
+                    stop_reason = f"heartbeat lost from node(s) {[i + 1 for i in stale]}"
+                if on_reply is not None and stop_reason is None:
+                    row = on_reply(k, log.actual[k].copy())
+                    if row is not None and k + 1 < steps:
+                        row = np.asarray(row, dtype=float)
+                        validate_trajectory(self.robot, np.stack([log.commanded[k], row]), dt, self.max_velocity)
+                        log.commanded[k + 1] = row
+                if stop_reason is not None:
+                    log.events.append((k, f"quick stop: {stop_reason}"))
+                    log.stopped_at = k
+                    self.quick_stop()
+                    if recover:
+                        try:
+                            positions = self.recover()
+                        except StreamError as e:  # the log keeps everything; the drives stay stopped
+                            log.events.append((k, f"recovery failed: {e}; the drives stay stopped"))
+                        else:
+                            log.events.append(
+                                (
+                                    k,
+                                    "fault reset; re-enabled holding the actual position "
+                                    + np.array2string(positions, precision=6),
+                                )
+                            )
+                    break
+        except BaseException as e:  # Ctrl-C, or an error in an on_reply callback: never leave drives running
+            self._stop_on_interrupt(log, k, frames_at_step, interrupted=isinstance(e, KeyboardInterrupt))
+            if isinstance(e, KeyboardInterrupt):
+                raise StreamInterrupted(log) from None
+            raise
         # Replies that arrive after the loop (delayed ones) still count as late.
         if self.clock == "lockstep" and pending:
             replies, _ = self._collect(None, self._now(), None)
@@ -399,6 +460,27 @@ class Streamer:
                         log.outcome[step_of, key] = LATE
         log.frames = list(self.frames)
         return log
+
+    def _stop_on_interrupt(self, log: StreamLog, k: int, frames_at_step: int, interrupted: bool = True) -> None:
+        """Ctrl-C / SIGTERM (or an error) at step ``k``: quick-stop every axis (signals held until it is
+        sent) and complete the accounting: set-points of step ``k`` that never left are *not sent*."""
+        sent = {
+            aid - L.SETPOINT_BASE - 1
+            for _, d, aid, _ in self.frames[frames_at_step:]
+            if d == "tx" and L.SETPOINT_BASE < aid <= L.SETPOINT_BASE + self.n
+        }
+        for i in range(self.n):
+            if i not in sent:
+                log.outcome[k, i] = NOT_SENT
+        log.stopped_at, log.interrupted = k, interrupted
+        why = "interrupted (Ctrl-C or SIGTERM)" if interrupted else "stopped by an error"
+        with _signals_held():
+            try:
+                self.quick_stop()
+                log.events.append((k, f"{why}: quick stop sent to every axis"))
+            except (can.CanError, OSError) as e:
+                log.events.append((k, f"{why}; the quick stop could not be sent: {e}"))
+        log.frames = list(self.frames)
 
     def shutdown(self) -> None:
         self.bus.shutdown()

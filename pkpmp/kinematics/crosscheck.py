@@ -18,6 +18,7 @@ from pkpmp.kinematics.limits import inverse_condition_number
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.kinematics.sampling import sample_workspace
 from pkpmp.robot.description import Robot
+from pkpmp.validation import integer
 
 __all__ = ["CrossCheckReport", "cross_check", "central_difference_jacobian"]
 
@@ -71,7 +72,13 @@ class CrossCheckReport:
 
 
 def cross_check(robot: Robot, n_poses: int = 200, seed: int = 0) -> CrossCheckReport:
-    """Compare closed form, Pinocchio (frames, constraints), differences and CasADi FK."""
+    """Compare closed form, Pinocchio (frames, constraints), differences and CasADi FK.
+
+    Raises:
+        ConfigError: ``n_poses`` outside [1, 100000] (the Pinocchio loop costs about a millisecond a
+            pose with the differences) or a negative seed.
+    """
+    n_poses = integer("number of poses", n_poses, lo=1, hi=100_000)
     T = sample_workspace(robot, n_poses, seed=seed)
     pk = PinocchioKinematics(robot)
     asm = pk.assemble(T)

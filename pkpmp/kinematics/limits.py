@@ -119,7 +119,8 @@ def inverse_condition_number(J_inv: np.ndarray, characteristic_length: float) ->
     """Singularity proximity of ``J_inv``: ``sigma_min / sigma_max`` in ``[0, 1]``, 0 = singular.
 
     Rotation columns [m/rad] are divided by ``characteristic_length`` [m] (e.g. the platform
-    radius, :attr:`Robot.characteristic_length`) so that all columns have units of m/m.
+    radius, :attr:`Robot.characteristic_length`) so that all columns have units of m/m. A
+    non-finite ``J_inv`` gives NaN, an all-zero one 0.
 
     Args:
         J_inv: ``(..., n_act, n_pose)``.
@@ -128,5 +129,10 @@ def inverse_condition_number(J_inv: np.ndarray, characteristic_length: float) ->
     J = np.array(J_inv, dtype=float, copy=True)
     if J.shape[-1] == 6:
         J[..., 3:] /= characteristic_length
-    s = np.linalg.svd(J, compute_uv=False)
-    return s[..., -1] / s[..., 0]
+    finite = np.isfinite(J).all(axis=(-1, -2))
+    out = np.full(J.shape[:-2], np.nan)  # NaN where J_inv is not finite: LAPACK's SVD fails on it
+    if finite.any():
+        s = np.linalg.svd(J[finite], compute_uv=False)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[finite] = np.where(s[..., 0] > 0, s[..., -1] / s[..., 0], 0.0)
+    return out

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pkpmp.errors import ConfigError
 from pkpmp.robot.description import Robot
+from pkpmp.validation import check_memory, integer, vector
 
 __all__ = ["sample_workspace"]
 
@@ -17,8 +19,18 @@ def sample_workspace(robot: Robot, n: int, seed: int = 0, margin: np.ndarray | f
         n: number of poses.
         seed: seed of ``numpy.random.default_rng``; the same seed gives the same poses.
         margin: widening of the box per coordinate (scalar or ``(n_pose,)``), may be negative.
+
+    Raises:
+        ConfigError: a negative ``n`` or ``seed``, a margin that empties the box.
+        BudgetError: ``n`` poses would not fit in the memory budget.
     """
+    n = integer("number of poses", n, lo=0)
+    seed = integer("seed", seed, lo=0)
+    check_memory(16 * n * robot.n_pose, f"{n} sampled poses", "sample fewer poses")
+    margin = vector("margin", margin, robot.n_pose)
     rng = np.random.default_rng(seed)
     lo = robot.workspace_lower - margin
     hi = robot.workspace_upper + margin
+    if not (hi >= lo).all():
+        raise ConfigError(f"margin {margin.tolist()} empties the workspace box (it shrinks a side below zero)")
     return lo + (hi - lo) * rng.random((n, robot.n_pose))

@@ -5,16 +5,20 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+from dataclasses import asdict
 from pathlib import Path
 
 from pkpmp.errors import PkpmpError
 from pkpmp.learn.checkpoint import load_schema, save_schema
-from pkpmp.learn.models import LearnedSchema, build_model
+from pkpmp.learn.models import MODELS, LearnedSchema, build_model
 from pkpmp.learn.train import RECIPES, Recipe, train_schema, write_curve
 from pkpmp.robot.description import Robot
+from pkpmp.validation import integer
 
-__all__ = ["cache_folder", "cached_schema"]
+__all__ = ["cache_folder", "cache_key", "cached_schema"]
 
 
 def cache_folder() -> Path:
@@ -43,15 +47,26 @@ def cached_schema(
         if recipe not in RECIPES:
             raise PkpmpError(f"unknown recipe {recipe!r}; valid: {', '.join(RECIPES)}")
         recipe = RECIPES[recipe]
+    if kind not in MODELS:
+        raise PkpmpError(f"unknown model {kind!r}; valid: {', '.join(MODELS)}")
+    seed = integer("seed", seed, lo=0, hi=2**63 - 1)
     folder = Path(folder) if folder else cache_folder() / "schemas"
-    stem = f"{robot.name}_{robot.geometry_hash}_{kind}_{recipe.name}_{recipe.n_samples}x{recipe.epochs}_s{seed}"
-    path = folder / f"{stem}.pt"
+    path = folder / f"{cache_key(robot, kind, recipe, seed)}.pt"
     if path.is_file() and not retrain:
         try:
             return load_schema(path, robot), path, False
         except PkpmpError:
             pass  # a stale or damaged cache entry: train again
     result = train_schema(robot, build_model(robot, kind, seed=seed), recipe, seed=seed, progress=progress)
-    save_schema(result, path)
-    write_curve(result, folder, stem=f"{stem}_curve")
+    # The folder is pkpmp's own: entries are replaced atomically (a concurrent reader sees the old
+    # complete file or the new complete one), and two processes training the same entry both succeed.
+    save_schema(result, path, force=True)
+    write_curve(result, folder, stem=f"{path.stem}_curve", force=True)
     return result.model, path, True
+
+
+def cache_key(robot: Robot, kind: str, recipe: Recipe, seed: int) -> str:
+    """File stem of a cache entry: derived from the geometry hash, the model kind, a hash of every
+    recipe field and the seed -- never from a robot name or path a user wrote."""
+    recipe_hash = hashlib.sha256(json.dumps(asdict(recipe), sort_keys=True).encode()).hexdigest()[:12]
+    return f"{robot.geometry_hash}_{kind}_{recipe_hash}_s{seed}"

@@ -16,10 +16,12 @@ from pathlib import Path
 
 import torch
 
-from pkpmp.errors import PkpmpError
-from pkpmp.learn.models import LearnedSchema, build_model
+from pkpmp.errors import InputFileError, PkpmpError
+from pkpmp.learn.models import MODELS, LearnedSchema, build_model
 from pkpmp.learn.train import TrainResult
+from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
+from pkpmp.validation import check_memory
 
 __all__ = ["save_schema", "load_schema", "read_metadata"]
 
@@ -27,8 +29,14 @@ FORMAT = "pkpmp-schema"
 VERSION = 1
 
 
-def save_schema(result: TrainResult | LearnedSchema, path: str | Path, extra: dict | None = None) -> Path:
-    """Write a trained schema (or a bare model) with its metadata."""
+def save_schema(
+    result: TrainResult | LearnedSchema, path: str | Path, extra: dict | None = None, force: bool = False
+) -> Path:
+    """Write a trained schema (or a bare model) with its metadata, atomically.
+
+    Raises:
+        OutputError: ``path`` exists and pkpmp did not write it (without ``force``), or cannot be written.
+    """
     from pkpmp import __version__
 
     model = result.model if isinstance(result, TrainResult) else result
@@ -52,54 +60,99 @@ def save_schema(result: TrainResult | LearnedSchema, path: str | Path, extra: di
         )
     meta.update(extra or {})
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    torch.save({"format": FORMAT, "version": VERSION, "meta": json.dumps(meta), "state_dict": state}, path)
+    with atomic_write(path, "wb", force=force) as f:
+        torch.save({"format": FORMAT, "version": VERSION, "meta": json.dumps(meta), "state_dict": state}, f)
     return path
 
 
-def _read(path: Path) -> dict:
+def _read(path: Path) -> tuple[dict, dict]:
+    """The checkpoint's metadata and state dict, every field checked before anything is built."""
     if not path.is_file():
-        raise PkpmpError(f"no checkpoint file {str(path)!r}")
+        raise InputFileError(f"no checkpoint file {str(path)!r}")
+    check_memory(2 * path.stat().st_size, f"loading {path.name}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch.load raises many types on damaged input (EOFError, KeyError, ...)
-        raise PkpmpError(
-            f"{path} is not a readable pkpmp checkpoint (truncated or another format): "
-            f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+        first = str(e).splitlines()[0][:200] if str(e) else ""
+        raise InputFileError(
+            f"{path} is not a readable pkpmp checkpoint (empty, truncated or another format): {type(e).__name__}"
+            + (f": {first}" if first else "")
         ) from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise PkpmpError(f"{path} is not a pkpmp schema checkpoint (expected format {FORMAT!r})")
+        raise InputFileError(f"{path} is not a pkpmp schema checkpoint (expected format {FORMAT!r})")
     if blob.get("version") != VERSION:
-        raise PkpmpError(f"{path}: checkpoint version {blob.get('version')} is not supported (this is {VERSION})")
-    return blob
+        raise InputFileError(f"{path}: checkpoint version {blob.get('version')!r} is not supported (this is {VERSION})")
+    try:
+        meta = json.loads(blob.get("meta"))
+    except (TypeError, ValueError) as e:
+        raise InputFileError(f"{path}: the checkpoint metadata is not valid JSON ({e})") from e
+    state = blob.get("state_dict")
+    if not isinstance(meta, dict) or not isinstance(state, dict):
+        raise InputFileError(f"{path}: a checkpoint needs a metadata object and a state dict")
+    arch = meta.get("architecture")
+    problems = []
+    for key, kind in (("robot", str), ("geometry_hash", str), ("architecture", dict)):
+        if not isinstance(meta.get(key), kind):
+            problems.append(f"{key!r} missing or not a {kind.__name__}")
+    if isinstance(arch, dict):
+        if arch.get("kind") not in MODELS:
+            problems.append(f"architecture kind {arch.get('kind')!r} is not one of {', '.join(MODELS)}")
+        hidden = arch.get("hidden")
+        if not (
+            isinstance(hidden, list)
+            and 0 < len(hidden) <= 64
+            and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden)
+        ):
+            problems.append(f"architecture hidden {hidden!r} is not a list of positive layer widths")
+    if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        problems.append("the state dict holds something other than named tensors")
+    if problems:
+        raise InputFileError(f"{path}: damaged checkpoint metadata: " + "; ".join(problems))
+    return meta, state
 
 
 def read_metadata(path: str | Path) -> dict:
     """The JSON metadata of a checkpoint (robot, hash, architecture, recipe, validation, ...)."""
-    return json.loads(_read(Path(path))["meta"])
+    return _read(Path(path))[0]
 
 
 def load_schema(path: str | Path, robot: Robot) -> LearnedSchema:
     """Load a schema for ``robot``.
 
+    The architecture in the metadata is checked against the shapes of the stored weights before the
+    model is built (a checkpoint claiming layers of 200,000 units is refused, not allocated).
+
     Raises:
-        PkpmpError: missing, truncated or foreign file; a checkpoint for another robot or geometry.
+        InputFileError: missing, truncated or foreign file; damaged metadata; weights that do not fit.
+        PkpmpError: a checkpoint for another robot or geometry.
     """
     path = Path(path)
-    blob = _read(path)
-    meta = json.loads(blob["meta"])
+    meta, state = _read(path)
     if meta["geometry_hash"] != robot.geometry_hash:
         raise PkpmpError(
             f"{path} was trained for robot {meta['robot']!r} (geometry {meta['geometry_hash']}); this robot is "
             f"{robot.name!r} (geometry {robot.geometry_hash}); retrain for this robot"
         )
     arch = meta["architecture"]
+    cls = MODELS[arch["kind"]]
+    n_in, n_out = cls.network_io(robot)
+    widths = [n_in, *arch["hidden"], n_out]
+    expected = {}
+    for i, (a, b) in enumerate(zip(widths, widths[1:])):
+        expected[f"net.{2 * i}.weight"], expected[f"net.{2 * i}.bias"] = (b, a), (b,)
+    stored = {k: tuple(v.shape) for k, v in state.items() if k.startswith("net.")}
+    if stored != expected:
+        diff = sorted(set(stored.items()) ^ set(expected.items()))[:3]
+        raise InputFileError(
+            f"{path}: the stored weights do not fit a {arch['kind']} network with hidden layers {arch['hidden']} "
+            f"for {robot.name} (first differences: {diff})"
+        )
     model = build_model(robot, arch["kind"], hidden=tuple(arch["hidden"]))
     try:
-        model.load_state_dict(blob["state_dict"])
+        model.load_state_dict(state)
     except RuntimeError as e:
-        raise PkpmpError(f"{path}: weights do not fit a {arch['kind']} model: {str(e).splitlines()[0]}") from e
+        raise InputFileError(f"{path}: weights do not fit a {arch['kind']} model: {str(e).splitlines()[0]}") from e
     model.eval()
     model.metadata = meta
     return model

@@ -18,18 +18,22 @@ Measured data carries no Jacobian; training on it uses the actuator loss only.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from pkpmp.errors import PkpmpError
+from pkpmp.errors import InputFileError, PkpmpError, PkpmpWarning
+from pkpmp.inputs import read_csv_table, read_npz
 from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
+from pkpmp.validation import check_memory, integer
 
-__all__ = ["Dataset", "self_supervised_dataset", "load_measured", "save_measured"]
+__all__ = ["Dataset", "self_supervised_dataset", "measured_dataset", "load_measured", "save_measured"]
 
 
 @dataclass(frozen=True)
@@ -59,22 +63,81 @@ class Dataset:
 
 
 def self_supervised_dataset(robot: Robot, n: int, seed: int = 0, margin: float | np.ndarray = 0.0) -> Dataset:
-    """``n`` workspace poses labelled by the analytic schema (``q_a`` and ``J_inv``)."""
+    """``n`` workspace poses labelled by the analytic schema (``q_a`` and ``J_inv``).
+
+    Raises:
+        BudgetError: the labels would not fit in the memory budget.
+    """
+    n = integer("number of samples", n, lo=1)
+    per_sample = robot.n_pose + robot.n_act + robot.n_act * robot.n_pose
+    # float64 labels, their float32 training copies and the split's index copies
+    check_memory(n * per_sample * (8 + 4 + 8), f"{n} training samples", "use fewer samples")
     poses = torch.as_tensor(sample_workspace(robot, n, seed=seed, margin=margin))
     q, J = ClosedFormKinematics(robot).q_a_and_J_inv(poses)
     return Dataset(poses, q, J, f"self-supervised from {robot.name} ({n} poses, seed {seed})")
 
 
-def _check(robot: Robot, pose: np.ndarray, q: np.ndarray, src: str) -> Dataset:
+#: measured actuator coordinates beyond the stroke by more than this fraction of the span are refused
+#: (no machine reports that: wrong units, wrong column order or another robot); closer ones are warned
+STROKE_MARGIN = 0.10
+#: measured poses: refused when more than this fraction lies outside the workspace box widened by 10 %
+WORKSPACE_OUTSIDE_LIMIT = 0.5
+
+
+def measured_dataset(robot: Robot, pose, q_a, src: str = "measured data") -> Dataset:
+    """Check measured ``(pose (N, n_pose), q_a (N, n_act))`` pairs for ``robot`` and wrap them.
+
+    Raises:
+        InputFileError: wrong shapes, fewer than 10 rows, non-finite rows, actuator coordinates far
+            outside the stroke, or poses mostly outside the workspace (the message says how many and
+            suggests the likely cause). Rows slightly outside either are accepted with a
+            :class:`~pkpmp.errors.PkpmpWarning`.
+    """
+    try:
+        pose, q = np.asarray(pose, dtype=float), np.asarray(q_a, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise InputFileError(f"{src}: pose and q_a must be numeric arrays") from e
     if pose.ndim != 2 or pose.shape[1] != robot.n_pose or q.ndim != 2 or q.shape[1] != robot.n_act:
-        raise PkpmpError(
+        raise InputFileError(
             f"{src}: need pose (N, {robot.n_pose}) and q_a (N, {robot.n_act}); got {pose.shape} and {q.shape}"
         )
-    if len(pose) != len(q) or len(pose) < 2:
-        raise PkpmpError(f"{src}: {len(pose)} poses and {len(q)} actuator rows; need equal counts >= 2")
+    if len(pose) != len(q) or len(pose) < 10:
+        raise InputFileError(f"{src}: {len(pose)} poses and {len(q)} actuator rows; need equal counts >= 10")
     bad = ~(np.isfinite(pose).all(1) & np.isfinite(q).all(1))
     if bad.any():
-        raise PkpmpError(f"{src}: rows {np.nonzero(bad)[0][:5].tolist()} contain non-finite values")
+        raise InputFileError(f"{src}: rows {np.nonzero(bad)[0][:5].tolist()} contain non-finite values")
+    lo, hi = robot.stroke_lower, robot.stroke_upper
+    excess = np.maximum(lo - q, q - hi) / (hi - lo)  # (N, n_act), > 0 outside the stroke
+    far = (excess > STROKE_MARGIN).any(1)
+    if far.any():
+        i = int(np.argmax(far))
+        j = int(np.argmax(excess[i]))
+        raise InputFileError(
+            f"{src}: {int(far.sum())} of {len(q)} rows have actuator coordinates far outside the stroke (row {i}: "
+            f"{robot.actuators[j].joint} = {q[i, j]:g} {robot.actuators[j].unit}, stroke {lo[j]:g}..{hi[j]:g}); "
+            "check the units (metres and radians), the column order q1..qn and the robot"
+        )
+    if (excess > 0).any():
+        warnings.warn(
+            f"{src}: {int((excess > 0).any(1).sum())} rows are slightly outside the nominal stroke (encoder "
+            "offsets?); training uses them as they are",
+            PkpmpWarning,
+            stacklevel=2,
+        )
+    span = robot.workspace_upper - robot.workspace_lower
+    outside = ((pose < robot.workspace_lower - 0.1 * span) | (pose > robot.workspace_upper + 0.1 * span)).any(1)
+    if outside.mean() > WORKSPACE_OUTSIDE_LIMIT:
+        raise InputFileError(
+            f"{src}: {int(outside.sum())} of {len(pose)} poses lie outside the workspace box (widened by 10 %); a "
+            "schema cannot be trained for this robot from them: check the units (metres and radians) and the robot"
+        )
+    if outside.any():
+        warnings.warn(
+            f"{src}: {int(outside.sum())} of {len(pose)} poses lie outside the workspace box; the schema will "
+            "extrapolate there",
+            PkpmpWarning,
+            stacklevel=2,
+        )
     return Dataset(
         torch.as_tensor(pose, dtype=torch.float64),
         torch.as_tensor(q, dtype=torch.float64),
@@ -84,44 +147,48 @@ def _check(robot: Robot, pose: np.ndarray, q: np.ndarray, src: str) -> Dataset:
 
 
 def load_measured(robot: Robot, path: str | Path) -> Dataset:
-    """Load measured (pose, actuator coordinate) pairs from CSV or NPZ (see the module docstring).
+    """Load measured (pose, actuator coordinate) pairs from CSV or NPZ (see the module docstring),
+    checked by :func:`measured_dataset`.
 
     Raises:
-        PkpmpError: missing file, unknown extension, missing columns, non-finite values.
+        InputFileError: missing, damaged or foreign file; unknown extension; missing columns; the
+            checks of :func:`measured_dataset`.
     """
     path = Path(path)
-    if not path.is_file():
-        raise PkpmpError(f"no data file {str(path)!r}")
     q_cols = [f"q{i + 1}" for i in range(robot.n_act)]
-    if path.suffix.lower() == ".npz":
-        try:
-            z = np.load(path, allow_pickle=False)
-            return _check(robot, np.asarray(z["pose"], float), np.asarray(z["q_a"], float), path.name)
-        except KeyError as e:
-            raise PkpmpError(f"{path.name}: NPZ needs arrays 'pose' and 'q_a' (missing {e})") from e
-    if path.suffix.lower() == ".csv":
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-        header = [h.strip() for h in lines[0].split(",")]
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        z = read_npz(path, "measured data", ("pose", "q_a"))
+        return measured_dataset(robot, z["pose"], z["q_a"], path.name)
+    if suffix == ".csv":
+        table = read_csv_table(path, "measured data")
         need = list(robot.pose_names) + q_cols
-        missing = [c for c in need if c not in header]
+        missing = [c for c in need if c not in table.columns]
         if missing:
-            raise PkpmpError(f"{path.name}: missing columns {missing}; a measured CSV needs {need}")
-        data = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
-        col = {h: i for i, h in enumerate(header)}
-        return _check(robot, data[:, [col[c] for c in robot.pose_names]], data[:, [col[c] for c in q_cols]], path.name)
-    raise PkpmpError(f"{path.name}: unknown data format {path.suffix!r}; use .csv or .npz")
+            raise InputFileError(f"{path.name}: missing columns {missing}; a measured CSV needs {need}")
+        pose = np.column_stack([table.column(c) for c in robot.pose_names])
+        q = np.column_stack([table.column(c) for c in q_cols])
+        return measured_dataset(robot, pose, q, path.name)
+    if not path.is_file():
+        raise InputFileError(f"no data file {str(path)!r}")
+    raise InputFileError(f"{path.name}: unknown data format {path.suffix!r}; use .csv or .npz")
 
 
-def save_measured(robot: Robot, path: str | Path, pose: np.ndarray, q_a: np.ndarray) -> Path:
-    """Write pairs in the documented CSV (``.csv``) or NPZ (``.npz``) format."""
+def save_measured(robot: Robot, path: str | Path, pose: np.ndarray, q_a: np.ndarray, force: bool = False) -> Path:
+    """Write pairs in the documented CSV (``.csv``) or NPZ (``.npz``) format, atomically.
+
+    Raises:
+        OutputError: ``path`` exists and pkpmp did not write it (without ``force``), or cannot be written.
+    """
     path = Path(path)
     if path.suffix.lower() == ".npz":
-        np.savez(path, pose=pose, q_a=q_a)
+        with atomic_write(path, "wb", force=force) as f:
+            np.savez(f, pose=pose, q_a=q_a)
         return path
     cols = list(robot.pose_names) + [f"q{i + 1}" for i in range(robot.n_act)]
     units = ["m" if c in ("x", "y", "z") else "rad" for c in robot.pose_names] + [a.unit for a in robot.actuators]
     header = "units: " + ", ".join(f"{c} [{u}]" for c, u in zip(cols, units))
-    with path.open("w") as f:
+    with atomic_write(path, "w", force=force) as f:
         f.write(f"# {header}\n" + ",".join(cols) + "\n")
         np.savetxt(f, np.column_stack([pose, q_a]), delimiter=",", fmt="%.12g")
     return path

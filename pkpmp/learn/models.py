@@ -27,10 +27,11 @@ import pinocchio as pin
 import torch
 from torch import nn
 
-from pkpmp.errors import PkpmpError
+from pkpmp.errors import ConfigError, PkpmpError
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.learn.transform import TransformLayer
 from pkpmp.robot.description import Robot
+from pkpmp.validation import check_memory, integer
 
 __all__ = [
     "mlp_params",
@@ -126,6 +127,11 @@ class LearnedSchema(nn.Module):
     def architecture(self) -> dict:
         return {"kind": self.kind, "hidden": list(self.hidden)}
 
+    @classmethod
+    def network_io(cls, robot: Robot) -> tuple[int, int]:  # pragma: no cover - abstract
+        """Input and output widths of this kind's MLP ``net`` for ``robot`` (checkpoint shape checks)."""
+        raise NotImplementedError
+
     def _pose_normalised(self, pose: torch.Tensor) -> torch.Tensor:
         return 2 * (pose - self.pose_lo) / self.pose_span - 1
 
@@ -216,7 +222,11 @@ class ANNSchema(LearnedSchema):
 
     def __init__(self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256)):
         super().__init__(robot, hidden)
-        self.net = mlp(robot.n_pose, robot.n_act, self.hidden)
+        self.net = mlp(*self.network_io(robot), self.hidden)
+
+    @classmethod
+    def network_io(cls, robot: Robot) -> tuple[int, int]:
+        return robot.n_pose, robot.n_act
 
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
         return self.q_lo + self.q_span * (0.5 + 0.5 * self.net(self._pose_normalised(pose)))
@@ -242,14 +252,17 @@ class PINNSchema(_AnchorSchema):
         self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256), evaluator: Literal["direct", "pk"] = "direct"
     ):
         super().__init__(robot, hidden, evaluator)
-        n = len(robot.legs)
         # Normalisation of P_g from the workspace (deterministic: box corners + fixed samples).
         with torch.no_grad():
             T = torch.as_tensor(_workspace_grid(robot), dtype=torch.float64)
             P = self.transform(T).reshape(len(T), -1)
         self.register_buffer("p_mean", P.mean(0).float())
         self.register_buffer("p_std", P.std(0).clamp_min(1e-6).float())
-        self.net = mlp(3 * n, robot.n_act, self.hidden)
+        self.net = mlp(*self.network_io(robot), self.hidden)
+
+    @classmethod
+    def network_io(cls, robot: Robot) -> tuple[int, int]:
+        return 3 * len(robot.legs), robot.n_act
 
     def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
         """``q_a`` from the global anchors ``P_g (..., n, 3)``: the learned part of the PINN."""
@@ -300,7 +313,11 @@ class LegwiseSchema(_AnchorSchema):
         # Shared weights plus a one-hot leg identity, so the network can still learn what
         # differs between legs on a real machine (calibration offsets, anchor errors).
         self.register_buffer("leg_id", torch.eye(len(robot.legs), dtype=torch.float32))
-        self.net = mlp(3 + len(robot.legs), 1, self.hidden)
+        self.net = mlp(*self.network_io(robot), self.hidden)
+
+    @classmethod
+    def network_io(cls, robot: Robot) -> tuple[int, int]:
+        return 3 + len(robot.legs), 1
 
     def _leg_vectors(self, pose: torch.Tensor) -> torch.Tensor:
         return self._local(self.transform(pose))
@@ -368,6 +385,14 @@ def build_model(robot: Robot, kind: str, hidden: tuple[int, ...] | None = None, 
     if kind not in MODELS:
         raise PkpmpError(f"unknown model {kind!r}; valid: {', '.join(MODELS)}")
     cls = MODELS[kind]
+    if hidden is not None:
+        hidden = tuple(integer("hidden layer width", h, lo=1) for h in hidden)
+        if not hidden:
+            raise ConfigError("a learned schema needs at least one hidden layer")
+    widths = [cls.network_io(robot)[0], *(hidden or (256,) * 3), cls.network_io(robot)[1]]
+    n_params = sum(b * (a + 1) for a, b in zip(widths, widths[1:]))
+    # weights, gradients and Adam's two moments, float32
+    check_memory(16 * n_params, f"a {kind} network with hidden layers {list(hidden or ())}", "use narrower layers")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return cls(robot) if hidden is None else cls(robot, hidden=tuple(hidden))

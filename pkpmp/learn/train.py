@@ -25,20 +25,26 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pkpmp.errors import PkpmpError
+from pkpmp.errors import ConfigError, LimitError, PkpmpError
 from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.limits import stroke_violations
 from pkpmp.kinematics.sampling import sample_workspace
 from pkpmp.learn.data import Dataset, self_supervised_dataset
 from pkpmp.learn.models import LearnedSchema
+from pkpmp.outputs import atomic_write, check_writable, save_figure
 from pkpmp.robot.description import Robot
+from pkpmp.validation import integer, number
 
 __all__ = ["Recipe", "RECIPES", "TrainResult", "train_schema", "Evaluation", "evaluate_schema", "write_curve"]
 
 
 @dataclass(frozen=True)
 class Recipe:
-    """Hyper-parameters of a training run."""
+    """Hyper-parameters of a training run, checked when built (:class:`~pkpmp.errors.ConfigError`):
+    ``n_samples >= 10``, ``epochs`` and ``batch_size`` in [1, 1e6], ``val_fraction`` in (0, 1) leaving
+    both splits non-empty, ``lr`` in (0, 10] with ``lr_final <= lr``, ``weight_decay`` in [0, 1],
+    ``jac_weight`` in [0, 1e6], ``jac_fraction`` in (0, 1]. The memory the data needs is checked when
+    it is made (:func:`~pkpmp.learn.data.self_supervised_dataset`)."""
 
     name: str
     n_samples: int
@@ -51,7 +57,32 @@ class Recipe:
     jac_weight: float = 0.1
     jac_fraction: float = 1.0
 
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"recipe name must be a non-empty string; got {self.name!r}")
+        for name, lo, hi in (("n_samples", 10, None), ("batch_size", 1, 1_000_000), ("epochs", 1, 1_000_000)):
+            object.__setattr__(self, name, integer(f"recipe {name}", getattr(self, name), lo=lo, hi=hi))
+        fields = (
+            ("val_fraction", 0.0, 1.0, True, True),
+            ("lr", 0.0, 10.0, True, False),
+            ("lr_final", 0.0, 10.0, False, False),
+            ("weight_decay", 0.0, 1.0, False, False),
+            ("jac_weight", 0.0, 1e6, False, False),
+            ("jac_fraction", 0.0, 1.0, True, False),
+        )
+        for name, lo, hi, lo_open, hi_open in fields:
+            v = number(f"recipe {name}", getattr(self, name), lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
+            object.__setattr__(self, name, v)
+        if self.lr_final > self.lr:
+            raise ConfigError(f"recipe lr_final {self.lr_final:g} must not exceed lr {self.lr:g}")
+        if min(round(self.val_fraction * self.n_samples), self.n_samples - 1) < 1:
+            raise ConfigError(
+                f"recipe: {self.n_samples} samples with val_fraction {self.val_fraction:g} leave no validation "
+                "or no training samples; use more samples"
+            )
+
     def with_overrides(self, **kw) -> Recipe:
+        """A copy with the given fields replaced (``None`` keeps a field); checked like a new recipe."""
         return replace(self, **{k: v for k, v in kw.items() if v is not None})
 
 
@@ -151,9 +182,19 @@ def train_schema(
             f"model was built for {model.robot.name} ({model.robot.geometry_hash}), "
             f"not {robot.name} ({robot.geometry_hash})"
         )
+    seed = integer("seed", seed, lo=0, hi=2**63 - 1)
+    if time_limit is not None:
+        time_limit = number("time_limit", time_limit, lo=0.0, lo_open=True, unit="s")
     torch.manual_seed(seed)
     if data is None:
         data = self_supervised_dataset(robot, recipe.n_samples, seed=seed)
+    elif (
+        not isinstance(data, Dataset) or data.pose.shape[1:] != (robot.n_pose,) or data.q_a.shape[1:] != (robot.n_act,)
+    ):
+        raise ConfigError(
+            f"data must be a Dataset of poses (N, {robot.n_pose}) and q_a (N, {robot.n_act}) for {robot.name} "
+            "(load_measured or measured_dataset make one)"
+        )
     train, val = data.split(recipe.val_fraction, seed)
     if len(train) < recipe.batch_size:
         recipe = replace(recipe, batch_size=max(8, len(train) // 4))
@@ -258,10 +299,17 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
     """Compare with the analytic schema on seeded poses.
 
     Args:
-        band: 0 for the training workspace; ``> 0`` for the band outside it: poses in the box
+        n: number of poses (>= 1).
+        band: 0 for the training workspace; in ``(0, 10]`` for the band outside it: poses in the box
             widened by ``band`` times its half-range on each side, minus the box itself, and only
             those whose actuator coordinates stay inside the stroke.
+
+    Raises:
+        ConfigError: ``n`` or ``band`` out of range.
+        LimitError: no pose of the band is inside the stroke.
     """
+    n = integer("number of poses", n, lo=1)
+    band = number("band", band, lo=0.0, hi=10.0)
     cf = ClosedFormKinematics(robot)
     half = (robot.workspace_upper - robot.workspace_lower) / 2
     if band > 0:
@@ -271,6 +319,11 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
         q = cf.q_a(torch.as_tensor(T)).numpy()
         bad = {v.sample[0] for v in stroke_violations(robot, q)}
         T = T[[i for i in range(len(T)) if i not in bad]][:n]
+        if len(T) == 0:
+            raise LimitError(
+                f"no pose of the band {band:g} x the half-range outside the workspace is inside the stroke; "
+                "use a smaller band"
+            )
     else:
         T = sample_workspace(robot, n, seed=seed)
     T = torch.as_tensor(T)
@@ -280,14 +333,21 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
     return Evaluation(float(e.pow(2).mean().sqrt()), float(e.mean()), float(e.max()), _J_rel_error(model, T, J), len(T))
 
 
-def write_curve(result: TrainResult, folder: str | Path, stem: str = "training") -> tuple[Path, Path]:
-    """The training curve as CSV and PNG (like the paper's Fig. 2d / 4c)."""
+def write_curve(
+    result: TrainResult, folder: str | Path, stem: str = "training", force: bool = False
+) -> tuple[Path, Path]:
+    """The training curve as CSV and PNG (like the paper's Fig. 2d / 4c).
+
+    Raises:
+        OutputError: a file exists that pkpmp did not write (without ``force``), or cannot be written.
+    """
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    csv = folder / f"{stem}.csv"
-    np.savetxt(
-        csv, result.history, delimiter=",", fmt="%.8g", header="epoch,train_loss,val_rmse_mm,lr,wall_s", comments=""
-    )
+    csv, png = folder / f"{stem}.csv", folder / f"{stem}.png"
+    check_writable([csv, png], force=force)
+    with atomic_write(csv, "w", force=force) as f:
+        np.savetxt(
+            f, result.history, delimiter=",", fmt="%.8g", header="epoch,train_loss,val_rmse_mm,lr,wall_s", comments=""
+        )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -301,7 +361,5 @@ def write_curve(result: TrainResult, folder: str | Path, stem: str = "training")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    png = folder / f"{stem}.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    save_figure(fig, png, force=force)
     return csv, png

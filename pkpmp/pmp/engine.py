@@ -25,6 +25,7 @@ included) per batch-1 evaluation, so the numpy loop is 6-8x faster per step (ana
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,7 +35,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from pkpmp.errors import LimitError, PkpmpError
+from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.limits import check_stroke, inverse_condition_number
 from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.references import (
@@ -43,11 +44,16 @@ from pkpmp.pmp.references import (
     terminal_attractor_gain,
     vtgs_reference,
 )
+from pkpmp.validation import check_memory, number
 
 __all__ = ["PMPConfig", "PMPResult", "UnstableGainError", "run_pmp", "stable_gain_limit"]
 
 
-class UnstableGainError(PkpmpError, ValueError):
+#: largest gain, damping, participation or admittance accepted (see :class:`PMPConfig`)
+_MAX_GAIN = 1e9
+
+
+class UnstableGainError(ConfigError):
     """The explicit-Euler step would be unstable for the requested gains and time step."""
 
 
@@ -81,6 +87,13 @@ class PMPConfig:
         divergence_factor: a sample whose actuator error exceeds this many times the largest
             excursion its motion asks for (start error or reference excursion, plus 10 mm) is
             stopped as diverging.
+
+    Every value is checked when the config is built (:class:`~pkpmp.errors.ConfigError` names the
+    field, the value and the valid range): ``dt`` in (0, 1] s, ``duration`` and ``tau`` in
+    (0, 1e6] s with at least one step, gains ``K``, ``D``, ``C``, a numeric ``admittance`` and
+    ``dls_lambda`` finite and in [0, 1e9] (larger values cannot be stable at any usable ``dt`` and
+    overflow the linear algebra), ``B_Q`` in [0, 1), ``divergence_factor`` in (0, 1e6].
+    Per-actuator and per-coordinate lengths are checked against the robot in :func:`run_pmp`.
     """
 
     dt: float = 0.004
@@ -98,6 +111,43 @@ class PMPConfig:
     feedback: Literal["model", "integrated", "measured"] = "model"
     check_stability: bool = True
     divergence_factor: float = 10.0
+
+    def __post_init__(self):
+        def choice(name, value, valid):
+            if not isinstance(value, str) or value not in valid:
+                raise ConfigError(f"{name} must be one of {', '.join(map(repr, valid))}; got {value!r}")
+
+        def gain(name, value, hi=_MAX_GAIN, hi_open=False):
+            arr = np.asarray(value, dtype=object)
+            if arr.ndim > 1 or arr.size == 0:
+                raise ConfigError(f"{name} must be a scalar or one value per coordinate; got {value!r}")
+            vals = [number(name, v, lo=0.0, hi=hi, hi_open=hi_open) for v in arr.ravel()]
+            object.__setattr__(self, name, vals[0] if arr.ndim == 0 else tuple(vals))
+
+        for name, hi in (("dt", 1.0), ("duration", 1e6), ("tau", 1e6)):
+            object.__setattr__(self, name, number(name, getattr(self, name), lo=0.0, lo_open=True, hi=hi, unit="s"))
+        if self.steps < 1:
+            raise ConfigError(
+                f"duration {self.duration:g} s is shorter than half a step of dt = {self.dt:g} s: the run would "
+                f"have 0 steps; give duration >= dt"
+            )
+        choice("reference", self.reference, ("min_jerk", "vtgs", "constant"))
+        choice("time_base", self.time_base, ("none", "terminal_attractor"))
+        choice("mapping", self.mapping, ("admittance", "transpose", "dls"))
+        choice("feedback", self.feedback, ("model", "integrated", "measured"))
+        for name in ("K", "D", "C"):
+            gain(name, getattr(self, name))
+        gain("B_Q", self.B_Q, hi=1.0, hi_open=True)
+        if isinstance(self.admittance, str):
+            choice("admittance", self.admittance, ("metric", "metric_updated"))
+        else:
+            gain("admittance", self.admittance)
+        object.__setattr__(self, "dls_lambda", number("dls_lambda", self.dls_lambda, lo=0.0, hi=_MAX_GAIN))
+        object.__setattr__(
+            self, "divergence_factor", number("divergence_factor", self.divergence_factor, lo=0.0, lo_open=True, hi=1e6)
+        )
+        if not isinstance(self.check_stability, bool):
+            raise ConfigError(f"check_stability must be True or False; got {self.check_stability!r}")
 
     @property
     def steps(self) -> int:
@@ -137,14 +187,18 @@ class PMPResult:
     @cached_property
     def conditioning(self) -> np.ndarray:
         """``(steps + 1, B)`` conditioning of the run's ``J_inv`` along each trajectory,
-        ``sigma_min / sigma_max`` (0 = singular; rotation columns scaled by the robot's
-        characteristic length). Computed on first use from the stored poses, in chunks, so the
-        loop never pays for an SVD per step (33 ms per step for 10,000 samples here)."""
+        ``sigma_min / sigma_max`` (0 = singular, NaN where the schema's ``J_inv`` is not finite;
+        rotation columns scaled by the robot's characteristic length). Computed on first use from
+        the stored poses, one chunk at a time (only the ratios are kept), so the loop never pays for
+        an SVD per step and the Jacobians of a long batched run are never all in memory."""
         flat = self.pose.reshape(-1, self.pose.shape[-1])
+        length = self.schema.robot.characteristic_length
+        chunks = []
         with torch.no_grad():
-            J = [self.schema.J_inv(flat[i : i + 65536]).cpu().numpy() for i in range(0, len(flat), 65536)]
-        cond = inverse_condition_number(np.concatenate(J), self.schema.robot.characteristic_length)
-        return cond.reshape(self.pose.shape[:2])
+            for i in range(0, len(flat), 65536):
+                J = self.schema.J_inv(flat[i : i + 65536]).cpu().numpy()
+                chunks.append(inverse_condition_number(J, length))
+        return np.concatenate(chunks).reshape(self.pose.shape[:2])
 
     @property
     def ok(self) -> np.ndarray:
@@ -156,25 +210,37 @@ class PMPResult:
 
 
 def _vec(v, n: int, like: torch.Tensor, name: str) -> torch.Tensor:
+    """A config value (scalar or ``n`` values, range-checked by :class:`PMPConfig`) as an ``(n,)`` tensor."""
     t = torch.as_tensor(v, dtype=like.dtype, device=like.device)
     if t.dim() == 0:
         t = t.expand(n)
-    if t.shape != (n,) or not torch.isfinite(t).all():
-        raise LimitError(f"{name} must be a finite scalar or {n} values, got {v!r}")
+    if t.shape != (n,):
+        raise ConfigError(f"{name} must be a scalar or {n} values for this robot, got {len(t)} values: {v!r}")
     return t
 
 
-def _finite_or_zero(J: torch.Tensor) -> torch.Tensor:
-    """``J`` with the matrices of non-finite samples zeroed, so batched linear algebra (SVD,
-    eigenvalues) does not fail for the whole batch; the step itself still uses the true ``J``,
-    so such a sample goes non-finite and the guard stops it."""
-    ok = torch.isfinite(J).all(-1).all(-1)
-    return torch.where(ok[..., None, None], J, torch.zeros_like(J))
+def _finite_rows(X: torch.Tensor) -> torch.Tensor:
+    """``(...,)`` mask of the matrices ``(..., m, n)`` whose entries are all finite."""
+    return torch.isfinite(X).all(-1).all(-1)
+
+
+def _finite_or_zero(X: torch.Tensor) -> torch.Tensor:
+    """``X`` with its non-finite matrices zeroed, so batched linear algebra runs for the whole batch:
+    LAPACK's eigenvalue and SVD routines crash the interpreter on NaN input (MKL's DGEBAL: signal 11)
+    and never return on infinities. The step itself still uses the true ``J``, so such a sample goes
+    non-finite and the guard stops it."""
+    return torch.where(_finite_rows(X)[..., None, None], X, torch.zeros_like(X))
 
 
 def _metric(J: torch.Tensor) -> torch.Tensor:
+    """``(J^T J)^+``; zero for a sample whose ``J`` or ``J^T J`` is not finite (overflow)."""
     Js = _finite_or_zero(J)
-    return torch.linalg.pinv(Js.transpose(-1, -2) @ Js)
+    return torch.linalg.pinv(_finite_or_zero(Js.transpose(-1, -2) @ Js))
+
+
+def _nan_where_failed(X: torch.Tensor, info: torch.Tensor) -> torch.Tensor:
+    """The result of a ``*_ex`` solve with NaN wherever it failed (singular), for the guard to see."""
+    return torch.where((info == 0).reshape(*info.shape, *([1] * (X.dim() - info.dim()))), X, torch.nan)
 
 
 def _mapping(cfg: PMPConfig, J: torch.Tensor, A: torch.Tensor | None) -> torch.Tensor:
@@ -183,21 +249,18 @@ def _mapping(cfg: PMPConfig, J: torch.Tensor, A: torch.Tensor | None) -> torch.T
         return Jt
     if cfg.mapping == "dls":
         eye = torch.eye(J.shape[-2], dtype=J.dtype, device=J.device)
-        return Jt @ torch.linalg.inv(J @ Jt + cfg.dls_lambda**2 * eye)
+        inv, info = torch.linalg.inv_ex(_finite_or_zero(J @ Jt + cfg.dls_lambda**2 * eye))
+        return Jt @ _nan_where_failed(inv, info)
     return A @ Jt
 
 
 def _admittance(cfg: PMPConfig, J0: torch.Tensor) -> torch.Tensor | None:
     if cfg.mapping != "admittance":
         return None
-    n_pose = J0.shape[-1]
     if isinstance(cfg.admittance, str):
-        if cfg.admittance not in ("metric", "metric_updated"):
-            raise LimitError(
-                f"admittance must be 'metric', 'metric_updated', a scalar or {n_pose} values, got {cfg.admittance!r}"
-            )
         return _metric(J0)
-    return torch.diag_embed(_vec(cfg.admittance, n_pose, J0, "admittance")).expand_as(J0.transpose(-1, -2) @ J0)
+    diag = _vec(cfg.admittance, J0.shape[-1], J0, "admittance")
+    return torch.diag_embed(diag).expand_as(J0.transpose(-1, -2) @ J0)
 
 
 def stable_gain_limit(
@@ -205,12 +268,36 @@ def stable_gain_limit(
 ) -> torch.Tensor:
     """Per sample, the factor by which ``K`` may be scaled before explicit Euler is unstable.
 
-    ``dt * max|eig(J G diag(K))| < 2`` with ``G = (I - B_Q) C M(J)`` at the start pose.
+    ``dt * max|eig(J G diag(K))| < 2`` with ``G = (I - B_Q) C M(J)`` at the start pose. The matrix
+    is scaled to unit size before the eigenvalue routine (its eigenvalues scale with it), so large
+    but finite gains cannot overflow inside LAPACK; a sample whose matrix is not finite (a NaN
+    Jacobian, or gains so large that the product overflows) gets ``0``: unstable.
     """
     J0 = _finite_or_zero(J0)
     G = ((1 - bq) * c).unsqueeze(-1) * _mapping(cfg, J0, A)
-    lam = torch.linalg.eigvals(J0 @ G * K).abs().amax(-1).clamp_min(1e-300)
-    return 2.0 / (cfg.dt * lam)
+    P = J0 @ G * K
+    finite = _finite_rows(P)
+    P = _finite_or_zero(P)
+    scale = P.abs().amax((-1, -2)).clamp_min(1e-300)
+    lam = torch.linalg.eigvals(P / scale[..., None, None]).abs().amax(-1) * scale
+    limit = 2.0 / (cfg.dt * lam.clamp_min(1e-300))
+    return torch.where(finite, limit, torch.zeros_like(limit))
+
+
+def _as_float_tensor(x, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
+    """A user array as a float tensor: integers and float16/bfloat16 become float64 (lossless);
+    float32 and float64 are kept (a float32 run is a choice); ``like`` fixes dtype and device."""
+    try:
+        t = torch.as_tensor(x) if not isinstance(x, torch.Tensor) else x
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise ConfigError(f"{name} must be an array of numbers; got {type(x).__name__}") from e
+    if t.is_complex() or t.dtype == torch.bool:
+        raise ConfigError(f"{name} must be real numbers; got dtype {t.dtype}")
+    if like is not None:
+        return t.to(dtype=like.dtype, device=like.device)
+    if t.dtype not in (torch.float32, torch.float64):
+        t = t.to(torch.float64)
+    return t
 
 
 def run_pmp(
@@ -230,7 +317,8 @@ def run_pmp(
 
     Args:
         schema: any body schema (analytic, Pinocchio, learned).
-        q_target: ``(B, n_act)`` or ``(n_act,)`` target actuator coordinates.
+        q_target: ``(B, n_act)`` or ``(n_act,)`` target actuator coordinates (a tensor, array or list;
+            integers and float16 are read as float64, float32 runs in float32).
         pose0: ``(B, n_pose)`` or ``(n_pose,)`` start poses (broadcast against the targets).
         cfg: gains and settings.
         measure: for ``feedback="measured"``: ``measure(k, pose_k+1) -> q (B, n_act)``.
@@ -242,49 +330,51 @@ def run_pmp(
             supplies the Jacobian, the spring acts on the real leg lengths).
 
     Raises:
-        LimitError: non-finite or out-of-stroke targets, wrong shapes, bad gains.
+        ConfigError: wrong shapes, an empty batch, a config that does not fit the robot, a run that
+            exceeds the memory budget (:class:`~pkpmp.errors.BudgetError`).
+        LimitError: non-finite or out-of-stroke targets or start poses.
         UnstableGainError: explicit Euler unstable at the start pose (``check_stability``); the
             message gives the largest stable gain for this ``dt``.
     """
+    if not isinstance(cfg, PMPConfig):
+        raise ConfigError(f"cfg must be a PMPConfig, got {type(cfg).__name__}")
+    if not isinstance(schema, BodySchema):
+        raise ConfigError(
+            f"schema must be a body schema (robot, q_a, J_inv, q_a_and_J_inv), got {type(schema).__name__}"
+        )
     robot = schema.robot
     n_act, n_pose = robot.n_act, robot.n_pose
-    q_target = torch.as_tensor(q_target)
-    pose0 = torch.as_tensor(pose0, dtype=q_target.dtype, device=q_target.device)
-    if q_target.shape[-1] != n_act or pose0.shape[-1] != n_pose:
-        raise LimitError(
-            f"q_target must be (..., {n_act}) and pose0 (..., {n_pose}); got "
+    q_target = _as_float_tensor(q_target, "q_target")
+    pose0 = _as_float_tensor(pose0, "pose0", like=q_target)
+    if q_target.dim() == 0 or pose0.dim() == 0 or q_target.shape[-1] != n_act or pose0.shape[-1] != n_pose:
+        raise ConfigError(
+            f"q_target must be (..., {n_act}) and pose0 (..., {n_pose}) for {robot.name}; got "
             f"{tuple(q_target.shape)} and {tuple(pose0.shape)}"
         )
     q_target, pose0 = q_target.reshape(-1, n_act), pose0.reshape(-1, n_pose)
+    if 0 in (q_target.shape[0], pose0.shape[0]):
+        raise ConfigError("run_pmp needs at least one target and one start pose; got an empty batch")
     if q_target.shape[0] != pose0.shape[0] and 1 not in (q_target.shape[0], pose0.shape[0]):
-        raise LimitError(f"{q_target.shape[0]} targets and {pose0.shape[0]} start poses do not broadcast")
+        raise ConfigError(f"{q_target.shape[0]} targets and {pose0.shape[0]} start poses do not broadcast")
     B = max(q_target.shape[0], pose0.shape[0])
+    steps = cfg.steps
+    # Trajectory storage (pose, q_a, force, rate) and the reference (q_ref, dq_ref), before any of it exists.
+    check_memory(
+        (steps + 1) * B * (4 * n_act + 2 * n_pose + 1) * q_target.element_size(),
+        f"a PMP run of {B} sample(s) x {steps} steps",
+        "use fewer targets per call, a shorter duration or a larger dt",
+    )
     q_target = q_target.expand(B, n_act).clone()
     pose0 = pose0.expand(B, n_pose).clone()
     check_stroke(robot, q_target.detach().cpu().numpy())
     if not torch.isfinite(pose0).all():
         raise LimitError("start poses must be finite")
-    if not (cfg.dt > 0 and cfg.duration > 0):
-        raise LimitError(f"dt and duration must be positive, got dt={cfg.dt}, duration={cfg.duration}")
     if cfg.feedback == "measured" and measure is None:
-        raise LimitError("feedback='measured' needs a measure(k, pose) callback")
-    if cfg.feedback not in ("model", "integrated", "measured"):
-        raise LimitError(f"feedback must be 'model', 'integrated' or 'measured', got {cfg.feedback!r}")
-    if cfg.mapping not in ("admittance", "transpose", "dls"):
-        raise LimitError(f"mapping must be 'admittance', 'transpose' or 'dls', got {cfg.mapping!r}")
+        raise ConfigError("feedback='measured' needs a measure(k, pose) callback")
     K = _vec(cfg.K, n_act, q_target, "K")
     D = _vec(cfg.D, n_act, q_target, "D")
     bq = _vec(cfg.B_Q, n_pose, q_target, "B_Q")
     c = _vec(cfg.C, n_pose, q_target, "C")
-    if (K < 0).any() or (D < 0).any() or (bq < 0).any() or (bq >= 1).any():
-        raise LimitError("K and D must be >= 0 and B_Q in [0, 1)")
-
-    if cfg.reference not in ("min_jerk", "vtgs", "constant") or cfg.time_base not in ("none", "terminal_attractor"):
-        raise LimitError(
-            f"reference must be 'min_jerk', 'vtgs' or 'constant' and time_base 'none' or "
-            f"'terminal_attractor'; got {cfg.reference!r}, {cfg.time_base!r}"
-        )
-    steps = cfg.steps
     t = torch.arange(steps + 1, dtype=q_target.dtype, device=q_target.device) * cfg.dt
     if cfg.time_base == "terminal_attractor":
         gain = terminal_attractor_gain(t, cfg.tau, cfg.dt * float(K.max()))
@@ -294,11 +384,18 @@ def run_pmp(
 
     with torch.no_grad():
         q0_schema, J0 = schema.q_a_and_J_inv(pose0)
-        q0 = (
-            q0_schema
-            if q0 is None
-            else torch.as_tensor(q0, dtype=q0_schema.dtype, device=q0_schema.device).expand_as(q0_schema).clone()
-        )
+        if tuple(q0_schema.shape) != (B, n_act) or tuple(J0.shape) != (B, n_act, n_pose):
+            raise ConfigError(
+                f"the schema returned q_a {tuple(q0_schema.shape)} and J_inv {tuple(J0.shape)} for {B} pose(s); "
+                f"a body schema of {robot.name} must return ({B}, {n_act}) and ({B}, {n_act}, {n_pose})"
+            )
+        if q0 is None:
+            q0 = q0_schema
+        else:
+            q0 = _as_float_tensor(q0, "q0", like=q0_schema)
+            if q0.dim() == 0 or q0.shape[-1] != n_act or q0.reshape(-1, n_act).shape[0] not in (1, B):
+                raise ConfigError(f"q0 must be ({n_act},) or ({B}, {n_act}); got {tuple(q0.shape)}")
+            q0 = q0.reshape(-1, n_act).expand(B, n_act).clone()
         try:
             check_stroke(robot, q0.cpu().numpy())
         except LimitError as e:
@@ -306,8 +403,14 @@ def run_pmp(
         A = _admittance(cfg, J0)
         if cfg.check_stability:
             limit = stable_gain_limit(cfg, J0, A, bq, c, K_peak)
+            limit = torch.where(_finite_rows(J0), limit, torch.full_like(limit, torch.inf))  # the guard's case
             if (limit <= 1.0).any():
                 k = int(torch.argmin(limit))
+                if float(limit[k]) == 0.0:
+                    raise UnstableGainError(
+                        f"explicit Euler cannot be checked for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample "
+                        f"{k}): dt * K * J M overflows; lower K, the admittance or C"
+                    )
                 kmax = float(K.max() * limit[k])
                 raise UnstableGainError(
                     f"explicit Euler is unstable for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample {k}: "
@@ -315,12 +418,15 @@ def run_pmp(
                     f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)"
                 )
         if reference is not None:
-            q_ref, dq_ref = (
-                x if x.dim() == 3 else x.unsqueeze(1)
-                for x in (torch.as_tensor(r_, dtype=q0.dtype, device=q0.device) for r_ in reference)
-            )
-            if q_ref.shape[0] != steps + 1 or dq_ref.shape[0] != steps + 1:
-                raise LimitError(f"the explicit reference needs {steps + 1} time steps, got {q_ref.shape[0]}")
+            q_ref, dq_ref = (_as_float_tensor(r_, "reference", like=q0) for r_ in reference)
+            q_ref, dq_ref = (x if x.dim() == 3 else x.unsqueeze(1) for x in (q_ref, dq_ref))
+            if any(
+                x.shape[0] != steps + 1 or x.shape[-1] != n_act or x.shape[1] not in (1, B) for x in (q_ref, dq_ref)
+            ):
+                raise ConfigError(
+                    f"the explicit reference needs ({steps + 1}, {B} or 1, {n_act}) arrays; got "
+                    f"{tuple(q_ref.shape)} and {tuple(dq_ref.shape)}"
+                )
             q_ref, dq_ref = q_ref.expand(steps + 1, B, n_act), dq_ref.expand(steps + 1, B, n_act)
             if not (torch.isfinite(q_ref).all() and torch.isfinite(dq_ref).all()):
                 raise LimitError("the explicit reference contains non-finite values")
@@ -392,14 +498,18 @@ class _Plan:
         )
 
 
-def _divergence_reason(finite: bool, in_stroke: bool) -> str:
-    return (
-        "non-finite state"
-        if not finite
-        else "actuator left its stroke"
-        if not in_stroke
-        else "error growing without bound"
-    )
+def _divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True) -> str:
+    if not finite:
+        return "non-finite state"
+    if not in_stroke:
+        return "actuator left its stroke"
+    if not finite_J:
+        return "non-finite J_inv from the schema"
+    return "error growing without bound"
+
+
+#: status of a sample whose schema gives no finite ``J_inv`` at its start pose (held there)
+_BAD_START = "diverged: non-finite J_inv from the schema at the start pose at step 0"
 
 
 def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
@@ -413,12 +523,12 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
     rate = torch.zeros_like(pose)
     pose[0], qs[0] = pose0, q0
     T, q, J = pose0.clone(), q0.clone(), J0
-    alive = torch.ones(B, dtype=torch.bool, device=q0.device)
-    valid = np.full(B, steps)
-    status = ["ok"] * B
+    alive = _finite_rows(J0)
+    valid = np.where(alive.cpu().numpy(), steps, 0)
+    status = ["ok" if a else _BAD_START for a in alive.tolist()]
     eye = torch.eye(n_pose, dtype=q0.dtype, device=q0.device)
     damped, exact_inverse = plan.damped, plan.exact_inverse
-    all_alive = True
+    all_alive = bool(alive.all())
     t_start = time.perf_counter()
     for k in range(steps):
         e = q_ref[k] - q
@@ -427,11 +537,11 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
             # solve_ex never raises: a singular or non-finite J gives info != 0 or NaN, and the
             # NaN step is caught by the guard for that sample only.
             sol, info = torch.linalg.solve_ex(J, F)
-            dT = S * torch.where((info == 0).unsqueeze(-1), sol, torch.full_like(sol, float("nan")))
+            dT = S * _nan_where_failed(sol, info)
         else:
             if exact_inverse:
                 M, info = torch.linalg.inv_ex(J)
-                M = torch.where((info == 0)[..., None, None], M, torch.full_like(M, float("nan")))
+                M = _nan_where_failed(M, info)
             else:
                 if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
                     A = _metric(J)
@@ -439,7 +549,8 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
             G = S.unsqueeze(-1) * M
             rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
             if damped:
-                dT = torch.linalg.solve(eye + G @ (D.unsqueeze(-1) * J), rhs)
+                sol, info = torch.linalg.solve_ex(_finite_or_zero(eye + G @ (D.unsqueeze(-1) * J)), rhs)
+                dT = _nan_where_failed(sol, info)
                 F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
             else:
                 dT = rhs
@@ -450,13 +561,15 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
             q_new = q + (J @ dT.unsqueeze(-1)).squeeze(-1) * cfg.dt
             J_new = schema.J_inv(T_new)
         else:
-            q_new = torch.as_tensor(plan.measure(k, T_new), dtype=q0.dtype, device=q0.device)
+            q_new = _measured(plan.measure(k, T_new), q0)
             J_new = schema.J_inv(T_new)
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
+        J_ok = _finite_rows(J_new)
         good = (
             torch.isfinite(T_new).all(-1)
             & ((q_new >= lo) & (q_new <= hi)).all(-1)
             & ((q_target - q_new).abs().amax(-1) <= bound)
+            & J_ok
         )
         bad = alive & ~good
         any_bad = bool(bad.any())
@@ -464,7 +577,8 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
             finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
             in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
             for i in torch.nonzero(bad).flatten().tolist():
-                status[i] = f"diverged: {_divergence_reason(bool(finite[i]), bool(in_stroke[i]))} at step {k + 1}"
+                reason = _divergence_reason(bool(finite[i]), bool(in_stroke[i]), bool(J_ok[i]))
+                status[i] = f"diverged: {reason} at step {k + 1}"
                 valid[i] = k
             alive = alive & ~bad
         if any_bad or not all_alive:
@@ -481,6 +595,14 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
         force[k], rate[k] = F, dT
     step_time = (time.perf_counter() - t_start) / max(steps, 1)
     return pose, qs, force, rate, status, valid, step_time
+
+
+def _measured(q, like: torch.Tensor) -> torch.Tensor:
+    """The measure callback's answer as a ``like``-shaped tensor (NaN rows are the guard's business)."""
+    q = _as_float_tensor(q, "the measure callback's q", like=like)
+    if q.numel() != like.numel():
+        raise ConfigError(f"the measure callback must return {tuple(like.shape)} actuator values; got {tuple(q.shape)}")
+    return q.reshape(like.shape)
 
 
 def _np_solve(J: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -520,6 +642,10 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
     updated = cfg.mapping == "admittance" and cfg.admittance == "metric_updated"
     eye_pose, eye_act = np.eye(n_pose), np.eye(n_act)
     DJ = D[:, None]
+    if not np.isfinite(J).all():
+        pose[1:], qs[1:] = T, q
+        steps = steps_run = 0
+        status, valid = _BAD_START, 0
     t_start = time.perf_counter()
     for k in range(steps):
         F = (K if gain is None else K * gain[k]) * (q_ref[k] - q)
@@ -536,7 +662,8 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
                 M = J.T @ _np_inv(J @ J.T + cfg.dls_lambda**2 * eye_act)
             else:
                 if updated:
-                    A = np.linalg.pinv(J.T @ J) if np.isfinite(J).all() else np.zeros((n_pose, n_pose))
+                    JtJ = J.T @ J
+                    A = np.linalg.pinv(JtJ) if np.isfinite(JtJ).all() else np.zeros((n_pose, n_pose))
                 M = A @ J.T
             G = S[:, None] * M
             dT = G @ F
@@ -549,14 +676,15 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
         elif cfg.feedback == "integrated":
             q_new, J_new = q + (J @ dT) * dt, kernel(T_new)[1]
         else:
-            q_new = torch.as_tensor(measure(k, torch.from_numpy(T_new)[None]), dtype=torch.float64)
-            q_new, J_new = q_new.reshape(n_act).numpy(), kernel(T_new)[1]
+            q_new = _measured(measure(k, torch.from_numpy(T_new)[None]), q0).reshape(n_act).numpy()
+            J_new = kernel(T_new)[1]
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
         finite = bool(np.isfinite(T_new).all())
         in_stroke = bool((q_new >= lo).all() and (q_new <= hi).all())
-        if not (finite and in_stroke and np.abs(q_target - q_new).max() <= bound):
+        finite_J = math.isfinite(J_new.sum())  # one reduction: NaN or inf anywhere makes the sum non-finite
+        if not (finite and in_stroke and finite_J and np.abs(q_target - q_new).max() <= bound):
             finite = finite and bool(np.isfinite(q_new).all())
-            status, valid = f"diverged: {_divergence_reason(finite, in_stroke)} at step {k + 1}", k
+            status, valid = f"diverged: {_divergence_reason(finite, in_stroke, finite_J)} at step {k + 1}", k
             pose[k + 1 :], qs[k + 1 :] = T, q  # the trajectory holds its last valid state
             force[k:], rate[k:] = 0.0, 0.0
             steps_run = k + 1

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pkpmp.outputs import save_figure
 from pkpmp.pmp.engine import PMPResult
 from pkpmp.robot.description import Robot
 
@@ -25,7 +26,7 @@ def _scale(robot: Robot) -> tuple[float, str]:
     return (1e3, "mm") if robot.actuator_kind == "prismatic" else (180 / np.pi, "deg")
 
 
-def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int = 0) -> Path:
+def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int = 0, force: bool = False) -> Path:
     """Fig. 3: platform height and actuator coordinates over time, and the final error per actuator."""
     plt = _plt()
     s, unit = _scale(robot)
@@ -45,9 +46,7 @@ def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int =
     ax[2].bar(np.arange(1, robot.n_act + 1), err)
     ax[2].set(xlabel="actuator", ylabel="|error| / target [%]", title="final error")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, force=force)
 
 
 def plot_tracking(
@@ -59,6 +58,7 @@ def plot_tracking(
     sample: int = 0,
     settling: dict[str, float] | None = None,
     title: str | None = None,
+    force: bool = False,
 ) -> Path:
     """Fig. 5: one actuator against its reference for several schemas, with the settling band."""
     plt = _plt()
@@ -81,6 +81,4 @@ def plot_tracking(
     )
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, force=force)

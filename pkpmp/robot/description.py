@@ -15,7 +15,11 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["Actuator", "Closure", "Leg", "Robot"]
+__all__ = ["HASH_RESOLUTION", "Actuator", "Closure", "Leg", "Robot"]
+
+#: resolution of :attr:`Robot.geometry_hash` [m, rad, unit-axis components]
+HASH_RESOLUTION = 1e-12
+_HASH_DECIMALS = 12
 
 
 @dataclass(frozen=True)
@@ -178,25 +182,42 @@ class Robot:
 
     @property
     def geometry_hash(self) -> str:
-        """SHA-256 (16 hex digits) of the geometry: placements, axes, offsets, strokes, workspace.
+        """SHA-256 (16 hex digits) of the whole kinematic description, at a resolution of 1e-12.
 
-        Stable under URDF formatting changes; any geometric change of 1e-9 m or more changes it.
+        Hashed: every joint's name, type, placement and motion subspace at the neutral configuration
+        (its axis, whatever its type: ``-x`` and ``(1, 1e-7, 0)`` are both "unaligned" revolutes and
+        differ only there), every frame's name and placement, the pose chain and platform, the
+        closures, every actuator's joint, offset and stroke, the workspace box and the home pose.
+        Numbers are rounded to :data:`HASH_RESOLUTION` (m, rad, unit-axis components), so the hash is
+        stable under URDF formatting and separates geometries that differ by more than that.
         """
         if "hash" not in self._cache:
             h = hashlib.sha256()
+
+            def num(x) -> None:
+                # + 0.0 turns -0.0 into 0.0, so a rounded-away sign does not change the bytes
+                h.update((np.round(np.asarray(x, dtype=float), _HASH_DECIMALS) + 0.0).tobytes())
+
+            data = self.model.createData()
+            pin.forwardKinematics(self.model, data, pin.neutral(self.model))
             for j in range(1, self.model.njoints):
-                h.update(self.model.names[j].encode())
-                h.update(self.model.joints[j].shortname().encode())
-                h.update(np.round(self.model.jointPlacements[j].homogeneous, 9).tobytes())
+                h.update(
+                    f"joint:{self.model.names[j]}:{self.model.joints[j].shortname()}:{self.model.parents[j]}".encode()
+                )
+                num(self.model.jointPlacements[j].homogeneous)
+                num(data.joints[j].S)
             for f in self.model.frames:
-                h.update(f.name.encode())
-                h.update(np.round(f.placement.homogeneous, 9).tobytes())
+                h.update(f"frame:{f.name}:{f.parentJoint}".encode())
+                num(f.placement.homogeneous)
+            h.update(f"pose:{','.join(self.pose_names)}:{self.platform}:{self.pose_joint_ids}".encode())
             for a in self.actuators:
-                h.update(f"{a.joint}:{a.offset:.9f}:{a.lower:.9f}:{a.upper:.9f}".encode())
+                h.update(f"actuator:{a.joint}:{a.kind}".encode())
+                num([a.offset, a.lower, a.upper])
             for c in self.closures:
-                h.update(f"{c.name}:{c.tip}:{c.anchor}".encode())
-            h.update(np.round(self.workspace_lower, 9).tobytes())
-            h.update(np.round(self.workspace_upper, 9).tobytes())
+                h.update(f"closure:{c.name}:{c.tip}:{c.anchor}".encode())
+            num(self.workspace_lower)
+            num(self.workspace_upper)
+            num(self.home_pose)
             self._cache["hash"] = h.hexdigest()[:16]
         return self._cache["hash"]
 

@@ -481,13 +481,21 @@ def bundled_urdf(name: str) -> str:
     return BUNDLED[name]().urdf()
 
 
-def write_bundled(folder: str | Path) -> list[Path]:
-    """Write every bundled robot as ``<folder>/<name>.urdf``; returns the paths."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+def write_bundled(folder: str | Path, force: bool = False) -> list[Path]:
+    """Write every bundled robot as ``<folder>/<name>.urdf`` (atomically); returns the paths.
+
+    ``urdf/`` of the repository is written this way (``force=True`` there: the files are the
+    generator's own); a test proves the committed files equal the generator output.
+
+    Raises:
+        OutputError: a file exists that pkpmp did not write (without ``force``).
+    """
+    from pkpmp.outputs import atomic_write
+
     paths = []
     for name in BUNDLED:
-        p = folder / f"{name}.urdf"
-        p.write_text(bundled_urdf(name))
+        p = Path(folder) / f"{name}.urdf"
+        with atomic_write(p, "w", force=force) as f:
+            f.write(bundled_urdf(name))
         paths.append(p)
     return paths

@@ -8,6 +8,7 @@ in ``docs/robot-format.md``.
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -24,6 +25,7 @@ __all__ = ["load_robot", "parse_robot"]
 _POSE6 = ("x", "y", "z", "roll", "pitch", "yaw")
 _POSE3 = ("x", "y", "z")
 _CHAIN6 = ("x", "y", "z", "yaw", "pitch", "roll")
+_MAX_URDF_BYTES = 64 * 1024**2
 _POSE_JOINT = {"x": "PX", "y": "PY", "z": "PZ", "roll": "RX", "pitch": "RY", "yaw": "RZ"}
 
 
@@ -41,16 +43,26 @@ def load_robot(path_or_name: str | Path) -> Robot:
         RobotDescriptionError: the file is missing, is not URDF, or the description is
             inconsistent; the message names the problem and what would be valid.
     """
+    if not isinstance(path_or_name, (str, Path)):
+        raise RobotDescriptionError(
+            f"a robot is a path to a .urdf file or a bundled name, got {type(path_or_name).__name__}"
+        )
     p = Path(path_or_name)
     if p.is_file():
+        if p.stat().st_size > _MAX_URDF_BYTES:
+            raise RobotDescriptionError(
+                f"{p} is {p.stat().st_size / 1e6:.0f} MB; a robot description is text of a few MB"
+            )
         try:
             text = p.read_text()
         except (OSError, UnicodeDecodeError) as e:
-            raise RobotDescriptionError(f"cannot read {p}: {e}") from e
+            raise RobotDescriptionError(f"cannot read {p} as a URDF text file: {e}") from e
         return parse_robot(text, source=str(p))
     name = str(path_or_name)
     if name in designs.BUNDLED:
-        return parse_robot(designs.bundled_urdf(name), source=f"bundled:{name}")
+        # The committed file, shipped inside the package (tests prove it equals the generator output).
+        text = importlib.resources.files("pkpmp.urdf").joinpath(f"{name}.urdf").read_text()
+        return parse_robot(text, source=f"bundled:{name}")
     raise RobotDescriptionError(
         f"no robot file {str(p)!r}; give a path to a .urdf file or a bundled robot: "
         + ", ".join(designs.bundled_names())

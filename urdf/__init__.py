@@ -1,0 +1,1 @@
+"""The bundled robot descriptions (URDF + pkpmp block), shipped inside the package as ``pkpmp.urdf``."""
