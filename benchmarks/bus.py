@@ -9,6 +9,7 @@
    Data collected through the bus (tracker pose, reported actuator positions) trains a leg-wise
    schema on the measured-data path; closed-loop PMP on the bus then reaches the same targets
    with the nominal analytic schema and with the learned one; the tracker says how far each lands.
+Results: benchmarks/results/bus.json.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 
 import numpy as np
 import torch
+from record import write_results
 
 from pkpmp import load_robot, sample_workspace
 from pkpmp.bus import DriveParams, FakeDrives, Streamer, collect_calibration, run_pmp_on_bus
@@ -58,7 +60,7 @@ def perturbed_stewart(rng):
     )
 
 
-def calibration(n_waypoints: int, epochs: int) -> None:
+def calibration(n_waypoints: int, epochs: int) -> dict:
     rng = np.random.default_rng(0)
     robot = load_robot("stewart_sim")
     real = perturbed_stewart(rng)
@@ -102,6 +104,14 @@ def calibration(n_waypoints: int, epochs: int) -> None:
                 f"{name:20s}: tracker position error at the targets: mean {np.mean(e) * 1e3:.3f} mm, "
                 f"max {np.max(e) * 1e3:.3f} mm"
             )
+        return {
+            "pairs_collected": len(poses),
+            "legwise_val_rmse_mm": res.val_rmse * 1e3,
+            "legwise_train_s": res.seconds,
+            "closed_loop_target_error_mm": {
+                name: {"mean": float(np.mean(e)) * 1e3, "max": float(np.max(e)) * 1e3} for name, e in errs.items()
+            },
+        }
 
 
 def main() -> None:
@@ -115,9 +125,20 @@ def main() -> None:
     print(f"== 1. wall clock, 250 Hz x 6 axes, {args.seconds:g} s ==")
     log = wall_stream(robot, 250.0, args.seconds)
     print(log.summary())
+    lat, jit = np.array(log.latency) * 1e3, np.abs(np.array(log.send_jitter)) * 1e3
+    out = {
+        "wall_250hz": {
+            **log.counts(),
+            "seconds": args.seconds,
+            "sync_reply_latency_ms": {"p50": np.percentile(lat, 50), "p99": np.percentile(lat, 99)},
+            "loop_jitter_p99_ms": np.percentile(jit, 99),
+        },
+        "rates": {},
+    }
     best = None
     for hz in (250, 500, 1000, 2000, 4000):
         c = wall_stream(robot, float(hz), 2.0).counts()
+        out["rates"][f"{hz} Hz"] = c
         ok = c["lost"] == 0 and c["not sent"] == 0  # late = acknowledged one period later, still accounted for
         print(
             f"{hz:5d} Hz: acked {c['acked']}/{c['total']}, late {c['late']}, lost {c['lost']}, "
@@ -128,9 +149,11 @@ def main() -> None:
         else:
             break
     print(f"highest loss-free rate tried: {best} Hz")
+    out["highest_loss_free_hz"] = best
     if not args.skip_calibration:
         print("\n== 2. calibration from bus data ==")
-        calibration(args.waypoints, args.epochs)
+        out["calibration"] = calibration(args.waypoints, args.epochs)
+    write_results("bus", out)
 
 
 if __name__ == "__main__":

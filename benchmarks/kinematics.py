@@ -6,6 +6,7 @@
    loop (assembly + constraint/IFT Jacobian; timed on a subset and reported per pose).
 2. FK per target: CasADi rootfinder mapped over the batch vs one CasADi call per target.
 Medians over repeats; the ratio is the figure to quote (absolute times are noisy).
+Results: benchmarks/results/kinematics.json.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 
 import numpy as np
 import torch
+from record import write_results
 
 from pkpmp import load_robot
 from pkpmp.kinematics import ClosedFormKinematics, PinocchioKinematics, sample_workspace
@@ -74,6 +76,20 @@ def main() -> None:
     )
     print(f"FK            CasADi call per target {t_loop * 1e6:8.3f} us/target ({n_loop} targets)")
     print(f"ratio         per-call / mapped = {t_loop / t_map:.2f}x")
+    write_results(
+        "kinematics",
+        {
+            "robot": robot.name,
+            "q_a_J_inv_us_per_pose": {"closed_form_batched": t_cf * 1e6, "pinocchio_loop": t_pin * 1e6},
+            "pinocchio_over_closed_form": t_pin / t_cf,
+            "fk_us_per_target": {"casadi_mapped": t_map * 1e6, "casadi_per_call": t_loop * 1e6},
+            "fk_per_call_over_mapped": t_loop / t_map,
+            "fk_max_round_trip_error": err,
+            "poses": args.poses,
+            "pinocchio_poses": args.pin_poses,
+            "fk_targets": len(q),
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -2,6 +2,10 @@
 
     python benchmarks/pmp.py [--pinn CKPT]
 
+Without --pinn the PINN is the demo-recipe one from the cache (trained on first use, about a minute);
+a step costs the same whatever the weights, but an untrained PINN puts the start pose out of stroke.
+Results: benchmarks/results/pmp.json.
+
 1. Analytic schema, float64, sps6_prototype, min-jerk 1.5 s, 6 s horizon (1,500 steps of 4 ms):
    final set-point error for K in {20 ... 400} and the log-log slope of the tracking MAE over
    K = 5 ... 300.
@@ -21,10 +25,12 @@ import time
 
 import numpy as np
 import torch
+from record import write_results
 
 from pkpmp import load_robot, paper, sample_workspace
 from pkpmp.kinematics import ClosedFormKinematics
-from pkpmp.learn import build_model, load_schema
+from pkpmp.learn import load_schema
+from pkpmp.learn.cache import cached_schema
 from pkpmp.pmp import PMPConfig, compute_metrics, run_pmp
 
 
@@ -86,22 +92,25 @@ class TensorOnly:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pinn", help="a PINN checkpoint for sps6_prototype (default: an untrained PINN: same cost)")
+    ap.add_argument("--pinn", help="a PINN checkpoint for sps6_prototype (default: the cached demo-recipe PINN)")
     ap.add_argument("--batch", type=int, default=10_000)
     ap.add_argument("--device", default="cpu", help="device of the batched run (section 3), e.g. cuda")
+    ap.add_argument("--results", help="folder of the results file (default benchmarks/results)")
     args = ap.parse_args()
     robot = load_robot("sps6_prototype")
     cf = ClosedFormKinematics(robot)
     home = torch.as_tensor(robot.home_pose)
     q_t = cf.q_a(torch.as_tensor(paper.TABLE1_TARGET, dtype=torch.float64))
 
+    out = {}
     print("== 1. accuracy (analytic, float64, 1,500 steps of 4 ms) ==")
     Ks = [5, 20, 40, 100, 200, 300, 400]
-    mae = []
+    mae, final = [], []
     for K in Ks:
         res = run_pmp(cf, q_t, home, PMPConfig(K=float(K), B_Q=0.0))
         m = compute_metrics(res, cf, tracking_window=1.5)
         mae.append(m.tracking_mae[0])
+        final.append(m.final_mad[0])
         print(
             f"K {K:4d}: final MAD {m.final_mad[0] * 1e3:.2e} mm, tracking MAE {m.tracking_mae[0] * 1e3:.4f} mm "
             f"(x K = {m.tracking_mae[0] * 1e3 * K:.1f})"
@@ -109,11 +118,23 @@ def main() -> None:
     sel = [i for i, K in enumerate(Ks) if K <= 300]
     slope = np.polyfit(np.log(np.array(Ks)[sel]), np.log(np.array(mae)[sel]), 1)[0]
     print(f"log-log slope of tracking MAE over K = 5..300: {slope:.4f} (target -1 +- 0.05)")
+    out["accuracy"] = {
+        "K": Ks,
+        "final_mad_mm": [v * 1e3 for v in final],
+        "tracking_mae_mm": [v * 1e3 for v in mae],
+        "tracking_mae_loglog_slope_K5_300": slope,
+        "max_final_mad_mm_K20_400": max(v for K, v in zip(Ks, final) if K >= 20) * 1e3,
+    }
 
     print("\n== 2. one PMP step, one robot ==")
     steps, reps = 375, 5
-    pinn = load_schema(args.pinn, robot) if args.pinn else build_model(robot, "pinn")
-    cfg = PMPConfig(K=100.0, duration=1.5, check_stability=args.pinn is not None)
+    if args.pinn:
+        pinn, pinn_source = load_schema(args.pinn, robot), args.pinn
+    else:
+        pinn, path, _ = cached_schema(robot, "pinn", "demo")
+        pinn_source = f"cached demo-recipe PINN ({path.name})"
+    print(f"PINN: {pinn_source}")
+    cfg = PMPConfig(K=100.0, duration=1.5)
 
     def step_us(schema) -> float:
         return statistics.median(run_pmp(schema, q_t, home, cfg).step_time for _ in range(reps)) * 1e6
@@ -130,6 +151,9 @@ def main() -> None:
         ratio = "" if us is t_ref else f"  ({t_ref / us:.2f}x the reference)"
         print(f"{name:42s} {us:8.1f} us/step{ratio}")
     print("targets: analytic <= 50 us, PINN <= 300 us (medians of 5 runs of 375 steps)")
+    out["one_step_us"] = {name: us for name, us in rows}
+    out["one_step_speedup_vs_reference"] = {name: t_ref / us for name, us in rows[1:]}
+    out["pinn"] = pinn_source
 
     print(f"\n== 3. batched: {args.batch} targets x 375 steps, analytic, {args.device} ==")
     T = torch.as_tensor(
@@ -141,6 +165,15 @@ def main() -> None:
     res = run_pmp(cf, q_b, home.to(args.device), PMPConfig(K=100.0, duration=1.5))
     wall = time.perf_counter() - t0
     print(f"{wall:.2f} s wall ({args.batch * 375 / wall:,.0f} samples*steps/s), ok {int(res.ok.sum())}/{args.batch}")
+    out["batched"] = {
+        "targets": args.batch,
+        "steps": 375,
+        "device": args.device,
+        "wall_s": wall,
+        "samples_steps_per_s": args.batch * 375 / wall,
+        "ok": int(res.ok.sum()),
+    }
+    write_results("pmp", out, folder=args.results)
 
 
 if __name__ == "__main__":

@@ -85,10 +85,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     model = load_schema(args.checkpoint, robot)
     scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
+    inside = evaluate_schema(robot, model, n=args.poses, seed=args.seed)
+    outside = evaluate_schema(robot, model, n=args.poses, seed=args.seed, band=args.band)
     print(f"{model.kind} schema for {robot.name} ({args.checkpoint}); q_a errors in {unit}")
-    print("in workspace       " + evaluate_schema(robot, model, n=args.poses, seed=args.seed).row(scale))
-    out = evaluate_schema(robot, model, n=args.poses, seed=args.seed, band=args.band)
-    print(f"outside (+{args.band:.0%})    " + out.row(scale))
+    print("in workspace       " + inside.row(scale))
+    print(f"outside (+{args.band:.0%})    " + outside.row(scale))
     return 0
 
 
@@ -202,6 +203,12 @@ def _cmd_stream(args: argparse.Namespace) -> int:
             log.write_candump(args.log, force=args.force)
             print(f"frames written to {args.log} (candump format; decode with pkpmp/bus/pkpmp.dbc)")
 
+    hz = 1.0 / traj.dt
+    print(
+        f"streaming {len(traj.q_a)} steps x {robot.n_act} axes at {hz:.4g} Hz ({args.clock} clock; "
+        "Ctrl-C stops the drives)",
+        flush=True,
+    )
     try:
         log = stream_trajectory(
             robot,

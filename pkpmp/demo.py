@@ -33,6 +33,7 @@ from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write
 from pkpmp.pmp.plots import plot_motion
 from pkpmp.robot.description import Robot
 from pkpmp.robot.loader import load_robot
+from pkpmp.validation import integer
 
 __all__ = ["DemoRow", "demo_targets", "run_demo"]
 
@@ -68,7 +69,7 @@ def _check_device(device: str) -> None:
 
 def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:
     """Four seeded targets in the central half of the workspace and one 25 % beyond its x edge."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(integer("seed", seed, lo=0, hi=2**63 - 1))
     lo, hi = robot.workspace_lower, robot.workspace_upper
     mid, half = (lo + hi) / 2, (hi - lo) / 2
     cf = ClosedFormKinematics(robot)

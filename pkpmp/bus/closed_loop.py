@@ -143,6 +143,11 @@ def stream_trajectory(
             f"fault injection needs the fake drives (interface 'virtual'); on {interface!r} the real drives answer "
             "and the faults would do nothing"
         )
+    if clock == "lockstep" and drives is None and interface != "virtual":
+        raise ConfigError(
+            f"the lockstep clock steps the fake drives (interface 'virtual'); with interface {interface!r} the "
+            "real drives keep their own time: use clock 'wall'"
+        )
     own = drives is None and interface == "virtual"
     if own:
         drives = FakeDrives(

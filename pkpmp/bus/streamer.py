@@ -303,6 +303,7 @@ class Streamer:
         for cw in (C.SHUTDOWN, C.SWITCH_ON):
             self._command_all(cw)
         for _ in range(timeout_periods):
+            self.status[:] = -1  # only this period's replies count: a stale "enabled" is no evidence
             self._command_all(C.ENABLE_OPERATION)  # target = actual: nothing jumps
             if np.all((self.status & S.MASK) == S.OPERATION_ENABLED):
                 return self.actual.copy()

@@ -67,7 +67,7 @@ def _rot(axis: np.ndarray, angle) -> ca.SX:
 
 
 class CasadiFK:
-    """Reusable FK solver for one robot (building it costs a few ms; solving ~tens of µs)."""
+    """Reusable FK solver for one robot: build it once, solve many times (``benchmarks/kinematics.py``)."""
 
     def __init__(self, robot: Robot, tol: float = 1e-12, max_iter: int = 50):
         self.robot = robot

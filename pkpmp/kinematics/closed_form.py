@@ -16,8 +16,8 @@ Unreachable poses give NaN (``acos`` of a value beyond 1); kernels do not branch
 values, callers check with :func:`pkpmp.kinematics.limits.stroke_violations`.
 
 :meth:`ClosedFormKinematics.pose_kernel` is the same formulas for one pose in numpy (the
-one-robot PMP loop's evaluator): eager torch costs ~1-3 us per operation and a batch-1
-evaluation makes ~160 aten calls, views included (~115 us measured); the numpy kernel ~14 us.
+one-robot PMP loop's evaluator): a batch-1 torch evaluation makes ~160 aten calls, views
+included, whose dispatch dominates its cost; the numpy kernel makes far fewer.
 """
 
 from __future__ import annotations

@@ -57,7 +57,12 @@ class LimitViolation:
 
 
 def _violations(values, names, lower, upper, units) -> list[LimitViolation]:
-    values = np.asarray(values, dtype=float)
+    try:
+        values = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise LimitError(f"{', '.join(names[:3])}...: values must be numbers, got {type(values).__name__}") from e
+    if values.ndim == 0 or values.shape[-1] != len(names):
+        raise LimitError(f"values must have shape (..., {len(names)}) ({', '.join(names)}); got {values.shape}")
     bad = ~np.isfinite(values) | (values < lower) | (values > upper)
     out = []
     for idx in zip(*np.nonzero(bad)):

@@ -81,8 +81,8 @@ def anchor_kernel(anchors: np.ndarray, n_pose: int) -> Callable[[np.ndarray], tu
     """One pose, numpy float64: ``T (n_pose,) -> (P_g (n, 3), dP_g/dT (n, 3, n_pose))``.
 
     ``P_g = t + R P_i`` and ``dP_g/dT = [I, -[R P_i]x E(rpy)]`` (column ``m`` of the rotation part is
-    ``E_m x R P_i``), the rotation and ``E`` built from Python floats: each numpy call costs ~1 us
-    here, eager torch ~1-3 us, and a batch-1 torch evaluation needs several times more calls.
+    ``E_m x R P_i``), the rotation and ``E`` built from Python floats, so one pose takes a handful
+    of numpy calls where a batch-1 torch evaluation needs several times more.
 
     Args:
         anchors: ``(n, 3)`` platform anchors in the platform frame [m].

@@ -33,7 +33,7 @@ from pkpmp.learn.data import Dataset, self_supervised_dataset
 from pkpmp.learn.models import LearnedSchema
 from pkpmp.outputs import atomic_write, check_writable, save_figure
 from pkpmp.robot.description import Robot
-from pkpmp.validation import integer, number
+from pkpmp.validation import check_memory, integer, number
 
 __all__ = ["Recipe", "RECIPES", "TrainResult", "train_schema", "Evaluation", "evaluate_schema", "write_curve"]
 
@@ -310,6 +310,8 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
     """
     n = integer("number of poses", n, lo=1)
     band = number("band", band, lo=0.0, hi=10.0)
+    per_pose = robot.n_pose + 2 * robot.n_act + 2 * robot.n_act * robot.n_pose  # poses, q_a, J_inv twice
+    check_memory(8 * per_pose * n * (4 if band > 0 else 1), f"evaluating on {n} poses", "use fewer poses")
     cf = ClosedFormKinematics(robot)
     half = (robot.workspace_upper - robot.workspace_lower) / 2
     if band > 0:

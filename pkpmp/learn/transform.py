@@ -13,12 +13,11 @@ Two evaluators of that same chain:
   pytorch-kinematics frames, so there is no second geometry) composed with plain torch
   ops; twice differentiable and ``vmap``-able, and it also gives ``dP_g/dT`` without autograd
   (:meth:`TransformLayer.forward_with_jacobian`). ``tests/test_learn.py`` proves both agree.
-  Measured here: 9.5x faster than ``"pk"`` for a forward pass over 1,000 poses (0.44 vs 4.2 ms),
-  and 1.5-2.2x the training throughput without the Jacobian term (two runs of
-  ``benchmarks/training.py``'s throughput section; the MLP dominates a training step).
+  Faster than ``"pk"`` (``benchmarks/training.py`` compares the training throughput of both;
+  the MLP dominates a training step).
 
 :meth:`TransformLayer.pose_kernel` evaluates the same chain and Jacobian for one pose in numpy
-float64 (the one-robot PMP loop's evaluator; eager torch costs ~1-3 us per operation).
+float64 (the one-robot PMP loop's evaluator).
 
 pytorch-kinematics keeps URDF offsets in float32 even after ``.to(float64)``
 (~1e-8 relative), which is far below what the learned models resolve.

@@ -17,10 +17,10 @@ holds its last valid state, so a result never contains NaN set-points.
 
 Two loops run these equations: the batched tensor loop (any batch size, device, dtype) and,
 for one robot on the CPU in float64 with a schema that has a one-pose kernel
-(``schema.pose_kernel()``: the analytic and learned schemas), the same step in numpy --
-eager torch costs ~1-3 us per operation and the closed form alone makes ~160 aten calls (views
-included) per batch-1 evaluation, so the numpy loop is 6-8x faster per step (analytic; PINN
-4-6x; ``benchmarks/pmp.py``). Tests prove both give the same trajectories, statuses and guard decisions.
+(``schema.pose_kernel()``: the analytic and learned schemas), the same step in numpy: at batch 1
+eager torch's per-operation dispatch, not arithmetic, is the cost, and numpy needs far fewer calls
+(``benchmarks/pmp.py`` times both; ``benchmarks/results/pmp.json``). Tests prove both give the same
+trajectories, statuses and guard decisions.
 """
 
 from __future__ import annotations
@@ -137,6 +137,10 @@ class PMPConfig:
         choice("feedback", self.feedback, ("model", "integrated", "measured"))
         for name in ("K", "D", "C"):
             gain(name, getattr(self, name))
+        if max(np.atleast_1d(self.K)) == 0:
+            raise ConfigError(
+                "K is 0 for every actuator: the spring has no stiffness and nothing would move; give K > 0"
+            )
         gain("B_Q", self.B_Q, hi=1.0, hi_open=True)
         if isinstance(self.admittance, str):
             choice("admittance", self.admittance, ("metric", "metric_updated"))
@@ -273,10 +277,11 @@ def stable_gain_limit(
     but finite gains cannot overflow inside LAPACK; a sample whose matrix is not finite (a NaN
     Jacobian, or gains so large that the product overflows) gets ``0``: unstable.
     """
+    finite_J = _finite_rows(J0)
     J0 = _finite_or_zero(J0)
     G = ((1 - bq) * c).unsqueeze(-1) * _mapping(cfg, J0, A)
     P = J0 @ G * K
-    finite = _finite_rows(P)
+    finite = finite_J & _finite_rows(P)
     P = _finite_or_zero(P)
     scale = P.abs().amax((-1, -2)).clamp_min(1e-300)
     lam = torch.linalg.eigvals(P / scale[..., None, None]).abs().amax(-1) * scale
@@ -287,8 +292,8 @@ def stable_gain_limit(
 def _as_float_tensor(x, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
     """A user array as a float tensor: integers and float16/bfloat16 become float64 (lossless);
     float32 and float64 are kept (a float32 run is a choice); ``like`` fixes dtype and device."""
-    try:
-        t = torch.as_tensor(x) if not isinstance(x, torch.Tensor) else x
+    try:  # lists and Python floats go through numpy, whose default is float64 (torch's is float32)
+        t = x if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x))
     except (TypeError, ValueError, RuntimeError) as e:
         raise ConfigError(f"{name} must be an array of numbers; got {type(x).__name__}") from e
     if t.is_complex() or t.dtype == torch.bool:
@@ -424,8 +429,8 @@ def run_pmp(
                 x.shape[0] != steps + 1 or x.shape[-1] != n_act or x.shape[1] not in (1, B) for x in (q_ref, dq_ref)
             ):
                 raise ConfigError(
-                    f"the explicit reference needs ({steps + 1}, {B} or 1, {n_act}) arrays; got "
-                    f"{tuple(q_ref.shape)} and {tuple(dq_ref.shape)}"
+                    f"the explicit reference needs (q_ref, dq_ref) arrays of ({steps + 1}, {B}, {n_act}) or "
+                    f"({steps + 1}, {n_act}); got {tuple(q_ref.shape)} and {tuple(dq_ref.shape)}"
                 )
             q_ref, dq_ref = q_ref.expand(steps + 1, B, n_act), dq_ref.expand(steps + 1, B, n_act)
             if not (torch.isfinite(q_ref).all() and torch.isfinite(dq_ref).all()):
@@ -621,11 +626,9 @@ def _np_inv(J: np.ndarray) -> np.ndarray:
 
 def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
     """The same step for one robot on the CPU in float64 numpy, the schema evaluated by its one-pose
-    kernel (``schema.pose_kernel()``): eager torch costs ~1-3 us per operation and a batch-1 step makes
-    hundreds of aten calls; numpy ~1 us per call and far fewer calls (the ``benchmarks/pmp.py``
-    one-step figures). Every
-    equation, branch and guard is the batched loop's; ``tests/test_one_robot_loop.py`` proves both
-    give the same trajectories."""
+    kernel (``schema.pose_kernel()``): a batch-1 torch step makes hundreds of aten calls, numpy far
+    fewer (``benchmarks/pmp.py`` times both). Every equation, branch and guard is the batched loop's;
+    ``tests/test_one_robot_loop.py`` proves both give the same trajectories."""
     cfg, measure = plan.cfg, plan.measure
     K, D, S, lo, hi = (x.numpy() for x in (plan.K, plan.D, plan.S, plan.lo, plan.hi))
     gain = None if plan.gain is None else plan.gain.tolist()

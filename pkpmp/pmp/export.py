@@ -129,6 +129,14 @@ class Trajectory:
     geometry_hash: str | None
 
 
+def _check_robot(robot: Robot, name: str, digest: str | None) -> None:
+    if digest is not None and digest != robot.geometry_hash:
+        raise InputFileError(
+            f"{name} was made for another robot (geometry {digest}); this is {robot.name} (geometry "
+            f"{robot.geometry_hash}): make the trajectory for this robot with pkpmp move"
+        )
+
+
 def read_trajectory(robot: Robot, path: str | Path, sample: int = 0) -> Trajectory:
     """Read one sample of a trajectory file (``.npz`` or ``.csv``, as written by :func:`write_npz` /
     :func:`write_csv`, or made by hand with columns ``t, q1 .. qn``) and check what it claims.
@@ -151,6 +159,7 @@ def read_trajectory(robot: Robot, path: str | Path, sample: int = 0) -> Trajecto
                 digest = json.loads(str(z["units"])).get("geometry_hash")
             except (ValueError, AttributeError):
                 digest = None
+        _check_robot(robot, name, digest)
         q, t = np.asarray(z["q_a"]), np.asarray(z["time"])
         if q.ndim == 3:
             if not sample < q.shape[1]:
@@ -168,6 +177,9 @@ def read_trajectory(robot: Robot, path: str | Path, sample: int = 0) -> Trajecto
         q, t = q.astype(float), t.astype(float)
     elif suffix == ".csv":
         table = read_csv_table(path, "trajectory", header_hint="t,")
+        found = (re.search(r"\(geometry ([0-9a-f]{16})\)", c) for c in table.comments)
+        digest = next((m.group(1) for m in found if m), None)
+        _check_robot(robot, name, digest)
         need = ["t"] + [f"q{i + 1}" for i in range(n)]
         missing = [c for c in need if c not in table.columns]
         if missing:
@@ -181,16 +193,9 @@ def read_trajectory(robot: Robot, path: str | Path, sample: int = 0) -> Trajecto
             raise InputFileError(f"{name} holds one sample; --sample {sample} does not exist")
         t = table.column("t")[rows]
         q = table.data[rows][:, [table.columns.index(c) for c in need[1:]]]
-        found = (re.search(r"\(geometry ([0-9a-f]{16})\)", c) for c in table.comments)
-        digest = next((m.group(1) for m in found if m), None)
     else:
         raise InputFileError(
             f"{name}: unknown trajectory format {path.suffix!r}; use .npz or .csv (pkpmp move writes both)"
-        )
-    if digest is not None and digest != robot.geometry_hash:
-        raise InputFileError(
-            f"{name} was made for another robot (geometry {digest}); this is {robot.name} (geometry "
-            f"{robot.geometry_hash}): make the trajectory for this robot with pkpmp move"
         )
     if len(t) < 2:
         raise InputFileError(f"{name}: a trajectory needs at least 2 steps, found {len(t)}")
@@ -203,12 +208,11 @@ def read_trajectory(robot: Robot, path: str | Path, sample: int = 0) -> Trajecto
         raise InputFileError(
             f"{name}: time is not strictly increasing (t[{k + 1}] = {t[k + 1]:g} s after t[{k}] = {t[k]:g} s)"
         )
-    dt = float(np.median(step))
-    off = np.abs(step - dt) / dt
-    if off.max() > PERIOD_TOLERANCE:
-        k = int(np.argmax(off))
+    changed = np.abs(step - step[0]) > PERIOD_TOLERANCE * step[0]
+    if changed.any():
+        k = int(np.argmax(changed))
         raise InputFileError(
-            f"{name}: the period changes at step {k + 1} ({step[k]:.9g} s instead of {dt:.9g} s); streaming needs "
+            f"{name}: the period changes at step {k + 1} ({step[k]:.9g} s after {step[0]:.9g} s); streaming needs "
             f"a constant period (within {PERIOD_TOLERANCE:g} relative)"
         )
-    return Trajectory(t, q, dt, digest)
+    return Trajectory(t, q, float(np.mean(step)), digest)

@@ -58,6 +58,8 @@ def load_robot(path_or_name: str | Path) -> Robot:
         except (OSError, UnicodeDecodeError) as e:
             raise RobotDescriptionError(f"cannot read {p} as a URDF text file: {e}") from e
         return parse_robot(text, source=str(p))
+    if p.is_dir():
+        raise RobotDescriptionError(f"{p} is a folder; give the path of a .urdf file in it or a bundled robot name")
     name = str(path_or_name)
     if name in designs.BUNDLED:
         # The committed file, shipped inside the package (tests prove it equals the generator output).
