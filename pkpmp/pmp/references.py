@@ -20,6 +20,8 @@ from typing import Literal
 
 import torch
 
+from pkpmp.errors import ConfigError
+
 __all__ = [
     "min_jerk",
     "min_jerk_reference",
@@ -35,7 +37,7 @@ __all__ = [
 
 def _check_tau(tau: float) -> None:
     if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
-        raise ValueError(f"duration tau must be a positive number of seconds, got {tau!r}")
+        raise ConfigError(f"duration tau must be a positive number of seconds, got {tau!r}")
 
 
 def min_jerk(t: torch.Tensor, tau: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,7 +86,7 @@ def terminal_attractor_gain(t: torch.Tensor, tau: float, dt: float) -> torch.Ten
     """
     _check_tau(tau)
     if not dt > 0:
-        raise ValueError(f"dt must be positive, got {dt}")
+        raise ConfigError(f"dt must be positive, got {dt}")
     s, ds = min_jerk(t, tau)
     cap = 1.0 / dt
     one_minus = 1.0 - s
@@ -132,7 +134,7 @@ def _wave(phase: torch.Tensor, kind: str) -> tuple[torch.Tensor, torch.Tensor]:
         w = 1.0 - 4.0 * torch.abs(x - 0.5)
         dw = torch.where(x < 0.5, 4.0, -4.0).to(phase.dtype) / (2 * math.pi)
         return w, dw
-    raise ValueError(f"wave must be 'sine' or 'triangle', got {kind!r}")
+    raise ConfigError(f"wave must be 'sine' or 'triangle', got {kind!r}")
 
 
 def pose_primitive(
@@ -162,9 +164,9 @@ def pose_primitive(
     need = {"A": 2, "B": 2, "C": 1, "D": 2}
     if name not in need:
         valid = ", ".join(f"{k} ({v})" for k, v in PRIMITIVES.items())
-        raise ValueError(f"unknown primitive {name!r}; valid: {valid}")
+        raise ConfigError(f"unknown primitive {name!r}; valid: {valid}")
     if len(amplitude) != need[name]:
-        raise ValueError(f"primitive {name} needs {need[name]} amplitude(s), got {len(amplitude)}")
+        raise ConfigError(f"primitive {name} needs {need[name]} amplitude(s), got {len(amplitude)}")
     omega = 2 * math.pi * cycles / duration
     phase = omega * t.clamp(0.0, duration)
     moving = (t <= duration).to(t.dtype)
@@ -203,7 +205,7 @@ def primitive_sequence(
     """
     for name in names or " ":
         if name not in PRIMITIVES or name not in amplitudes:
-            raise ValueError(
+            raise ConfigError(
                 f"unknown primitive {name!r} in sequence {names!r} (or no amplitude for it); valid: "
                 + ", ".join(f"{k} ({v})" for k, v in PRIMITIVES.items())
             )
