@@ -30,16 +30,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     report = cross_check(robot, n_poses=args.poses, seed=args.seed)
     for line in report.lines(robot):
         print(line)
-    worst = max(
-        v
-        for v in (
-            report.q_a_closed_vs_pinocchio,
-            report.J_closed_vs_constraints,
-            report.J_frames_vs_constraints,
-            report.fk_round_trip,
-        )
-        if v is not None
-    )
+    worst = report.worst_float64
     agree = worst < 1e-9 and report.J_constraints_vs_differences < 1e-6 and report.fk_ok == args.poses
     print(
         "result     "

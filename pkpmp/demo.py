@@ -146,16 +146,7 @@ def run_demo(
     s, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     print_fn(f"== {robot.name}: {len(robot.legs)} legs, {robot.actuator_kind} actuators, loaded through Pinocchio")
     rep = cross_check(robot, n_poses=50, seed=seed)
-    worst = max(
-        v
-        for v in (
-            rep.q_a_closed_vs_pinocchio,
-            rep.J_closed_vs_constraints,
-            rep.J_frames_vs_constraints,
-            rep.fk_round_trip,
-        )
-        if v is not None
-    )
+    worst = rep.worst_float64
     print_fn(
         f"cross-check on 50 poses: closed form vs Pinocchio vs CasADi FK agree to {worst:.1e} "
         f"(differences {rep.J_constraints_vs_differences:.1e}); FK ok {rep.fk_ok}/50"

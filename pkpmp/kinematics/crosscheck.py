@@ -51,6 +51,13 @@ class CrossCheckReport:
     fk_ok: int
     worst_inverse_condition: float
 
+    @property
+    def worst_float64(self) -> float:
+        """The largest disagreement between float64 methods that apply (closed form, frames, FK round trip)."""
+        values = (self.q_a_closed_vs_pinocchio, self.J_closed_vs_constraints, self.J_frames_vs_constraints,
+                  self.fk_round_trip)  # fmt: skip
+        return max(v for v in values if v is not None)
+
     def lines(self, robot: Robot) -> list[str]:
         def fmt(v):
             return "n/a (no closed form)" if v is None else f"{v:.2e}"
