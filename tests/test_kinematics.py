@@ -35,19 +35,19 @@ def test_jacobian_three_ways_and_differences(ref):
 
 
 def test_constraint_jacobian_is_derivative_of_constraint_gap(ref):
-    """The Pinocchio 4 fact the IFT method rests on, checked by differences on the leg joints."""
-    pkin = PinocchioKinematics(ref.robot)
+    """The Pinocchio 4 fact the IFT method rests on, checked by differences on every joint."""
+    mech = PinocchioKinematics(ref.robot).mech
     q0 = ref.q[0].copy()
-    pkin._update(q0)
-    Jc = pkin.constraint_jacobian()
+    mech.update(q0)
+    _, Jc = mech.closure_residual()
     eps = 1e-6
-    for v in ref.robot.leg_idx_v[:4]:
+    for v in range(ref.robot.model.nv):
         dv = np.zeros(ref.robot.model.nv)
         dv[v] = eps
-        pkin._update(pin.integrate(ref.robot.model, q0, dv))
-        rp = pkin._residual()
-        pkin._update(pin.integrate(ref.robot.model, q0, -dv))
-        rm = pkin._residual()
+        mech.update(pin.integrate(ref.robot.model, q0, dv))
+        rp, _ = mech.closure_residual(jacobian=False)
+        mech.update(pin.integrate(ref.robot.model, q0, -dv))
+        rm, _ = mech.closure_residual(jacobian=False)
         np.testing.assert_allclose((rp - rm) / (2 * eps), Jc[:, v], atol=DIFFERENCES)
 
 

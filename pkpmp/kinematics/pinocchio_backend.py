@@ -1,25 +1,24 @@
-"""Ground-truth kinematics of any closed-loop mechanism through Pinocchio 4.
+"""Ground-truth kinematics of any closed-loop mechanism through Pinocchio 4, and a body schema.
 
-Facts of Pinocchio 4.1 relied on here (checked in ``tests/test_kinematics.py``):
+:class:`PinocchioKinematics` solves the mechanism's equations (:class:`pkpmp.robot.assembly.Mechanism`:
+3-D and 6-D closures, the task, held joints):
 
-- Loop closures are ``pin.PointAnchorConstraintModel(model, joint1, placement1, joint2,
-  placement2)``; after ``forwardKinematics`` + ``computeJointJacobians`` and each
-  constraint's ``calc``, ``constraint_data.constraint_position_error`` is the 3-D gap
-  between the two points and ``pin.getConstraintsJacobian`` (with the models wrapped
-  in ``pin.ConstraintModel`` inside a ``pin.StdVec_ConstraintModel``) is its derivative
-  with respect to the velocity vector.
-- Frame Jacobians are taken in ``LOCAL_WORLD_ALIGNED`` (origin of the frame, world axes):
-  their linear rows are the world velocity of the frame origin.
-- The pose-chain joints have velocity = pose-coordinate rate, so pose columns of any
-  Jacobian are ``d/dT`` directly (Euler rates, no ``E(rpy)`` needed).
+- :meth:`PinocchioKinematics.assemble` -- inverse kinematics: Newton on the closures *and the task*
+  for given task poses; gives the full configuration, hence ``q_a`` and every passive joint;
+- :meth:`PinocchioKinematics.J_inv_constraints` -- ``dq_a/dT`` by the implicit function theorem on
+  the closure and task Jacobians (any mechanism, rank-deficient ones included);
+- :meth:`PinocchioKinematics.J_inv_frames` -- platform robots only: anchor-frame Jacobians in
+  ``LOCAL_WORLD_ALIGNED`` (length and rotary legs), an independent second method;
+- :meth:`q_a`, :meth:`J_inv`, :meth:`q_a_and_J_inv` -- the body-schema protocol (batched torch), so
+  ``run_pmp(PinocchioKinematics(robot), ...)`` drives any mechanism; each call is warm-started from the
+  previous solution of the same sample (a PMP step moves a little), and :meth:`pose_kernel` gives the
+  one-robot PMP loop the same, warm-started, for one pose in numpy.
 
-Methods:
+A pose that cannot be assembled (outside the reachable set, or a Newton that does not converge) gives
+NaN ``q_a`` and ``J_inv``: kernels do not branch on values, the PMP guard stops such a sample.
 
-- :meth:`PinocchioKinematics.assemble` -- Newton on the constraint residual over the leg
-  joints for a fixed pose: gives ``q_a`` and the passive joints.
-- :meth:`PinocchioKinematics.J_inv_frames` -- anchor-frame Jacobians (length and rotary legs).
-- :meth:`PinocchioKinematics.J_inv_constraints` -- constraint Jacobian and the implicit
-  function theorem: ``Jc[:, legs] dq_legs = -Jc[:, pose] dT`` (any mechanism).
+Facts of Pinocchio 4.1 relied on are listed in :mod:`pkpmp.robot.assembly`; ``LOCAL_WORLD_ALIGNED``
+frame Jacobians have the world velocity of the frame origin as linear rows (``J_inv_frames``).
 """
 
 from __future__ import annotations
@@ -28,13 +27,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+import torch
 
 from pkpmp.kinematics.legs import leg_geometry
 from pkpmp.robot.description import Robot
 
-__all__ = ["Assembly", "PinocchioKinematics"]
+__all__ = ["ASSEMBLED", "Assembly", "PinocchioKinematics"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+#: largest closure and task residual of an assembled configuration [m, rad]
+ASSEMBLED = 1e-10
 
 
 @dataclass(frozen=True)
@@ -44,7 +47,7 @@ class Assembly:
     Attributes:
         q: ``(..., nq)`` full Pinocchio configurations.
         q_a: ``(..., n_act)`` actuator coordinates [m or rad].
-        residual: ``(...,)`` largest closure gap [m].
+        residual: ``(...,)`` largest closure or task residual [m, rad].
         converged: ``(...,)`` residual below tolerance.
         iterations: ``(...,)`` Newton iterations used.
         in_stroke: ``(...,)`` every actuator coordinate inside its stroke (a converged
@@ -60,95 +63,61 @@ class Assembly:
 
 
 class PinocchioKinematics:
-    """Pinocchio backend for one robot (not thread-safe: it owns one ``pin.Data``)."""
+    """Pinocchio backend for one robot, and a body schema (not thread-safe: it owns one ``pin.Data``).
 
-    def __init__(self, robot: Robot):
+    Args:
+        robot: any loaded robot.
+        tol: Newton tolerance on the closure and task residual [m, rad].
+        max_iter: Newton iteration limit of one solve.
+    """
+
+    def __init__(self, robot: Robot, tol: float = 1e-12, max_iter: int = 30):
         self.robot = robot
         self.model = robot.model
-        self.data = self.model.createData()
-        m = self.model
-        self._constraints = pin.StdVec_ConstraintModel()
-        for leg in robot.legs:
-            tip, anc = m.frames[leg.tip_frame_id], m.frames[leg.anchor_frame_id]
-            c = pin.PointAnchorConstraintModel(m, tip.parentJoint, tip.placement, anc.parentJoint, anc.placement)
-            self._constraints.append(pin.ConstraintModel(c))
-        self._cdatas = pin.StdVec_ConstraintData()
-        for c in self._constraints:
-            self._cdatas.append(c.createData())
-        self._leg_v = robot.leg_idx_v
-        self._leg_q = robot.leg_idx_q
-        self._pose_v = robot.pose_idx_v
-        self._pose_q = robot.pose_idx_q
-        self._act_q = robot.actuator_idx_q
-        self._act_rows = np.array([list(self._leg_v).index(v) for v in robot.actuator_idx_v])
-        self._q_seed = robot.neutral_configuration()
+        self.mech = robot.build_mechanism()
+        self.data = self.mech.data
+        self.tol, self.max_iter = tol, max_iter
+        self._home_q = robot.home_q.copy()
+        self._warm: dict[int, np.ndarray] = {}  # batch size -> last configurations (warm starts)
 
-    # --- low level ------------------------------------------------------------------------
-    def _update(self, q: np.ndarray) -> None:
-        pin.forwardKinematics(self.model, self.data, q)
-        pin.computeJointJacobians(self.model, self.data, q)
-        pin.updateFramePlacements(self.model, self.data)
-        for c, cd in zip(self._constraints, self._cdatas):
-            c.calc(self.model, self.data, cd)
+    # --- assembly (inverse kinematics) ------------------------------------------------------------------
+    def _solve_one(self, pose: np.ndarray, seed: np.ndarray) -> tuple[np.ndarray, float, int, np.ndarray]:
+        sol = self.mech.solve(seed, task=pose, tol=self.tol, max_iter=self.max_iter)
+        if not sol.residual < 1e3 * self.tol and not np.array_equal(seed, self._home_q):
+            sol = self.mech.solve(self._home_q, task=pose, tol=self.tol, max_iter=self.max_iter)  # a far jump
+        return sol.q, sol.residual, sol.iterations, self.mech.last_jacobian
 
-    def _residual(self) -> np.ndarray:
-        return np.concatenate([cd.extract().constraint_position_error for cd in self._cdatas])
-
-    def constraint_jacobian(self) -> np.ndarray:
-        """``(3 n_closures, nv)`` constraint Jacobian at the last updated configuration."""
-        return pin.getConstraintsJacobian(self.model, self.data, self._constraints, self._cdatas)
-
-    def _assemble_one(self, pose, q_seed, tol, max_iter):
-        q = q_seed.copy()
-        q[self._pose_q] = pose
-        it = 0
-        for it in range(max_iter + 1):  # noqa: B007 -- `it` is the iteration count on exit
-            self._update(q)
-            r = self._residual()
-            if not np.all(np.isfinite(r)):
-                break
-            if np.max(np.abs(r)) < tol or it == max_iter:
-                break
-            J = self.constraint_jacobian()[:, self._leg_v]
-            dq = np.linalg.lstsq(J, -r, rcond=None)[0]
-            q[self._leg_q] += dq
-        res = float(np.max(np.abs(r))) if np.all(np.isfinite(r)) else np.inf
-        return q, res, it
-
-    # --- public ---------------------------------------------------------------------------
     def assemble(
-        self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 50
+        self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float | None = None, max_iter: int | None = None
     ) -> Assembly:
-        """Solve the loop closures for the leg joints at fixed poses (Newton, least squares).
+        """Solve the closures and the task for the full configuration at poses ``(..., n_pose)``.
 
         Args:
-            pose: ``(..., n_pose)`` platform poses [m, rad].
-            q_seed: ``(nq,)`` or ``(..., nq)`` starting configurations; default: leg joints
-                at zero (the URDF's home-aligned configuration).
-            tol: convergence tolerance on the largest closure gap [m].
-            max_iter: Newton iteration limit.
+            pose: ``(..., n_pose)`` task poses [m, rad].
+            q_seed: ``(nq,)`` or ``(..., nq)`` starting configurations; default the assembled home.
+            tol: tolerance on the largest residual; ``max_iter``: Newton iteration limit.
         """
         pose = np.asarray(pose, dtype=float)
         batch = pose.shape[:-1]
         flat = pose.reshape(-1, pose.shape[-1])
-        seeds = np.broadcast_to(
-            self._q_seed if q_seed is None else np.asarray(q_seed, float), (*batch, self.model.nq)
-        ).reshape(-1, self.model.nq)
-        qs, res, its = [], [], []
-        for T, qs0 in zip(flat, seeds):
-            q, r, it = self._assemble_one(T, qs0, tol, max_iter)
-            qs.append(q)
-            res.append(r)
-            its.append(it)
-        q = np.array(qs).reshape(*batch, self.model.nq)
-        residual = np.array(res).reshape(batch)
-        q_a = q[..., self._act_q] + self.robot.actuator_offsets
+        seeds = np.broadcast_to(self._home_q if q_seed is None else np.asarray(q_seed, float), (*batch, self.model.nq))
+        seeds = seeds.reshape(-1, self.model.nq)
+        old = self.tol, self.max_iter
+        self.tol, self.max_iter = tol or self.tol, max_iter or self.max_iter
+        try:
+            out = [self._solve_one(T, qs0)[:3] for T, qs0 in zip(flat, seeds)]
+        finally:
+            self.tol, self.max_iter = old
+        q = np.array([o[0] for o in out]).reshape(*batch, self.model.nq)
+        residual = np.array([o[1] for o in out]).reshape(batch)
+        iterations = np.array([o[2] for o in out]).reshape(batch)
+        q_a = q[..., self.mech.act_q] + self.robot.actuator_offsets
         r = self.robot
         in_stroke = np.all((q_a >= r.stroke_lower) & (q_a <= r.stroke_upper), axis=-1)
-        return Assembly(q, q_a, residual, residual < tol * 10, np.array(its).reshape(batch), in_stroke)
+        return Assembly(q, q_a, residual, residual < max(ASSEMBLED, 10 * (tol or self.tol)), iterations, in_stroke)
 
     def J_inv_constraints(self, q: np.ndarray) -> np.ndarray:
-        """``dq_a/dT`` by the implicit function theorem on the constraint Jacobian.
+        """``dq_a/dT`` by the implicit function theorem on the closure and task Jacobians.
 
         Args:
             q: ``(..., nq)`` assembled configurations (from :meth:`assemble`).
@@ -158,33 +127,97 @@ class PinocchioKinematics:
         """
         q = np.asarray(q, dtype=float)
         flat = q.reshape(-1, self.model.nq)
-        out = np.empty((len(flat), self.robot.n_act, self.robot.n_pose))
-        for k, qk in enumerate(flat):
-            self._update(qk)
-            Jc = self.constraint_jacobian()
-            X = np.linalg.lstsq(Jc[:, self._leg_v], -Jc[:, self._pose_v], rcond=None)[0]
-            out[k] = X[self._act_rows]
+        out = np.array([self.mech.J_inv(qk) for qk in flat])
         return out.reshape(*q.shape[:-1], self.robot.n_act, self.robot.n_pose)
 
+    def constraint_jacobian(self) -> np.ndarray:
+        """``(closure rows, nv)`` closure Jacobian at the last updated configuration."""
+        return self.mech.closure_residual()[1]
+
+    # --- the body-schema protocol ---------------------------------------------------------------------------
+    def _evaluate(self, pose: np.ndarray, warm_key: int | None) -> tuple[np.ndarray, np.ndarray]:
+        flat = pose.reshape(-1, pose.shape[-1])
+        n = len(flat)
+        seeds = self._warm.get(warm_key) if warm_key is not None else None
+        if seeds is None or len(seeds) != n:
+            seeds = np.broadcast_to(self._home_q, (n, self.model.nq))
+        qs = np.empty((n, self.model.nq))
+        q_a = np.full((n, self.robot.n_act), np.nan)
+        J = np.full((n, self.robot.n_act, self.robot.n_pose), np.nan)
+        for k, (T, seed) in enumerate(zip(flat, seeds)):
+            if not np.all(np.isfinite(T)):
+                qs[k] = seed
+                continue
+            q, res, _, stacked = self._solve_one(T, seed)
+            if res < ASSEMBLED:
+                qs[k] = q
+                q_a[k] = self.mech.actuator_value(q)
+                J[k] = self.mech.J_inv_from(stacked)
+            else:
+                qs[k] = seed  # keep the last good warm start; this sample is NaN
+        if warm_key is not None:
+            self._warm[warm_key] = qs
+        return q_a.reshape(*pose.shape[:-1], -1), J.reshape(*pose.shape[:-1], self.robot.n_act, self.robot.n_pose)
+
+    def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_a (..., n_act)`` and ``J_inv (..., n_act, n_pose)`` of task poses (torch in and out, float64
+        inside), warm-started from the previous call with the same number of poses."""
+        T = torch.as_tensor(pose)
+        x = T.detach().cpu().double().numpy()
+        n = int(np.prod(x.shape[:-1], dtype=int))
+        q_a, J = self._evaluate(x, warm_key=n)
+        return (
+            torch.as_tensor(q_a, dtype=T.dtype, device=T.device),
+            torch.as_tensor(J, dtype=T.dtype, device=T.device),
+        )
+
+    def q_a(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.q_a_and_J_inv(pose)[0]
+
+    def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.q_a_and_J_inv(pose)[1]
+
+    def pose_kernel(self):
+        """``T (n_pose,) -> (q_a (n_act,), J_inv (n_act, n_pose))`` in numpy for one pose, warm-started
+        from the previous call of this kernel (the one-robot PMP loop's evaluator)."""
+        last = {"q": self._home_q.copy()}
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            if not np.all(np.isfinite(T)):
+                return np.full(self.robot.n_act, np.nan), np.full((self.robot.n_act, self.robot.n_pose), np.nan)
+            q, res, _, stacked = self._solve_one(T, last["q"])
+            if not res < ASSEMBLED:
+                return np.full(self.robot.n_act, np.nan), np.full((self.robot.n_act, self.robot.n_pose), np.nan)
+            last["q"] = q
+            return self.mech.actuator_value(q), self.mech.J_inv_from(stacked)
+
+        return kernel
+
+    # --- platform robots: a second, independent Jacobian and the anchors --------------------------------------
     def J_inv_frames(self, q: np.ndarray) -> np.ndarray:
-        """``dq_a/dT`` from anchor-frame (and elbow) Jacobians in ``LOCAL_WORLD_ALIGNED``.
+        """``dq_a/dT`` from anchor-frame (and elbow) Jacobians in ``LOCAL_WORLD_ALIGNED`` (platform robots).
 
         Length leg: ``u^T J_anchor`` with ``u`` the unit vector pivot -> anchor.
         Rotary leg: ``w^T J_anchor / (w^T J_elbow[:, motor])`` with ``w = P_anchor - elbow``.
 
         Raises:
-            KinematicsError: a leg is in neither family (use :meth:`J_inv_constraints`).
+            KinematicsError: a leg is in neither family, or the robot has no legs (use :meth:`J_inv_constraints`).
         """
+        from pkpmp.errors import KinematicsError
+
+        if not self.robot.legs:
+            raise KinematicsError(f"{self.robot.name} has no platform legs: use J_inv_constraints")
         q = np.asarray(q, dtype=float)
         flat = q.reshape(-1, self.model.nq)
         geos = [leg_geometry(self.robot, leg) for leg in self.robot.legs]
         out = np.empty((len(flat), self.robot.n_act, self.robot.n_pose))
         m, d = self.model, self.data
+        pose_v = self.robot.pose_idx_v
         for k, qk in enumerate(flat):
-            self._update(qk)
+            self.mech.update(qk)
             for i, (leg, geo) in enumerate(zip(self.robot.legs, geos)):
                 p_anchor = d.oMf[leg.anchor_frame_id].translation
-                J_anchor = pin.getFrameJacobian(m, d, leg.anchor_frame_id, _LWA)[:3, self._pose_v]
+                J_anchor = pin.getFrameJacobian(m, d, leg.anchor_frame_id, _LWA)[:3, pose_v]
                 if geo.kind == "length":
                     v = p_anchor - d.oMi[leg.joint_ids[0]].translation
                     out[k, i] = (v / np.linalg.norm(v)) @ J_anchor
@@ -196,13 +229,12 @@ class PinocchioKinematics:
         return out.reshape(*q.shape[:-1], self.robot.n_act, self.robot.n_pose)
 
     def anchors_world(self, pose: np.ndarray) -> np.ndarray:
-        """Platform anchor positions ``(..., n_legs, 3)`` [m] from Pinocchio's frames."""
+        """Platform anchor positions ``(..., n_legs, 3)`` [m] from Pinocchio's frames (platform robots)."""
         pose = np.asarray(pose, dtype=float)
         flat = pose.reshape(-1, pose.shape[-1])
         out = np.empty((len(flat), len(self.robot.legs), 3))
         for k, T in enumerate(flat):
-            q = self._q_seed.copy()
-            q[self._pose_q] = T
+            q = self.robot.neutral_configuration(T)
             pin.framesForwardKinematics(self.model, self.data, q)
             for i, leg in enumerate(self.robot.legs):
                 out[k, i] = self.data.oMf[leg.anchor_frame_id].translation

@@ -1,9 +1,12 @@
 """What a loaded robot is: the Pinocchio tree plus the closed-loop facts URDF cannot say.
 
-:class:`Robot` is built by :func:`pkpmp.robot.loader.load_robot`; it holds the
-Pinocchio model (ground truth for every kinematic quantity), the virtual pose chain,
-the loop closures, the actuators and the workspace, with the index maps that the
-kinematics backends need. Everything here is in SI units.
+:class:`Robot` is built by :func:`pkpmp.robot.loader.load_robot`; it holds the Pinocchio model
+(ground truth for every kinematic quantity), the **task** (the coordinates of an output frame in a
+reference frame that PMP moves: a subset of ``[x, y, z, roll, pitch, yaw]``), the loop closures
+(3-D points or 6-D frames between any two frames), the actuators, the joints held outside the
+loops, the assembled home configuration and the workspace box, with the index maps that the
+kinematics backends need. Platform robots written with a virtual pose chain also have ``legs``
+(the closed form needs them). Everything here is in SI units.
 """
 
 from __future__ import annotations
@@ -15,20 +18,63 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["HASH_RESOLUTION", "Actuator", "Closure", "Leg", "Robot"]
+__all__ = ["HASH_RESOLUTION", "Actuator", "Closure", "HeldJoint", "Leg", "Robot", "Task", "frame_id"]
 
 #: resolution of :attr:`Robot.geometry_hash` [m, rad, unit-axis components]
 HASH_RESOLUTION = 1e-12
 _HASH_DECIMALS = 12
 
 
+_FRAME_PREFERENCE = (pin.FrameType.BODY, pin.FrameType.JOINT, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)
+
+
+def frame_id(model: pin.Model, name: str) -> int:
+    """Id of the frame called ``name``: a link first, then a joint, then a fixed frame; -1 if none."""
+    for kind in _FRAME_PREFERENCE:
+        if model.existFrame(name, kind):
+            return model.getFrameId(name, kind)
+    return -1
+
+
 @dataclass(frozen=True)
 class Closure:
-    """A loop closure: the leg ``tip`` frame coincides with the platform ``anchor`` frame (3-D point)."""
+    """A loop closure between two frames (links, joints or fixed frames of the tree).
+
+    ``kind`` ``"3d"``: the frame origins coincide (a point constraint: a spherical joint, 3 equations);
+    ``"6d"``: the frames coincide (a weld, 6 equations). In a platform description ``frame_a`` is the
+    leg's tip and ``frame_b`` the platform anchor (``tip`` and ``anchor``).
+    """
 
     name: str
-    tip: str
-    anchor: str
+    frame_a: str
+    frame_b: str
+    kind: Literal["3d", "6d"] = "3d"
+
+    @property
+    def tip(self) -> str:
+        return self.frame_a
+
+    @property
+    def anchor(self) -> str:
+        return self.frame_b
+
+
+@dataclass(frozen=True)
+class Task:
+    """What PMP moves: ``coordinates`` (a subset of ``x y z roll pitch yaw``, in that order) of the
+    ``frame`` expressed in the ``reference`` frame, ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+
+    frame: str
+    reference: str
+    coordinates: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class HeldJoint:
+    """A joint outside every loop, held at ``value`` [m or rad] (e.g. a yaw joint under the base)."""
+
+    joint: str
+    value: float
 
 
 @dataclass(frozen=True)
@@ -84,6 +130,12 @@ class Robot:
         closures, actuators, legs: the closed-loop description (legs in actuator order).
         workspace_lower, workspace_upper: ``(n_pose,)`` workspace box [m, rad].
         home_pose: ``(n_pose,)`` home pose [m, rad].
+        task: what PMP moves (for a pose-chain robot: the platform in the base, its pose coordinates).
+        held: joints outside the loops held at a value.
+        home_q: ``(nq,)`` the assembled configuration at home.
+        inferred: what the description did not state and was inferred, ``name -> source``
+            (printed by ``pkpmp check``).
+        mobility: degree-of-freedom counts at home (:meth:`pkpmp.robot.assembly.Mechanism.mobility`).
     """
 
     name: str
@@ -99,6 +151,11 @@ class Robot:
     workspace_lower: np.ndarray
     workspace_upper: np.ndarray
     home_pose: np.ndarray
+    task: Task | None = None
+    held: tuple[HeldJoint, ...] = ()
+    home_q: np.ndarray | None = None
+    inferred: dict = field(default_factory=dict, repr=False, compare=False)
+    mobility: dict = field(default_factory=dict, repr=False, compare=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # --- sizes and index maps -------------------------------------------------------------
@@ -166,19 +223,61 @@ class Robot:
         return np.array([self._joint_index(j)[0] for leg in self.legs for j in leg.joint_ids])
 
     @property
+    def held_joint_ids(self) -> tuple[int, ...]:
+        return tuple(self.model.getJointId(h.joint) for h in self.held)
+
+    @property
     def passive_joint_ids(self) -> tuple[int, ...]:
-        act = set(self.actuator_joint_ids)
-        return tuple(j for leg in self.legs for j in leg.joint_ids if j not in act)
+        """Joints that move but are neither actuated, nor pose chain, nor held: legs' passive joints
+        (in leg order for a platform robot, in tree order otherwise)."""
+        fixed = set(self.actuator_joint_ids) | set(self.pose_joint_ids) | set(self.held_joint_ids)
+        order = [j for leg in self.legs for j in leg.joint_ids] if self.legs else range(1, self.model.njoints)
+        return tuple(j for j in order if j not in fixed and self.model.joints[j].nv > 0)
 
     @property
     def passive_idx_q(self) -> np.ndarray:
         return np.array([self._joint_index(j)[0] for j in self.passive_joint_ids])
 
+    def frame_id(self, name: str) -> int:
+        """Pinocchio frame id of a link, joint or fixed frame (a link first when names collide)."""
+        return frame_id(self.model, name)
+
+    def build_mechanism(self):
+        """A new :class:`pkpmp.robot.assembly.Mechanism` (closure equations and task map) with its own
+        ``pin.Data``: one per user, as ``pin.Data`` is not shareable between threads or solvers."""
+        from pkpmp.robot.assembly import TASK_COORDINATES, ClosureSpec, Mechanism
+
+        closures = tuple(ClosureSpec(self.frame_id(c.frame_a), self.frame_id(c.frame_b), c.kind) for c in self.closures)
+        return Mechanism(
+            self.model,
+            closures,
+            self.actuator_joint_ids,
+            self.actuator_offsets,
+            held_joints=self.held_joint_ids,
+            task_frame=self.frame_id(self.task.frame),
+            reference_frame=self.frame_id(self.task.reference),
+            task_coordinates=tuple(TASK_COORDINATES.index(c) for c in self.task.coordinates),
+            task_joints=self.pose_joint_ids,
+        )
+
+    @property
+    def mechanism(self):
+        """The loader's :meth:`build_mechanism` (cached; the backends build their own)."""
+        if "mechanism" not in self._cache:
+            self._cache["mechanism"] = self.build_mechanism()
+        return self._cache["mechanism"]
+
     @property
     def characteristic_length(self) -> float:
-        """Mean platform-anchor radius [m]: scales rotation columns for conditioning."""
-        r = [np.linalg.norm(self.model.frames[leg.anchor_frame_id].placement.translation) for leg in self.legs]
-        return float(max(np.mean(r), 1e-3))
+        """Mean distance of the closure points from the output frame at home [m]: scales rotation
+        columns for conditioning (the platform-anchor radius of a Stewart platform)."""
+        if "length" not in self._cache:
+            data = self.model.createData()
+            pin.framesForwardKinematics(self.model, data, self.home_q)
+            out = data.oMf[self.frame_id(self.task.frame)].translation
+            r = [np.linalg.norm(data.oMf[self.frame_id(c.frame_b)].translation - out) for c in self.closures]
+            self._cache["length"] = float(max(np.mean(r) if r else 0.0, 1e-3))
+        return self._cache["length"]
 
     @property
     def geometry_hash(self) -> str:
@@ -186,8 +285,9 @@ class Robot:
 
         Hashed: every joint's name, type, placement and motion subspace at the neutral configuration
         (its axis, whatever its type: ``-x`` and ``(1, 1e-7, 0)`` are both "unaligned" revolutes and
-        differ only there), every frame's name and placement, the pose chain and platform, the
-        closures, every actuator's joint, offset and stroke, the workspace box and the home pose.
+        differ only there), every frame's name and placement, the pose chain and platform (or the
+        task), the closures and their kind, the held joints and their values, every actuator's joint,
+        offset and stroke, the workspace box and the home pose.
         Numbers are rounded to :data:`HASH_RESOLUTION` (m, rad, unit-axis components), so the hash is
         stable under URDF formatting and separates geometries that differ by more than that.
         """
@@ -213,8 +313,13 @@ class Robot:
             for a in self.actuators:
                 h.update(f"actuator:{a.joint}:{a.kind}".encode())
                 num([a.offset, a.lower, a.upper])
-            for c in self.closures:
-                h.update(f"closure:{c.name}:{c.tip}:{c.anchor}".encode())
+            for c in self.closures:  # a 3-D closure hashes as before the general model (checkpoints stay valid)
+                h.update(f"closure:{c.name}:{c.tip}:{c.anchor}{'' if c.kind == '3d' else ':' + c.kind}".encode())
+            if self.task is not None and not self.pose_joint_ids:
+                h.update(f"task:{self.task.frame}:{self.task.reference}:{','.join(self.task.coordinates)}".encode())
+            for held in self.held:
+                h.update(f"held:{held.joint}".encode())
+                num(held.value)
             num(self.workspace_lower)
             num(self.workspace_upper)
             num(self.home_pose)

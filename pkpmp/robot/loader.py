@@ -18,7 +18,9 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
 from pkpmp.robot import designs
-from pkpmp.robot.description import Actuator, Closure, Leg, Robot
+from pkpmp.robot.assembly import TASK_COORDINATES
+from pkpmp.robot.description import Actuator, Closure, HeldJoint, Leg, Robot, Task, frame_id
+from pkpmp.robot.inference import ASSEMBLY_TOL, assemble_home, check_mobility, infer_workspace
 
 __all__ = ["load_robot", "parse_robot"]
 
@@ -137,10 +139,13 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
             f"{source} has no <pkpmp> block: a parallel robot needs its pose chain, closures and "
             "actuators declared (see docs/robot-format.md)"
         )
-    try:
-        model = pin.buildModelFromXML(text)
+    try:  # mimic=True: a <mimic> joint follows its primary (no DoF of its own), never an independent joint
+        model = pin.buildModelFromXML(text, mimic=True)
     except Exception as e:  # Pinocchio raises bare RuntimeError / ValueError
         raise RobotDescriptionError(f"Pinocchio could not build {source}: {e}") from e
+    name = root.get("name") or Path(source).stem
+    if block.find("pose_chain") is None and block.find("task") is not None:
+        return _parse_mechanism(root, block, model, links, joints, text, source, name)
 
     pose_names, pose_joint_ids, platform, lower, upper, home = _parse_pose_chain(block, model, joints)
     closures = _parse_closures(block, model, links)
@@ -166,8 +171,7 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
             f"{n_leg_dof} joint DoF; with the pose fixed every leg must be exactly constrained "
             "(3 joint DoF per closed leg, e.g. universal + prismatic, or motor + universal elbow)"
         )
-    name = root.get("name") or Path(source).stem
-    return Robot(
+    robot = Robot(
         name=name,
         source=source,
         urdf_xml=text,
@@ -181,15 +185,32 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         workspace_lower=lower,
         workspace_upper=upper,
         home_pose=home,
+        task=Task(platform, _root_link(root), pose_names),
     )
+    q = robot.neutral_configuration()
+    sol = robot.mechanism.solve(q, task=home, max_iter=50)
+    if not sol.residual < ASSEMBLY_TOL:
+        raise RobotDescriptionError(
+            f"the home pose does not assemble (closure gap {sol.residual:.3g} m): check the anchors and legs"
+        )
+    object.__setattr__(robot, "home_q", sol.q)
+    object.__setattr__(
+        robot, "mobility", check_mobility(robot.mechanism, sol.q, [a.joint for a in actuators], pose_names)
+    )
+    return robot
+
+
+def _root_link(root: ET.Element) -> str:
+    children = {c.get("link") for j in root.findall("joint") if (c := j.find("child")) is not None}
+    return next(el.get("name") for el in root.findall("link") if el.get("name") not in children)
 
 
 def _parse_pose_chain(block, model, joints):
     chain = block.find("pose_chain")
     if chain is None:
         raise RobotDescriptionError(
-            "the pkpmp block has no <pose_chain>: declare the virtual joints x, y, z[, roll, pitch, "
-            "yaw] that carry the platform (see docs/robot-format.md)"
+            "the pkpmp block has no <pose_chain> (the virtual joints x, y, z[, roll, pitch, yaw] that carry a "
+            "platform) and no <task> (any mechanism: an output frame and its coordinates); see docs/robot-format.md"
         )
     coords = chain.findall("coordinate")
     names = tuple(c.get("name", "") for c in coords)
@@ -353,3 +374,229 @@ def _build_legs(model, closures, actuators, pose_joint_ids, platform) -> tuple[L
             )
         legs_by_act[acts[0]] = Leg(c, acts[0], tuple(support), tip_id, anc_id)
     return tuple(legs_by_act[i] for i in range(len(actuators)))
+
+
+# --- any mechanism: <task>, closures between any two frames, actuators anywhere -----------------------
+
+
+def _frame_names(model) -> list[str]:
+    return sorted({f.name for f in model.frames if f.name != "universe"})
+
+
+def _frame(model, name: str | None, what: str) -> int:
+    fid = frame_id(model, name or "")
+    if fid < 0:
+        raise RobotDescriptionError(f"{what}: " + did_you_mean("frame", str(name), _frame_names(model)))
+    return fid
+
+
+def _parse_task(block, model, root_link: str):
+    el = block.find("task")
+    frame = el.get("frame")
+    _frame(model, frame, "task frame")
+    reference = el.get("reference") or root_link
+    _frame(model, reference, "task reference")
+    coords = tuple(el.get("coordinates", "").split())
+    bad = [c for c in coords if c not in TASK_COORDINATES]
+    if not coords or bad or len(set(coords)) != len(coords):
+        raise RobotDescriptionError(
+            f"task coordinates {list(coords)}: give distinct names from {' '.join(TASK_COORDINATES)}"
+            + (f" ({bad} are not)" if bad else "")
+        )
+    canonical = tuple(c for c in TASK_COORDINATES if c in coords)
+    if coords != canonical:
+        raise RobotDescriptionError(f"task coordinates {list(coords)} must be in the order {list(canonical)}")
+    lo, hi, home = (np.full(len(coords), np.nan) for _ in range(3))
+    for c in el.findall("coordinate"):
+        n = c.get("name", "")
+        if n not in coords:
+            raise RobotDescriptionError(
+                f"task coordinate element {n!r} is not one of the task coordinates {list(coords)}"
+            )
+        i = coords.index(n)
+        what = f"task coordinate {n!r}"
+        if c.get("min") is not None or c.get("max") is not None:
+            lo[i], hi[i] = _num(c, "min", what), _num(c, "max", what)
+            if not hi[i] > lo[i]:
+                raise RobotDescriptionError(f"{what}: workspace max {hi[i]} must exceed min {lo[i]}")
+        if c.get("home") is not None:
+            home[i] = _num(c, "home", what)
+    if np.isnan(home).any() and not np.isnan(home).all():
+        raise RobotDescriptionError("task home: give a home for every task coordinate, or for none (then home is "
+                                    "the mechanism assembled at mid-stroke)")  # fmt: skip
+    return Task(frame, reference, coords), lo, hi, (None if np.isnan(home).all() else home)
+
+
+def _parse_general_closures(block, model) -> tuple[Closure, ...]:
+    out: list[Closure] = []
+    for k, el in enumerate(block.findall("closure")):
+        name = el.get("name") or f"closure{k + 1}"
+        if any(c.name == name for c in out):
+            raise RobotDescriptionError(f"duplicate closure name {name!r}")
+        a = el.get("frame_a") or el.get("tip")
+        b = el.get("frame_b") or el.get("anchor")
+        kind = el.get("type", "3d" if el.get("tip") else None)
+        if kind not in ("3d", "6d"):
+            raise RobotDescriptionError(
+                f'closure {name!r}: type {kind!r} is not supported; give type="3d" (the frame origins coincide) or '
+                'type="6d" (the frames coincide)'
+            )
+        for role, fr in (("frame_a", a), ("frame_b", b)):
+            _frame(model, fr, f"closure {name!r} {role}")
+        if a == b:
+            raise RobotDescriptionError(f"closure {name!r} joins frame {a!r} to itself")
+        out.append(Closure(name, a, b, kind))
+    return tuple(out)
+
+
+def _urdf_limits(joints: dict[str, ET.Element], name: str) -> tuple[float, float] | None:
+    lim = joints[name].find("limit")
+    if lim is None or lim.get("lower") is None or lim.get("upper") is None:
+        return None
+    try:
+        lo, hi = float(lim.get("lower")), float(lim.get("upper"))
+    except ValueError:
+        return None
+    return (lo, hi) if np.isfinite(lo) and np.isfinite(hi) and hi > lo else None
+
+
+def _parse_general_actuators(block, model, joints) -> tuple[tuple[Actuator, ...], dict]:
+    out, inferred = [], {}
+    for el in block.findall("actuator"):
+        jn = el.get("joint", "")
+        if jn not in joints or not model.existJointName(jn):
+            raise RobotDescriptionError("actuator: " + did_you_mean("joint", jn, joints))
+        if any(a.joint == jn for a in out):
+            raise RobotDescriptionError(f"joint {jn!r} is declared as an actuator twice")
+        jm = model.joints[model.getJointId(jn)]
+        short = jm.shortname()
+        if short == "JointModelMimic":
+            raise RobotDescriptionError(f"actuator {jn!r} is a <mimic> joint; actuate its primary joint instead")
+        if jm.nq != 1 or jm.nv != 1 or not short.startswith(("JointModelP", "JointModelR")):
+            raise RobotDescriptionError(
+                f"actuator joint {jn!r} is {short}; an actuator is a prismatic or revolute joint with limits "
+                "(a continuous joint needs a stroke: write it as a revolute with <limit lower upper>)"
+            )
+        kind = "prismatic" if short.startswith("JointModelP") else "revolute"
+        what = f"actuator {jn!r}"
+        offset = _num(el, "offset", what) if el.get("offset") is not None else 0.0
+        if el.get("min") is not None or el.get("max") is not None:
+            lo, hi = _num(el, "min", what), _num(el, "max", what)
+        else:
+            lim = _urdf_limits(joints, jn)
+            if lim is None:
+                raise RobotDescriptionError(
+                    f"{what} has no stroke: give min and max in the pkpmp block (its URDF joint has no usable "
+                    "<limit lower upper>)"
+                )
+            lo, hi = lim[0] + offset, lim[1] + offset
+            inferred[f"stroke {jn}"] = "the URDF joint limits"
+        if not hi > lo:
+            raise RobotDescriptionError(f"{what}: stroke max {hi} must be greater than min {lo} (non-positive stroke)")
+        out.append(Actuator(jn, kind, offset, lo, hi))
+    if not out:
+        raise RobotDescriptionError("the pkpmp block declares no <actuator>")
+    return tuple(out), inferred
+
+
+def _loop_joints(model, closures: tuple[Closure, ...]) -> set[int]:
+    """Joints on the tree path between the two frames of some closure (the joints of the loops)."""
+    out: set[int] = set()
+    for c in closures:
+        ja, jb = (model.frames[frame_id(model, f)].parentJoint for f in (c.frame_a, c.frame_b))
+        out |= set(model.supports[ja]) ^ set(model.supports[jb])
+    out.discard(0)
+    return out
+
+
+def _parse_held(block, model, joints, closures, actuators) -> tuple[tuple[HeldJoint, ...], dict]:
+    """Joints held at a value: the ones the block names, and every moving joint outside the loops
+    that is not actuated (at 0, reported)."""
+    held, inferred = {}, {}
+    for el in block.findall("hold"):
+        jn = el.get("joint", "")
+        if jn not in joints or not model.existJointName(jn):
+            raise RobotDescriptionError("hold: " + did_you_mean("joint", jn, joints))
+        jm = model.joints[model.getJointId(jn)]
+        if jm.nq != 1:
+            raise RobotDescriptionError(
+                f"hold joint {jn!r} is {jm.shortname()}; only 1-DoF joints can be held at a value"
+            )
+        held[jn] = _num(el, "value", f"hold {jn!r}") if el.get("value") is not None else 0.0
+    loops = _loop_joints(model, closures)
+    actuated = {a.joint for a in actuators}
+    for a in actuators:
+        if a.joint in held:
+            raise RobotDescriptionError(f"joint {a.joint!r} is both an actuator and held")
+    for j in range(1, model.njoints):
+        n = model.names[j]
+        if j not in loops and n not in actuated and n not in held and model.joints[j].nv > 0:
+            if model.joints[j].nq != 1:
+                raise RobotDescriptionError(
+                    f"joint {n!r} ({model.joints[j].shortname()}) is outside every loop and not actuated; pkpmp "
+                    "holds such joints at a value, which needs a 1-DoF joint: actuate it or make it fixed"
+                )
+            held[n] = 0.0
+            inferred[f"held {n}"] = (
+                "outside every loop and not actuated: held at 0 (<hold joint=... value=...> to change)"
+            )
+    return tuple(HeldJoint(n, v) for n, v in held.items()), inferred
+
+
+def _parse_mechanism(root, block, model, links, joints, text, source, name) -> Robot:
+    """The general model: an output frame and its task coordinates, closures between any two frames."""
+    root_link = _root_link(root)
+    task, ws_lo, ws_hi, task_home = _parse_task(block, model, root_link)
+    closures = _parse_general_closures(block, model)
+    actuators, inferred = _parse_general_actuators(block, model, joints)
+    if len(actuators) < len(task.coordinates):
+        raise RobotDescriptionError(
+            f"{len(actuators)} actuators for {len(task.coordinates)} task coordinates {list(task.coordinates)}: "
+            "a mechanism needs at least one actuator per task coordinate"
+        )
+    held, held_inferred = _parse_held(block, model, joints, closures, actuators)
+    inferred.update(held_inferred)
+    robot = Robot(
+        name=name,
+        source=source,
+        urdf_xml=text,
+        model=model,
+        pose_names=task.coordinates,
+        pose_joint_ids=(),
+        platform=task.frame,
+        closures=closures,
+        actuators=actuators,
+        legs=(),
+        workspace_lower=ws_lo,
+        workspace_upper=ws_hi,
+        home_pose=np.zeros(len(task.coordinates)),
+        task=task,
+        held=held,
+        inferred=inferred,
+    )
+    mech = robot.mechanism
+    q = pin.neutral(model)
+    for h in held:
+        q[model.joints[model.getJointId(h.joint)].idx_q] = h.value
+    mid = (robot.stroke_lower + robot.stroke_upper) / 2
+    home_q = assemble_home(mech, [c.name for c in closures], mid, task_home, q0=q)
+    mech.update(home_q)
+    home = mech.task_value(home_q)
+    if task_home is None:
+        inferred["home"] = "the mechanism assembled with every actuator at mid-stroke"
+    mobility = check_mobility(mech, home_q, [a.joint for a in actuators], task.coordinates)
+    qa_home = mech.actuator_value(home_q)
+    if np.any(qa_home < robot.stroke_lower) or np.any(qa_home > robot.stroke_upper):
+        raise RobotDescriptionError(
+            f"the home pose puts the actuators at {np.round(qa_home, 6).tolist()}, outside their strokes"
+        )
+    if np.isnan(ws_lo).any() or np.isnan(ws_hi).any():
+        ws_lo, ws_hi, how = infer_workspace(mech, home_q, robot.stroke_lower, robot.stroke_upper, ws_lo, ws_hi)
+        inferred["workspace"] = how
+    if np.any(home < ws_lo) or np.any(home > ws_hi):
+        raise RobotDescriptionError(f"home {np.round(home, 6).tolist()} lies outside the workspace box")
+    for attr, value in (("home_q", home_q), ("home_pose", home), ("workspace_lower", ws_lo),
+                        ("workspace_upper", ws_hi), ("mobility", mobility)):  # fmt: skip
+        object.__setattr__(robot, attr, value)
+    robot._cache.clear()  # the hash and cached kinematics see the final home and workspace
+    return robot

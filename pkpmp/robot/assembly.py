@@ -1,0 +1,318 @@
+"""The closure equations, the task map and their solution in Pinocchio, for any closed-loop mechanism.
+
+The loader uses it to assemble a mechanism (home configuration, workspace, mobility) and the
+Pinocchio backend (:mod:`pkpmp.kinematics.pinocchio_backend`) to compute ``q_a(T)`` and ``J_inv(T)``.
+
+Unknowns are the velocity coordinates ``v`` of every joint that is not *held* (serial joints outside
+the loops are held at a value); configurations are updated with ``pin.integrate``, so spherical
+joints (``nq = 4``, ``nv = 3``) work like any other. Equations, stacked:
+
+- a **3-D closure** between frames ``a`` and ``b``: ``p_a - p_b = 0`` in the world frame; Jacobian
+  ``J_a - J_b`` (linear rows of ``LOCAL_WORLD_ALIGNED`` frame Jacobians);
+- a **6-D closure**: ``log6(oMa^-1 oMb) = 0``; Jacobian ``Jlog6(aMb) (J_b - Ad(bMa) J_a)`` with
+  ``LOCAL`` frame Jacobians (the exact derivative of the residual, so Newton converges from far away:
+  the zero configuration of CAD exports is tens of centimetres and tens of degrees from assembled);
+- the **task** (optional): ``x(q) - T`` for the task coordinates ``x`` of the output frame in the
+  reference frame, ``[x, y, z, roll, pitch, yaw]`` of ``refMout`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``
+  (a subset of them); a virtual pose chain gives ``x`` as joint values directly;
+- **actuators held** (optional): ``q_a - value = 0``.
+
+Planar loops (6-D closures whose rotation rows repeat), idle spins and redundant closures make the
+Jacobian rank-deficient: steps are least-squares solutions (``numpy.linalg.lstsq``: SVD, minimum norm),
+which is exactly right for them, and the implicit function theorem is applied the same way.
+
+Facts of Pinocchio 4.1 relied on (``tests/test_mechanism.py`` checks them against central differences):
+``getFrameJacobian(..., LOCAL)`` is the body twist of the frame; ``pin.Jlog6`` is the derivative of
+``log6`` with respect to a right perturbation ``M exp(nu)``; ``pin.rpy.computeRpyJacobianInverse(rpy,
+pin.WORLD)`` maps an angular velocity in the reference frame to ``rpy`` rates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = ["TASK_COORDINATES", "ClosureSpec", "Mechanism", "Solution"]
+
+#: the task coordinates a mechanism may use, in this order: ``[x, y, z, roll, pitch, yaw]``
+TASK_COORDINATES = ("x", "y", "z", "roll", "pitch", "yaw")
+
+_LOCAL = pin.ReferenceFrame.LOCAL
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class ClosureSpec:
+    """A closure between Pinocchio frames ``frame_a`` and ``frame_b``: ``"3d"`` (origins coincide)
+    or ``"6d"`` (frames coincide)."""
+
+    frame_a: int
+    frame_b: int
+    kind: str
+
+    @property
+    def rows(self) -> int:
+        return 3 if self.kind == "3d" else 6
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A Newton solve: the configuration, the largest residual left (closures [m, rad], task, actuators)
+    and the iterations used."""
+
+    q: np.ndarray
+    residual: float
+    iterations: int
+
+
+class Mechanism:
+    """The equations of one mechanism (not thread-safe: it owns a ``pin.Data``).
+
+    Args:
+        model: the Pinocchio model of the open tree.
+        closures: the loop closures.
+        actuated_joints: Pinocchio ids of the actuated 1-DoF joints, actuator order.
+        actuator_offsets: ``q_a = joint value + offset`` [m or rad].
+        held_joints: ids of joints held at their value in the configuration (not unknowns).
+        task_frame, reference_frame: frame ids of the output frame and of the frame its task
+            coordinates are expressed in (frame-based task).
+        task_coordinates: indices into :data:`TASK_COORDINATES` of the task coordinates.
+        task_joints: ids of the joints of a virtual pose chain whose values *are* the task coordinates
+            (in task order); when given, the frame-based task is not used.
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        closures: tuple[ClosureSpec, ...],
+        actuated_joints: tuple[int, ...],
+        actuator_offsets: np.ndarray,
+        held_joints: tuple[int, ...] = (),
+        task_frame: int | None = None,
+        reference_frame: int | None = None,
+        task_coordinates: tuple[int, ...] = (),
+        task_joints: tuple[int, ...] = (),
+    ):
+        self.model, self.data = model, model.createData()
+        self.closures = tuple(closures)
+        self.actuated_joints = tuple(actuated_joints)
+        self.offsets = np.asarray(actuator_offsets, dtype=float)
+        self.act_q = np.array([model.joints[j].idx_q for j in actuated_joints], dtype=int)
+        self.act_v = np.array([model.joints[j].idx_v for j in actuated_joints], dtype=int)
+        held = set(held_joints)
+        self.free_v = np.array(
+            [
+                model.joints[j].idx_v + k
+                for j in range(1, model.njoints)
+                if j not in held
+                for k in range(model.joints[j].nv)
+            ],
+            dtype=int,
+        )
+        self.task_frame, self.reference_frame = task_frame, reference_frame
+        self.task_coordinates = tuple(task_coordinates)
+        self.task_joints = tuple(task_joints)
+        self.task_q = np.array([model.joints[j].idx_q for j in task_joints], dtype=int)
+        self.task_v = np.array([model.joints[j].idx_v for j in task_joints], dtype=int)
+        self.n_task = len(task_joints) if task_joints else len(task_coordinates)
+        self.n_closure_rows = sum(c.rows for c in self.closures)
+        self._angular = np.array([i >= 3 for i in self.task_coordinates], dtype=bool)
+        self.last_jacobian: np.ndarray | None = None
+
+    # --- kinematics at a configuration -------------------------------------------------------------
+    def update(self, q: np.ndarray) -> None:
+        """Forward kinematics, joint Jacobians and frame placements at ``q`` (call before the others)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+
+    def closure_residual(self, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(n_closure_rows,)`` residual and its ``(n_closure_rows, nv)`` Jacobian at the updated ``q``."""
+        m, d = self.model, self.data
+        res, jac = [], []
+        for c in self.closures:
+            oMa, oMb = d.oMf[c.frame_a], d.oMf[c.frame_b]
+            if c.kind == "3d":
+                res.append(oMa.translation - oMb.translation)
+                if jacobian:
+                    Ja = pin.getFrameJacobian(m, d, c.frame_a, _LWA)[:3]
+                    Jb = pin.getFrameJacobian(m, d, c.frame_b, _LWA)[:3]
+                    jac.append(Ja - Jb)
+            else:
+                aMb = oMa.inverse() * oMb
+                res.append(pin.log6(aMb).vector)
+                if jacobian:
+                    Ja = pin.getFrameJacobian(m, d, c.frame_a, _LOCAL)
+                    Jb = pin.getFrameJacobian(m, d, c.frame_b, _LOCAL)
+                    jac.append(pin.Jlog6(aMb) @ (Jb - aMb.inverse().action @ Ja))
+        if not res:
+            return np.zeros(0), np.zeros((0, m.nv)) if jacobian else None
+        return np.concatenate(res), (np.concatenate(jac) if jacobian else None)
+
+    def task_value(self, q: np.ndarray) -> np.ndarray:
+        """``(n_task,)`` task coordinates at the updated ``q`` [m, rad]."""
+        if self.task_joints:
+            return q[self.task_q].copy()
+        d = self.data
+        refMout = d.oMf[self.reference_frame].inverse() * d.oMf[self.task_frame]
+        full = np.concatenate([refMout.translation, pin.rpy.matrixToRpy(refMout.rotation)])
+        return full[list(self.task_coordinates)]
+
+    def task_jacobian(self, x_full_rpy: np.ndarray | None = None) -> np.ndarray:
+        """``(n_task, nv)`` derivative of the task coordinates at the updated ``q``."""
+        m, d = self.model, self.data
+        if self.task_joints:
+            J = np.zeros((len(self.task_joints), m.nv))
+            J[np.arange(len(self.task_joints)), self.task_v] = 1.0
+            return J
+        oMref, oMout = d.oMf[self.reference_frame], d.oMf[self.task_frame]
+        refMout = oMref.inverse() * oMout
+        Jout = pin.getFrameJacobian(m, d, self.task_frame, _LOCAL)
+        Jref = pin.getFrameJacobian(m, d, self.reference_frame, _LOCAL)
+        nu = Jout - refMout.inverse().action @ Jref  # twist of out relative to ref, in out's frame
+        R = refMout.rotation
+        lin, ang = R @ nu[:3], R @ nu[3:]  # in the reference frame
+        rpy = pin.rpy.matrixToRpy(R) if x_full_rpy is None else x_full_rpy
+        rates = pin.rpy.computeRpyJacobianInverse(rpy, pin.ReferenceFrame.WORLD) @ ang
+        return np.concatenate([lin, rates])[list(self.task_coordinates)]
+
+    def actuator_value(self, q: np.ndarray) -> np.ndarray:
+        return q[self.act_q] + self.offsets
+
+    # --- the stacked system ---------------------------------------------------------------------------
+    def _system(self, q, task, actuators, jacobian=True):
+        self.update(q)
+        r, J = self.closure_residual(jacobian)
+        rs, Js = [r], [J]
+        if task is not None:
+            e = self.task_value(q) - task
+            if not self.task_joints:
+                e = np.where(self._angular, np.remainder(e + np.pi, 2 * np.pi) - np.pi, e)
+            rs.append(e)
+            if jacobian:
+                Js.append(self.task_jacobian())
+        if actuators is not None:
+            rs.append(self.actuator_value(q) - actuators)
+            if jacobian:
+                Ja = np.zeros((len(self.act_v), self.model.nv))
+                Ja[np.arange(len(self.act_v)), self.act_v] = 1.0
+                Js.append(Ja)
+        return np.concatenate(rs), (np.concatenate(Js)[:, self.free_v] if jacobian else None)
+
+    def solve(
+        self,
+        q0: np.ndarray,
+        task: np.ndarray | None = None,
+        actuators: np.ndarray | None = None,
+        tol: float = 1e-12,
+        max_iter: int = 50,
+    ) -> Solution:
+        """Newton (Gauss-Newton, least-squares steps, step halving) on the closures, plus the task
+        and/or the actuators held at given values, from ``q0``.
+
+        Returns the last iterate; ``Solution.residual`` says whether it is assembled (callers decide).
+        The stacked Jacobian at the returned configuration is kept in :attr:`last_jacobian` (rows:
+        closures, then task, then actuators; columns: the free velocity coordinates), so that
+        :meth:`J_inv_from` needs no second evaluation.
+        """
+        q = np.array(q0, dtype=float)
+        r, J = self._system(q, task, actuators)
+        norm = float(np.max(np.abs(r))) if len(r) else 0.0
+        it = 0
+        while np.isfinite(norm) and norm >= tol and it < max_iter:
+            it += 1
+            dv = np.zeros(self.model.nv)
+            dv[self.free_v] = np.linalg.lstsq(J, -r, rcond=None)[0]
+            step = 1.0
+            while True:
+                q_try = pin.integrate(self.model, q, step * dv)
+                r_try, J_try = self._system(q_try, task, actuators)
+                n_try = float(np.max(np.abs(r_try)))
+                if n_try < norm or step < 1e-3:
+                    break
+                step *= 0.5
+            q, r, J, norm = q_try, r_try, J_try, n_try
+        self.last_jacobian = J
+        return Solution(q, norm if np.isfinite(norm) else np.inf, it)
+
+    def J_inv_from(self, stacked: np.ndarray) -> np.ndarray:
+        """``dq_a/dT (n_act, n_task)`` from the stacked closure + task Jacobian of a task solve
+        (:attr:`last_jacobian`), by the implicit function theorem (see :meth:`J_inv`)."""
+        rhs = np.zeros((len(stacked), self.n_task))
+        rhs[self.n_closure_rows : self.n_closure_rows + self.n_task] = np.eye(self.n_task)
+        dv = np.linalg.lstsq(stacked[: self.n_closure_rows + self.n_task], rhs[: self.n_closure_rows + self.n_task],
+                             rcond=None)[0]  # fmt: skip
+        full = np.zeros((self.model.nv, self.n_task))
+        full[self.free_v] = dv
+        return full[self.act_v]
+
+    # --- first-order kinematics at an assembled configuration --------------------------------------------
+    def jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closure and task Jacobians ``(rows, n_free)`` at ``q`` (columns: the free velocity coordinates)."""
+        self.update(q)
+        _, Jc = self.closure_residual()
+        return Jc[:, self.free_v], self.task_jacobian()[:, self.free_v]
+
+    def J_inv(self, q: np.ndarray) -> np.ndarray:
+        """``dq_a/dT (n_act, n_task)`` at an assembled ``q`` by the implicit function theorem.
+
+        ``[Jc; Jx] dv = [0; dT]`` solved in the least-squares, minimum-norm sense (rank-deficient
+        closures and idle DoFs included); the actuator rows of ``dv`` are unique when the task
+        determines the actuators (the loader checks that mobility condition).
+        """
+        Jc, Jx = self.jacobians(q)
+        return self.J_inv_from(np.vstack([Jc, Jx]))
+
+    def mobility(self, q: np.ndarray, tol: float = 1e-7) -> dict:
+        """Degrees of freedom at an assembled ``q`` (singular values relative to the largest, below ``tol``).
+
+        Returns counts -- ``mobility`` (free joint DoF left by the closures), ``task`` and ``actuated`` --
+        ``idle`` (DoF that move neither the task nor an actuator, e.g. a rod spinning about its own axis),
+        and the unresolved directions: ``task_free`` (task directions the actuators leave free) and
+        ``actuators_free`` (actuator directions the task leaves free, i.e. actuators fighting each other
+        or moving nothing), as joint-velocity vectors ``(k, nv)``.
+        """
+        Jc, Jx = self.jacobians(q)
+        Ja = np.zeros((len(self.act_v), self.model.nv))
+        Ja[np.arange(len(self.act_v)), self.act_v] = 1.0
+        Ja = Ja[:, self.free_v]
+        n = len(self.free_v)
+
+        def null(A):
+            if A.shape[0] == 0:
+                return np.eye(n)
+            _, s, Vt = np.linalg.svd(A)
+            scale = s[0] if len(s) and s[0] > 0 else 1.0
+            rank = int(np.sum(s > tol * scale))
+            return Vt[rank:].T
+
+        N = null(Jc)  # motions the closures allow
+        mob = N.shape[1]
+        with_act = null(np.vstack([Jc, Ja]))  # motions left with the actuators held
+        with_task = null(np.vstack([Jc, Jx]))  # motions left with the task held
+        idle = null(np.vstack([Jc, Ja, Jx])).shape[1]
+
+        def leftover(K, J):
+            """Columns of K (a null-space basis) along which J changes: directions J leaves free."""
+            if K.shape[1] == 0 or J.shape[0] == 0:
+                return np.zeros((0, self.model.nv))
+            JK = J @ K
+            u, s, vt = np.linalg.svd(JK, full_matrices=False)
+            big = s > tol * max(1.0, np.abs(J).max())
+            dirs = (K @ vt[big].T).T
+            full = np.zeros((len(dirs), self.model.nv))
+            full[:, self.free_v] = dirs
+            return full
+
+        return {
+            "mobility": mob,
+            "task": self.n_task,
+            "actuated": len(self.act_v),
+            "idle": idle,
+            "task_free": leftover(with_act, Jx),
+            "actuators_free": leftover(with_task, Ja),
+            "closure_rank": n - mob,
+            "closure_rows": len(Jc),
+        }

@@ -1,0 +1,195 @@
+"""What a description does not state, worked out by assembling the mechanism, and its mobility check.
+
+- **home**: the mechanism assembled with the actuators at mid-stroke (or at the task home the file
+  gives, reached from there), by :meth:`pkpmp.robot.assembly.Mechanism.solve`;
+- **mobility**: at home, the actuators must determine the task (no task direction left free with every
+  actuator held), the task must determine the actuators (no actuator that moves without moving the
+  task), and every task coordinate must be able to move; idle DoFs (a rod spinning about its own axis)
+  are allowed and counted;
+- **workspace**: a box around home sized from the strokes: the task coordinates reached by forward
+  kinematics from seeded actuator values inside the strokes, shrunk towards home until every seeded
+  pose of the box (and its corners) assembles with the actuators inside their strokes.
+
+Every failure is a :class:`~pkpmp.errors.RobotDescriptionError` naming the closure, joint or
+coordinate concerned and what would be valid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from pkpmp.errors import RobotDescriptionError
+from pkpmp.robot.assembly import TASK_COORDINATES, Mechanism
+
+__all__ = ["ASSEMBLY_TOL", "assemble_home", "check_mobility", "infer_workspace"]
+
+#: largest closure residual of an assembled configuration [m, rad]
+ASSEMBLY_TOL = 1e-9
+
+
+def _worst_closure(mech: Mechanism, q: np.ndarray, names: list[str]) -> str:
+    mech.update(q)
+    r, _ = mech.closure_residual(jacobian=False)
+    k, start, worst = 0, 0, (0.0, "")
+    for c, name in zip(mech.closures, names):
+        gap = float(np.max(np.abs(r[start : start + c.rows])))
+        if gap > worst[0]:
+            worst = (gap, name)
+        start += c.rows
+        k += 1
+    return f"closure {worst[1]!r} stays {worst[0]:.3g} (m or rad) apart"
+
+
+def assemble_home(
+    mech: Mechanism,
+    closure_names: list[str],
+    stroke_mid: np.ndarray,
+    task_home: np.ndarray | None,
+    q0: np.ndarray | None = None,
+) -> np.ndarray:
+    """The assembled home configuration: actuators at mid-stroke, then (if given) the task home,
+    from ``q0`` (default: the neutral configuration; held joints at their values).
+
+    Raises:
+        RobotDescriptionError: the closures cannot be closed (the message names the closure left open).
+    """
+    q0 = pin.neutral(mech.model) if q0 is None else q0
+    sol = mech.solve(q0, actuators=stroke_mid, max_iter=100)
+    if not sol.residual < ASSEMBLY_TOL:
+        raise RobotDescriptionError(
+            "cannot assemble the mechanism with the actuators at mid-stroke: "
+            + _worst_closure(mech, sol.q, closure_names)
+            + "; check the closure frames and the actuator strokes"
+        )
+    if task_home is None:
+        return sol.q
+    sol = mech.solve(sol.q, task=task_home, max_iter=100)
+    if not sol.residual < ASSEMBLY_TOL:
+        raise RobotDescriptionError(
+            f"the home pose {np.round(task_home, 6).tolist()} cannot be assembled ("
+            + _worst_closure(mech, sol.q, closure_names)
+            + f", residual {sol.residual:.3g}); give a home inside the workspace"
+        )
+    return sol.q
+
+
+def _joint_names(mech: Mechanism, direction: np.ndarray, k: int = 3) -> str:
+    """The joints with the largest components of a joint-velocity direction."""
+    m = mech.model
+    weights = {}
+    for j in range(1, m.njoints):
+        jm = m.joints[j]
+        if jm.nv:
+            weights[m.names[j]] = float(np.linalg.norm(direction[jm.idx_v : jm.idx_v + jm.nv]))
+    top = sorted(weights, key=weights.get, reverse=True)[:k]
+    return ", ".join(n for n in top if weights[n] > 1e-6 * max(weights.values()))
+
+
+def check_mobility(
+    mech: Mechanism, q_home: np.ndarray, actuator_names: list[str], coordinates: tuple[str, ...]
+) -> dict:
+    """Degree-of-freedom counts at home, after refusing a mechanism PMP cannot drive.
+
+    Raises:
+        RobotDescriptionError: a task coordinate cannot move; the actuators leave a task direction free
+            (the message names the joints that move along it); an actuator moves without moving the task.
+    """
+    info = mech.mobility(q_home)
+    Jc, Jx = mech.jacobians(q_home)
+    _, s, Vt = np.linalg.svd(Jc) if len(Jc) else (None, np.zeros(0), np.eye(len(mech.free_v)))
+    rank = int(np.sum(s > 1e-7 * (s[0] if len(s) and s[0] > 0 else 1.0)))
+    N = Vt[rank:].T
+    JxN = Jx @ N
+    row = np.linalg.norm(JxN, axis=1)
+    frozen = [c for c, r in zip(coordinates, row) if r < 1e-7 * max(1.0, row.max(initial=0.0))]
+    if frozen:
+        moving = [c for c in coordinates if c not in frozen]
+        raise RobotDescriptionError(
+            f"task coordinate(s) {frozen} cannot move: the closures keep them constant (the mechanism moves "
+            f"only in {moving or 'nothing'}{' and other coordinates' if moving else ''}); leave them out of the "
+            "task coordinates"
+        )
+    if np.linalg.matrix_rank(JxN, tol=1e-7 * max(1.0, row.max())) < len(coordinates):
+        raise RobotDescriptionError(
+            f"the task coordinates {list(coordinates)} are not independent for this mechanism: choose fewer"
+        )
+    if len(info["task_free"]):
+        raise RobotDescriptionError(
+            f"the actuators do not determine the task: with every actuator held the mechanism can still move "
+            f"{len(info['task_free'])} DoF, along joints {_joint_names(mech, info['task_free'][0])}; actuate one "
+            "of them, add a closure, or hold it (<hold joint=... value=...>)"
+        )
+    if len(info["actuators_free"]):
+        d = info["actuators_free"][0]
+        moving = [n for n, v in zip(actuator_names, d[mech.act_v]) if abs(v) > 1e-6 * np.abs(d[mech.act_v]).max()]
+        raise RobotDescriptionError(
+            f"actuator(s) {moving} can move while the task stays: they drive no task coordinate (only idle "
+            "motion); remove them from the actuators"
+        )
+    return {k: v for k, v in info.items() if not isinstance(v, np.ndarray)}
+
+
+def infer_workspace(
+    mech: Mechanism,
+    q_home: np.ndarray,
+    stroke_lower: np.ndarray,
+    stroke_upper: np.ndarray,
+    known_lower: np.ndarray,
+    known_upper: np.ndarray,
+    n_samples: int = 300,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """A workspace box around home for the coordinates whose bounds are NaN in ``known_*``.
+
+    Returns ``(lower, upper, how)``; ``how`` says how the box was found (for ``pkpmp check``).
+
+    Raises:
+        RobotDescriptionError: forward kinematics reaches nothing around home.
+    """
+    rng = np.random.default_rng(seed)
+    mech.update(q_home)
+    x_home = mech.task_value(q_home)
+    span = stroke_upper - stroke_lower
+    samples = stroke_lower + 0.1 * span + 0.8 * span * rng.random((n_samples, len(span)))
+    reached = []
+    for qa in samples:
+        sol = mech.solve(q_home, actuators=qa, max_iter=30)
+        if sol.residual < ASSEMBLY_TOL:
+            mech.update(sol.q)
+            reached.append(mech.task_value(sol.q))
+    if len(reached) < 10:
+        raise RobotDescriptionError(
+            f"the workspace cannot be sized: forward kinematics from {n_samples} actuator values inside the strokes "
+            f"assembled only {len(reached)}; give the workspace (<coordinate name=... min=... max=...>)"
+        )
+    X = np.array(reached)
+    lo = np.where(np.isnan(known_lower), np.percentile(X, 10, axis=0), known_lower)
+    hi = np.where(np.isnan(known_upper), np.percentile(X, 90, axis=0), known_upper)
+    lo, hi = np.minimum(lo, x_home), np.maximum(hi, x_home)
+    free = np.isnan(known_lower) | np.isnan(known_upper)
+    for scale in (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1):
+        box_lo = np.where(free, x_home + scale * (lo - x_home), lo)
+        box_hi = np.where(free, x_home + scale * (hi - x_home), hi)
+        if _box_reachable(mech, q_home, box_lo, box_hi, stroke_lower, stroke_upper, rng):
+            names = [TASK_COORDINATES[i] for i in mech.task_coordinates] or [str(i) for i in range(len(lo))]
+            how = (
+                f"sized from the strokes: forward kinematics of {len(reached)} seeded actuator values, the 10-90 % "
+                f"range of {', '.join(n for n, f in zip(names, free) if f)}, scaled by {scale:g} about home so that "
+                "every checked pose of the box assembles inside the strokes"
+            )
+            return box_lo, box_hi, how
+    raise RobotDescriptionError("no workspace box around home assembles inside the strokes; give the workspace")
+
+
+def _box_reachable(mech, q_home, lo, hi, s_lo, s_hi, rng, n: int = 60) -> bool:
+    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij")).reshape(len(lo), -1).T
+    points = np.vstack([corners[:64], lo + (hi - lo) * rng.random((n, len(lo)))])
+    for x in points:
+        sol = mech.solve(q_home, task=x, max_iter=30)
+        if not sol.residual < ASSEMBLY_TOL:
+            return False
+        qa = mech.actuator_value(sol.q)
+        if np.any(qa < s_lo) or np.any(qa > s_hi):
+            return False
+    return True
