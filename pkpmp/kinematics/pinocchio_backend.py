@@ -32,12 +32,15 @@ import torch
 from pkpmp.kinematics.legs import leg_geometry
 from pkpmp.robot.description import Robot
 
-__all__ = ["ASSEMBLED", "Assembly", "PinocchioKinematics"]
+__all__ = ["ASSEMBLED", "SCHEMA_TOL", "Assembly", "PinocchioKinematics"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 #: largest closure and task residual of an assembled configuration [m, rad]
 ASSEMBLED = 1e-10
+#: Newton tolerance of the body-schema evaluations [m, rad]: ``q_a`` within about 1e-11 of the exact
+#: assembly, which a warm-started chord step reaches in one iteration along a PMP trajectory
+SCHEMA_TOL = 1e-11
 
 
 @dataclass(frozen=True)
@@ -67,28 +70,36 @@ class PinocchioKinematics:
 
     Args:
         robot: any loaded robot.
-        tol: Newton tolerance on the closure and task residual [m, rad].
         max_iter: Newton iteration limit of one solve.
     """
 
-    def __init__(self, robot: Robot, tol: float = 1e-12, max_iter: int = 30):
+    def __init__(self, robot: Robot, max_iter: int = 30):
         self.robot = robot
         self.model = robot.model
         self.mech = robot.build_mechanism()
         self.data = self.mech.data
-        self.tol, self.max_iter = tol, max_iter
+        self.max_iter = max_iter
         self._home_q = robot.home_q.copy()
+        self.mech.set_pattern(self._home_q)
         self._warm: dict[int, np.ndarray] = {}  # batch size -> last configurations (warm starts)
 
     # --- assembly (inverse kinematics) ------------------------------------------------------------------
-    def _solve_one(self, pose: np.ndarray, seed: np.ndarray) -> tuple[np.ndarray, float, int, np.ndarray]:
-        sol = self.mech.solve(seed, task=pose, tol=self.tol, max_iter=self.max_iter)
-        if not sol.residual < 1e3 * self.tol and not np.array_equal(seed, self._home_q):
-            sol = self.mech.solve(self._home_q, task=pose, tol=self.tol, max_iter=self.max_iter)  # a far jump
+    def _solve_one(
+        self,
+        pose: np.ndarray,
+        seed: np.ndarray,
+        tol: float,
+        hint: np.ndarray | None = None,
+        max_iter: int | None = None,
+    ) -> tuple[np.ndarray, float, int, np.ndarray]:
+        max_iter = max_iter or self.max_iter
+        sol = self.mech.solve(seed, task=pose, tol=tol, max_iter=max_iter, jacobian_hint=hint)
+        if not sol.residual < 1e3 * tol and not np.array_equal(seed, self._home_q):
+            sol = self.mech.solve(self._home_q, task=pose, tol=tol, max_iter=max_iter)  # a far jump: from home
         return sol.q, sol.residual, sol.iterations, self.mech.last_jacobian
 
     def assemble(
-        self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float | None = None, max_iter: int | None = None
+        self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float = 1e-12, max_iter: int | None = None
     ) -> Assembly:
         """Solve the closures and the task for the full configuration at poses ``(..., n_pose)``.
 
@@ -102,19 +113,14 @@ class PinocchioKinematics:
         flat = pose.reshape(-1, pose.shape[-1])
         seeds = np.broadcast_to(self._home_q if q_seed is None else np.asarray(q_seed, float), (*batch, self.model.nq))
         seeds = seeds.reshape(-1, self.model.nq)
-        old = self.tol, self.max_iter
-        self.tol, self.max_iter = tol or self.tol, max_iter or self.max_iter
-        try:
-            out = [self._solve_one(T, qs0)[:3] for T, qs0 in zip(flat, seeds)]
-        finally:
-            self.tol, self.max_iter = old
+        out = [self._solve_one(T, qs0, tol, max_iter=max_iter)[:3] for T, qs0 in zip(flat, seeds)]
         q = np.array([o[0] for o in out]).reshape(*batch, self.model.nq)
         residual = np.array([o[1] for o in out]).reshape(batch)
         iterations = np.array([o[2] for o in out]).reshape(batch)
         q_a = q[..., self.mech.act_q] + self.robot.actuator_offsets
         r = self.robot
         in_stroke = np.all((q_a >= r.stroke_lower) & (q_a <= r.stroke_upper), axis=-1)
-        return Assembly(q, q_a, residual, residual < max(ASSEMBLED, 10 * (tol or self.tol)), iterations, in_stroke)
+        return Assembly(q, q_a, residual, residual < max(ASSEMBLED, 10 * tol), iterations, in_stroke)
 
     def J_inv_constraints(self, q: np.ndarray) -> np.ndarray:
         """``dq_a/dT`` by the implicit function theorem on the closure and task Jacobians.
@@ -148,7 +154,7 @@ class PinocchioKinematics:
             if not np.all(np.isfinite(T)):
                 qs[k] = seed
                 continue
-            q, res, _, stacked = self._solve_one(T, seed)
+            q, res, _, stacked = self._solve_one(T, seed, SCHEMA_TOL)
             if res < ASSEMBLED:
                 qs[k] = q
                 q_a[k] = self.mech.actuator_value(q)
@@ -179,17 +185,25 @@ class PinocchioKinematics:
 
     def pose_kernel(self):
         """``T (n_pose,) -> (q_a (n_act,), J_inv (n_act, n_pose))`` in numpy for one pose, warm-started
-        from the previous call of this kernel (the one-robot PMP loop's evaluator)."""
-        last = {"q": self._home_q.copy()}
+        from the previous call of this kernel (the one-robot PMP loop's evaluator) with a first-order
+        predictor: the seed is the last configuration moved by ``dv/dT`` times the change of pose, so a
+        small step converges in one Newton iteration."""
+        nan_q, nan_J = np.full(self.robot.n_act, np.nan), np.full((self.robot.n_act, self.robot.n_pose), np.nan)
+        last = {"q": self._home_q.copy(), "T": None, "dv_dT": None, "J": None}
 
         def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             if not np.all(np.isfinite(T)):
-                return np.full(self.robot.n_act, np.nan), np.full((self.robot.n_act, self.robot.n_pose), np.nan)
-            q, res, _, stacked = self._solve_one(T, last["q"])
+                return nan_q, nan_J
+            seed, hint = last["q"], None
+            if last["T"] is not None:
+                seed, hint = pin.integrate(self.model, seed, last["dv_dT"] @ (T - last["T"])), last["J"]
+            q, res, _, stacked = self._solve_one(T, seed, SCHEMA_TOL, hint)
             if not res < ASSEMBLED:
-                return np.full(self.robot.n_act, np.nan), np.full((self.robot.n_act, self.robot.n_pose), np.nan)
-            last["q"] = q
-            return self.mech.actuator_value(q), self.mech.J_inv_from(stacked)
+                last["T"] = None
+                return nan_q, nan_J
+            dv_dT = self.mech.dv_dT_from(stacked)
+            last.update(q=q, T=np.array(T, dtype=float), dv_dT=dv_dT, J=stacked)
+            return self.mech.actuator_value(q), dv_dT[self.mech.act_v]
 
         return kernel
 

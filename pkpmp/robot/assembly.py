@@ -120,6 +120,7 @@ class Mechanism:
         self.n_closure_rows = sum(c.rows for c in self.closures)
         self._angular = np.array([i >= 3 for i in self.task_coordinates], dtype=bool)
         self.last_jacobian: np.ndarray | None = None
+        self._patterns: dict[str, tuple] = {}
 
     # --- kinematics at a configuration -------------------------------------------------------------
     def update(self, q: np.ndarray) -> None:
@@ -208,6 +209,7 @@ class Mechanism:
         actuators: np.ndarray | None = None,
         tol: float = 1e-12,
         max_iter: int = 50,
+        jacobian_hint: np.ndarray | None = None,
     ) -> Solution:
         """Newton (Gauss-Newton, least-squares steps, step halving) on the closures, plus the task
         and/or the actuators held at given values, from ``q0``.
@@ -215,16 +217,24 @@ class Mechanism:
         Returns the last iterate; ``Solution.residual`` says whether it is assembled (callers decide).
         The stacked Jacobian at the returned configuration is kept in :attr:`last_jacobian` (rows:
         closures, then task, then actuators; columns: the free velocity coordinates), so that
-        :meth:`J_inv_from` needs no second evaluation.
+        :meth:`J_inv_from` needs no second evaluation. ``jacobian_hint``: a stacked Jacobian from a
+        configuration near ``q0`` (the previous step of a trajectory) for the first step (a chord step:
+        the residual there is tiny, so the Jacobian's own small error does not matter), which saves
+        evaluating the Jacobian at ``q0``.
         """
+        kind = "task" if task is not None and actuators is None else "actuators" if task is None else None
         q = np.array(q0, dtype=float)
-        r, J = self._system(q, task, actuators)
+        if jacobian_hint is not None:
+            r, J = self._system(q, task, actuators, jacobian=False)[0], jacobian_hint
+        else:
+            r, J = self._system(q, task, actuators)
         norm = float(np.max(np.abs(r))) if len(r) else 0.0
         it = 0
+        fast = kind in self._patterns
         while np.isfinite(norm) and norm >= tol and it < max_iter:
             it += 1
             dv = np.zeros(self.model.nv)
-            dv[self.free_v] = np.linalg.lstsq(J, -r, rcond=None)[0]
+            dv[self.free_v] = self._step(J, -r, kind if fast else None)
             step = 1.0
             while True:
                 q_try = pin.integrate(self.model, q, step * dv)
@@ -233,20 +243,64 @@ class Mechanism:
                 if n_try < norm or step < 1e-3:
                     break
                 step *= 0.5
+            if not n_try < norm and fast:  # the reduced system misled the step: plain least squares from here
+                fast = False
+                continue
             q, r, J, norm = q_try, r_try, J_try, n_try
+        if J is jacobian_hint:  # converged at q0 without a step: the Jacobian there, not the hint
+            J = self._system(q, task, actuators)[1]
         self.last_jacobian = J
         return Solution(q, norm if np.isfinite(norm) else np.inf, it)
+
+    # --- linear solves: least squares, or a reduced square system when the structure is known -----------------
+    def set_pattern(self, q: np.ndarray, tol: float = 1e-9) -> None:
+        """Find, at an assembled ``q``, independent rows and columns of the task system (closures + task)
+        and of the forward system (closures + actuators), so that later steps solve a square LU system
+        instead of an SVD least-squares one (the rank structure of a mechanism is the same all over its
+        workspace; a step that fails falls back to least squares)."""
+        self.update(q)
+        _, Jc = self.closure_residual()
+        Jc = Jc[:, self.free_v]
+        Jx = self.task_jacobian()[:, self.free_v]
+        Ja = np.zeros((len(self.act_v), self.model.nv))
+        Ja[np.arange(len(self.act_v)), self.act_v] = 1.0
+        Ja = Ja[:, self.free_v]
+        act_cols = [int(np.flatnonzero(self.free_v == v)[0]) for v in self.act_v]
+        for kind, A in (("task", np.vstack([Jc, Jx])), ("actuators", np.vstack([Jc, Ja]))):
+            rows = _independent(A, tol, first=range(len(Jc), len(A)))
+            cols = _independent(A[rows].T, tol, first=act_cols)
+            if len(rows) == len(cols):
+                self._patterns[kind] = (np.array(rows), np.array(cols), np.ix_(rows, cols))
+
+    def _step(self, A: np.ndarray, b: np.ndarray, kind: str | None) -> np.ndarray:
+        """A solution of ``A x = b`` (least squares, minimum norm; or the reduced square solve)."""
+        if kind is not None:
+            rows, cols, square = self._patterns[kind]
+            x = np.zeros(A.shape[1] if b.ndim == 1 else (A.shape[1], b.shape[1]))
+            try:
+                x[cols] = np.linalg.solve(A[square], b[rows])
+            except np.linalg.LinAlgError:
+                return np.linalg.lstsq(A, b, rcond=None)[0]
+            return x
+        return np.linalg.lstsq(A, b, rcond=None)[0]
 
     def J_inv_from(self, stacked: np.ndarray) -> np.ndarray:
         """``dq_a/dT (n_act, n_task)`` from the stacked closure + task Jacobian of a task solve
         (:attr:`last_jacobian`), by the implicit function theorem (see :meth:`J_inv`)."""
-        rhs = np.zeros((len(stacked), self.n_task))
-        rhs[self.n_closure_rows : self.n_closure_rows + self.n_task] = np.eye(self.n_task)
-        dv = np.linalg.lstsq(stacked[: self.n_closure_rows + self.n_task], rhs[: self.n_closure_rows + self.n_task],
-                             rcond=None)[0]  # fmt: skip
+        return self.dv_dT_from(stacked)[self.act_v]
+
+    def dv_dT_from(self, stacked: np.ndarray) -> np.ndarray:
+        """``dv/dT (nv, n_task)``: how every joint moves with the task (held joints: zero)."""
+        n = self.n_closure_rows + self.n_task
+        A = stacked[:n]
+        rhs = np.zeros((n, self.n_task))
+        rhs[self.n_closure_rows :] = np.eye(self.n_task)
+        dv = self._step(A, rhs, "task" if "task" in self._patterns else None)
+        if "task" in self._patterns and not np.abs(A @ dv - rhs).max() < 1e-9:
+            dv = np.linalg.lstsq(A, rhs, rcond=None)[0]  # the structure changed here (a singularity nearby)
         full = np.zeros((self.model.nv, self.n_task))
         full[self.free_v] = dv
-        return full[self.act_v]
+        return full
 
     # --- first-order kinematics at an assembled configuration --------------------------------------------
     def jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -316,3 +370,23 @@ class Mechanism:
             "closure_rank": n - mob,
             "closure_rows": len(Jc),
         }
+
+
+def _independent(A: np.ndarray, tol: float, first=()) -> list[int]:
+    """Indices of a maximal set of linearly independent rows of ``A``, preferring ``first`` (greedy
+    Gram-Schmidt, relative tolerance ``tol``)."""
+    order = list(first) + [i for i in range(len(A)) if i not in set(first)]
+    scale = max(float(np.abs(A).max()), 1e-300)
+    basis: list[np.ndarray] = []
+    kept = []
+    for i in order:
+        v = A[i] / scale
+        for b in basis:
+            v = v - (v @ b) * b
+        for b in basis:  # twice is enough (Kahan)
+            v = v - (v @ b) * b
+        n = np.linalg.norm(v)
+        if n > tol * max(1.0, np.linalg.norm(A[i]) / scale):
+            basis.append(v / n)
+            kept.append(i)
+    return sorted(kept)
