@@ -11,6 +11,7 @@ one line ``pkpmp: warning: ...``. Anything else is a bug in pkpmp: one line sayi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
@@ -30,17 +31,15 @@ def _cmd_check(args: argparse.Namespace) -> int:
     report = cross_check(robot, n_poses=args.poses, seed=args.seed)
     for line in report.lines(robot):
         print(line)
-    worst = report.worst_float64
-    agree = worst < 1e-9 and report.J_constraints_vs_differences < 1e-6 and report.fk_ok == args.poses
-    print(
-        "result     "
-        + (
-            "all methods agree (float64 methods within 1e-9, differences within 1e-6)"
-            if agree
-            else "METHODS DISAGREE: see the lines above"
-        )
-    )
-    return 0 if agree else 1
+    if report.agrees:
+        verdict = "all methods agree (float64 methods within 1e-9, differences within 1e-6, relative to each scale)"
+    elif report.assembly_converged < report.n_poses:
+        verdict = (f"WORKSPACE NOT REACHABLE: {report.n_poses - report.assembly_converged} sampled poses do not "
+                   "assemble; shrink the workspace box")  # fmt: skip
+    else:
+        verdict = "METHODS DISAGREE: see the lines above"
+    print("result     " + verdict)
+    return 0 if report.agrees else 1
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -86,10 +85,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _schema_from_arg(robot, spec: str):
     """``analytic`` or a checkpoint path."""
-    from pkpmp.kinematics.closed_form import ClosedFormKinematics
+    from pkpmp.kinematics.schema import geometric_schema
     from pkpmp.learn import load_schema
 
-    return ClosedFormKinematics(robot) if spec == "analytic" else load_schema(spec, robot)
+    return geometric_schema(robot) if spec == "analytic" else load_schema(spec, robot)
 
 
 def _cmd_move(args: argparse.Namespace) -> int:
@@ -101,8 +100,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
     from pkpmp.bus import StreamInterrupted
     from pkpmp.errors import LimitError
     from pkpmp.kinematics.casadi_fk import solve_fk
-    from pkpmp.kinematics.closed_form import ClosedFormKinematics
     from pkpmp.kinematics.limits import check_stroke, workspace_violations
+    from pkpmp.kinematics.schema import geometric_schema
     from pkpmp.outputs import plan_outputs
     from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
     from pkpmp.pmp.plots import plot_motion
@@ -115,7 +114,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
         K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau, mapping=args.mapping
     )
     robot = load_robot(args.robot)
-    analytic = ClosedFormKinematics(robot)
+    analytic = geometric_schema(robot)
     if args.target_pose is not None:
         T = np.array(args.target_pose, dtype=float)
         if len(T) != robot.n_pose:
@@ -433,6 +432,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pkpmp: interrupted (files are complete or untouched; drives were quick-stopped)", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the output went to a pager or `head` that closed early: nothing to report
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except MemoryError:
         print("pkpmp: error: out of memory; ask for less (fewer poses, samples or steps)", file=sys.stderr)
         return 2

@@ -23,10 +23,10 @@ import torch
 
 from pkpmp.bus import stream_result
 from pkpmp.errors import PkpmpError
-from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.kinematics.limits import check_stroke, workspace_violations
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+from pkpmp.kinematics.schema import geometric_schema
 from pkpmp.learn.cache import cached_schema
 from pkpmp.outputs import atomic_write, plan_outputs, save_figure
 from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
@@ -72,7 +72,7 @@ def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:
     rng = np.random.default_rng(integer("seed", seed, lo=0, hi=2**63 - 1))
     lo, hi = robot.workspace_lower, robot.workspace_upper
     mid, half = (lo + hi) / 2, (hi - lo) / 2
-    cf = ClosedFormKinematics(robot)
+    cf = geometric_schema(robot)
     out = [(f"in {i + 1}", mid + half * rng.uniform(-0.5, 0.5, robot.n_pose)) for i in range(4)]
     outside = mid.copy()
     outside[0] = hi[0] + 0.25 * half[0]
@@ -155,7 +155,7 @@ def run_demo(
     pinn, ckpt, trained = cached_schema(robot, "pinn", recipe, seed=seed, retrain=retrain)
     pinn = pinn.to(device)
     print_fn(f"PINN schema {'trained now' if trained else 'reused from cache'}: {ckpt}")
-    analytic = ClosedFormKinematics(robot)
+    analytic = geometric_schema(robot)
     schemas = dict(zip(_SCHEMAS, (pinn, analytic)))
     home = torch.as_tensor(robot.home_pose, device=device)
     cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=4.0, tau=1.5)

@@ -310,8 +310,11 @@ def test_unwritable_output_folder_is_one_line(capsys, tmp_path):
 
 
 def _long_trajectory(tmp_path, capsys) -> Path:
+    """A 60 s trajectory at 50 Hz: slow enough that a loaded machine never stalls the wall-clock
+    stream past its reply watchdog (3 periods) before the test interrupts it."""
     out = tmp_path / "long"
-    args = ("move", "stewart_sim", "--target-pose", "0.01", "0", "0.46", "0", "0", "0", "--duration", "20")
+    args = ("move", "stewart_sim", "--target-pose", "0.01", "0", "0.46", "0", "0", "0", "--duration", "60",
+            "--dt", "0.02", "--K", "20")  # fmt: skip
     assert _cli(capsys, *args, "--out", out)[0] == 0
     return out / "trajectory.npz"
 
@@ -328,16 +331,16 @@ def test_interrupted_wall_clock_stream_quick_stops_and_keeps_its_log(capsys, tmp
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal leaves it
     )
     first = p.stdout.readline()  # printed (flushed) just before the drives are enabled
-    assert first.startswith("streaming 5001 steps x 6 axes at 250 Hz"), first
+    assert first.startswith("streaming 3001 steps x 6 axes at 50 Hz"), first
     time.sleep(1.5)
     p.send_signal(sig)
     rest, err = p.communicate(timeout=60)
     assert p.returncode == 130, (rest, err)
     assert "Traceback" not in err and err.strip().startswith("pkpmp: interrupted")
     assert "interrupted (Ctrl-C or SIGTERM): quick stop sent to every axis" in rest
-    summary = next(line for line in rest.splitlines() if line.startswith("bus: 30006 set-points"))
+    summary = next(line for line in rest.splitlines() if line.startswith("bus: 18006 set-points"))
     c = {k: int(re.search(rf"(?<!not ){k} (\d+)", summary).group(1)) for k in ("sent", "not sent")}
-    assert c["sent"] > 0 and c["not sent"] > 0 and c["sent"] + c["not sent"] == 30006  # every set-point counted
+    assert c["sent"] > 0 and c["not sent"] > 0 and c["sent"] + c["not sent"] == 18006  # every set-point counted
     frames = list(can.LogReader(str(log)))  # the log is complete: every frame parses
     setpoints = [m for m in frames if L.SETPOINT_BASE < m.arbitration_id <= L.SETPOINT_BASE + 6]
     last = {m.arbitration_id: struct.unpack("<H", bytes(m.data[:2]))[0] for m in setpoints}
@@ -373,7 +376,7 @@ def test_trajectories_are_checked_for_what_they_claim(capsys, tmp_path):
     cases = {
         "nonmono": ({"time": np.r_[z["time"][:10], z["time"][11], z["time"][10], z["time"][12:]]}, "not strictly"),
         "period": ({"time": np.r_[z["time"][:100], z["time"][100] + (z["time"][100:] - z["time"][100]) / 2]},
-                   "the period changes at step 101 (0.002 s after 0.004 s)"),
+                   "the period changes at step 101 (0.01 s after 0.02 s)"),
         "robot": ({"units": json.dumps({**units, "geometry_hash": "0123456789abcdef"})}, "made for another robot"),
         "nan": ({"q_a": np.where(np.arange(len(z["time"]))[:, None, None] == 5, np.nan, z["q_a"])}, "non-finite"),
         "onedim": ({"q_a": z["q_a"][:, 0, 0]}, "q_a must be (steps, 6)"),

@@ -215,11 +215,7 @@ class FakeDrives:
         self.rng = np.random.default_rng(integer("seed", seed, lo=0))
         self.bus = open_bus(interface, channel)
         if initial_reported is None:
-            import torch
-
-            from pkpmp.kinematics.closed_form import ClosedFormKinematics
-
-            initial_reported = ClosedFormKinematics(robot).q_a(torch.as_tensor(robot.home_pose)).numpy()
+            initial_reported = robot.home_q_a
         self.nodes = [
             _Node(i, position=float(q - o))
             for i, (q, o) in enumerate(zip(np.asarray(initial_reported, float), self.offsets))

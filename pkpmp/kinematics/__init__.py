@@ -12,9 +12,11 @@ from pkpmp.kinematics.limits import (
 )
 from pkpmp.kinematics.pinocchio_backend import Assembly, PinocchioKinematics
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.kinematics.schema import BodySchema, geometric_schema
 
 __all__ = [
     "Assembly",
+    "BodySchema",
     "CasadiFK",
     "ClosedFormKinematics",
     "FKResult",
@@ -22,6 +24,7 @@ __all__ = [
     "PinocchioKinematics",
     "check_stroke",
     "check_workspace",
+    "geometric_schema",
     "inverse_condition_number",
     "sample_workspace",
     "solve_fk",

@@ -1,11 +1,19 @@
-"""Forward kinematics (actuator coordinates -> pose) with CasADi.
+"""Forward kinematics (actuator coordinates -> pose) with CasADi, for any mechanism pkpmp loads.
 
-The CasADi expression is built from the **Pinocchio model's own joint placements,
-joint axes and frame placements** (no second, hand-written geometry): unknowns are the
-pose and the passive leg joints, parameters the actuated joint values
-(``q_a - offset``), equations the 3-D gap of every loop closure. For the bundled
-robots the system is square (6 + 12 = 18 for a Stewart platform, 3 + 6 = 9 for a
-Delta). It is solved with ``casadi.rootfinder('newton')``; batches use ``.map``.
+The CasADi expression is built from the **Pinocchio model's own joint placements, joint axes and
+frame placements** (no second, hand-written geometry). Parameters are the actuated joint values
+(``q_a - offset``); unknowns the other moving joints; equations the closures:
+
+- a 3-D closure: ``p_a - p_b`` (world frame);
+- a 6-D closure: ``R_a^T (p_b - p_a)`` and ``vee(R_a^T R_b - R_b^T R_a) / 2`` -- Pinocchio's
+  ``log6(aMb)`` to first order, so the rank analysis of the Pinocchio path applies to it.
+
+A platform robot's system is square (pose + passive leg joints: 6 + 12 = 18 for a Stewart
+platform). For any other mechanism the square part is chosen at home from the rank structure of the
+forward system (:meth:`pkpmp.robot.assembly.Mechanism.set_pattern`): independent closure rows and
+as many unknowns; the other joints (idle spins) stay at their home values, which moves no actuator
+and no task coordinate. The task coordinates of a solution are then read by Pinocchio's forward
+kinematics. It is solved with ``casadi.rootfinder('newton')``; batches use ``.map``.
 
 Facts of CasADi 3.8 relied on: ``rootfinder`` with ``error_on_fail=False`` returns the
 last iterate instead of raising; ``stats()['iter_count']`` is available after a single
@@ -18,7 +26,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import torch
 
 from pkpmp.errors import KinematicsError, LimitError
 from pkpmp.kinematics.legs import joint_axis_local
@@ -38,8 +45,10 @@ class FKResult:
         residual: ``(...,)`` largest closure gap at the answer [m].
         converged: ``(...,)`` Newton reached the tolerance with a finite answer.
         iterations: ``(...,)`` Newton iterations, ``-1`` where a mapped solve does not report them.
-        working_mode: ``(...,)`` the answer is in the robot's working assembly mode (platform on
-            the same side of the base as at home, same sign of ``det J_inv`` as at home).
+        working_mode: ``(...,)`` the answer is in the robot's working assembly mode: the same sign
+            of the forward system's determinant as at home (no parallel singularity crossed), of
+            ``det J_inv`` where it is square (no leg branch switched), and for a platform on a pose
+            chain the platform on the same side of the base.
     """
 
     pose: np.ndarray
@@ -67,24 +76,46 @@ def _rot(axis: np.ndarray, angle) -> ca.SX:
 
 
 class CasadiFK:
-    """Reusable FK solver for one robot: build it once, solve many times (``benchmarks/kinematics.py``)."""
+    """Reusable FK solver for one robot: build it once, solve many times (``benchmarks/kinematics.py``).
+
+    Raises:
+        KinematicsError: a joint type the expression builder does not know (spherical, continuous,
+            mimic: the Pinocchio path handles those), or no square forward system at home.
+    """
 
     def __init__(self, robot: Robot, tol: float = 1e-12, max_iter: int = 50):
         self.robot = robot
         self.tol = tol
         m = robot.model
-        n_pose = robot.n_pose
-        passive = robot.passive_joint_ids
-        self._passive_q = robot.passive_idx_q
-        x = ca.SX.sym("x", n_pose + len(passive))
+        self._pin = PinocchioKinematics(robot)
+        mech = self._pin.mech
+        self._home_q = robot.home_q.copy()
+        act = set(robot.actuator_joint_ids)
+        held = set(robot.held_joint_ids)
+        moving = [j for j in range(1, m.njoints) if m.joints[j].nv > 0]
+        for j in moving:
+            short = m.joints[j].shortname()
+            if m.joints[j].nq != 1 or m.joints[j].nv != 1 or short == "JointModelMimic":
+                raise KinematicsError(f"CasADi FK: joint {m.names[j]!r} is {short}; it builds 1-DoF joints only")
+        if robot.legs:  # platform on a pose chain: the square system of pose + passive leg joints
+            unknowns = list(robot.pose_joint_ids) + list(robot.passive_joint_ids)
+            rows = np.arange(mech.n_closure_rows)
+        else:
+            if "actuators" not in mech._patterns:
+                raise KinematicsError(f"{robot.name}: no square forward system at home (CasADi FK)")
+            prow, pcol, _ = mech._patterns["actuators"]
+            rows = prow[prow < mech.n_closure_rows]
+            cols = {int(mech.free_v[c]) for c in pcol}
+            unknowns = [j for j in moving if j not in act and j not in held and m.joints[j].idx_v in cols]
+        self._unknowns = unknowns
+        self._unknown_q = np.array([m.joints[j].idx_q for j in unknowns], dtype=int)
+        x = ca.SX.sym("x", len(unknowns))
         p = ca.SX.sym("p", robot.n_act)
-        value: dict[int, ca.SX] = {}
-        for k, j in enumerate(robot.pose_joint_ids):
-            value[j] = x[k]
-        for k, j in enumerate(passive):
-            value[j] = x[n_pose + k]
+        value: dict[int, ca.SX | float] = {j: x[k] for k, j in enumerate(unknowns)}
         for k, j in enumerate(robot.actuator_joint_ids):
             value[j] = p[k]
+        for j in moving:  # held joints and idle joints left out of the square system: their home value
+            value.setdefault(j, float(self._home_q[m.joints[j].idx_q]))
         placements: dict[int, tuple] = {0: (ca.DM.eye(3), ca.DM.zeros(3))}
 
         def oMi(j: int):
@@ -93,44 +124,45 @@ class CasadiFK:
             R0, t0 = oMi(m.parents[j])
             M = m.jointPlacements[j]
             R, t = R0 @ ca.DM(M.rotation), R0 @ ca.DM(M.translation) + t0
-            if j not in value:
-                raise KinematicsError(f"joint {m.names[j]!r} is neither pose, leg nor actuator joint")
-            axis = joint_axis_local(m, j)
-            if m.joints[j].shortname().startswith("JointModelR"):
-                R = R @ _rot(axis, value[j])
-            else:
-                t = t + R @ (ca.DM(axis) * value[j])
+            if m.joints[j].nv:
+                axis = joint_axis_local(m, j)
+                if m.joints[j].shortname().startswith("JointModelR"):
+                    R = R @ _rot(axis, value[j])
+                else:
+                    t = t + R @ (ca.DM(axis) * value[j])
             placements[j] = (R, t)
             return placements[j]
 
-        def frame_point(fid: int):
+        def oMf(fid: int):
             f = m.frames[fid]
             R, t = oMi(f.parentJoint)
-            return R @ ca.DM(f.placement.translation) + t
+            return R @ ca.DM(f.placement.rotation), R @ ca.DM(f.placement.translation) + t
 
-        g = ca.vertcat(*[frame_point(leg.tip_frame_id) - frame_point(leg.anchor_frame_id) for leg in robot.legs])
+        gaps = []
+        for c in mech.closures:
+            (Ra, pa), (Rb, pb) = oMf(c.frame_a), oMf(c.frame_b)
+            if c.kind == "3d":
+                gaps.append(pa - pb)
+            else:
+                S = Ra.T @ Rb
+                gaps += [Ra.T @ (pb - pa), 0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1])]
+        g_all = ca.vertcat(*gaps)
+        g = ca.vertcat(*[g_all[int(i)] for i in rows])
         if g.shape[0] != x.shape[0]:
             raise KinematicsError(f"FK system is not square: {g.shape[0]} closure equations, {x.shape[0]} unknowns")
-        self._residual = ca.Function("closure_gap", [x, p], [g])
+        self._residual = ca.Function("closure_gap", [x, p], [g_all])
         self._solver = ca.rootfinder(
             "fk", "newton", {"x": x, "p": p, "g": g}, {"abstol": tol, "max_iter": max_iter, "error_on_fail": False}
         )
         self._maps: dict[int, tuple[ca.Function, ca.Function]] = {}
-        self._pin = PinocchioKinematics(robot)
-        home = self._pin.assemble(robot.home_pose)
-        if not home.converged:
-            raise KinematicsError(f"{robot.name}: the home pose does not assemble (closure gap {home.residual:.3g} m)")
-        self._home_q = home.q
-        self._x_home = np.concatenate([robot.home_pose, home.q[self._passive_q]])
-        self._home_sign = np.sign(np.linalg.det(self._pin.J_inv_constraints(home.q)))
-        self._home_side = np.sign(robot.home_pose[2]) or 1.0
-        self._closed_form = None
-        try:
-            from pkpmp.kinematics.closed_form import ClosedFormKinematics
-
-            self._closed_form = ClosedFormKinematics(robot)
-        except KinematicsError:
-            pass  # generic mechanism: mode check through Pinocchio
+        self._x_home = self._home_q[self._unknown_q]
+        self._fk_jacobian = ca.Function("fk_jacobian", [x, p], [ca.jacobian(g, x)])
+        p_home = self._home_q[robot.actuator_idx_q]
+        self._home_fk_sign = np.sign(np.linalg.det(np.array(self._fk_jacobian(self._x_home, p_home))))
+        J_home = self._pin.J_inv_constraints(self._home_q)
+        self._square = robot.n_act == robot.n_pose
+        self._home_sign = np.sign(np.linalg.det(J_home)) if self._square else 1.0
+        self._home_side = np.sign(robot.home_pose[2]) or 1.0 if robot.pose_joint_ids else None
 
     def _mapped(self, n: int):
         if n not in self._maps:
@@ -138,9 +170,16 @@ class CasadiFK:
         return self._maps[n]
 
     def seed_from_pose(self, pose: np.ndarray) -> np.ndarray:
-        """Unknown-vector seeds ``(N, n_x)`` from pose seeds: passive joints from Pinocchio assembly."""
+        """Unknown-vector seeds ``(N, n_x)`` from pose seeds: the other joints from Pinocchio assembly."""
         asm = self._pin.assemble(pose, q_seed=self._home_q)
-        return np.concatenate([pose, asm.q[..., self._passive_q]], axis=-1)
+        return asm.q[..., self._unknown_q]
+
+    def _configurations(self, X: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        r = self.robot
+        q = np.broadcast_to(self._home_q, (len(X), r.model.nq)).copy()
+        q[:, self._unknown_q] = np.where(np.isfinite(X), X, self._home_q[self._unknown_q])
+        q[:, r.actuator_idx_q] = Q - r.actuator_offsets
+        return q
 
     def solve(self, q_a: np.ndarray, seed: np.ndarray | None = None, mapped: bool | None = None) -> FKResult:
         """See :func:`solve_fk`."""
@@ -162,8 +201,7 @@ class CasadiFK:
                     f"seed must be finite poses (..., {r.n_pose}) or configurations (..., {nq}), got shape {seed.shape}"
                 )
             if seed.shape[-1] == nq:
-                S = np.broadcast_to(seed, (*batch, nq)).reshape(N, nq)
-                X0 = np.concatenate([S[:, r.pose_idx_q], S[:, self._passive_q]], axis=1)
+                X0 = np.broadcast_to(seed, (*batch, nq)).reshape(N, nq)[:, self._unknown_q]
             else:
                 X0 = self.seed_from_pose(np.broadcast_to(seed, (*batch, r.n_pose)).reshape(N, r.n_pose))
         P = Q - r.actuator_offsets
@@ -174,15 +212,22 @@ class CasadiFK:
             G = np.array(resid(X.T, P.T)).T.reshape(N, -1)
             iters = np.full(N, -1)
         else:
-            X, G, iters = np.empty_like(X0), np.empty((N, X0.shape[1])), np.empty(N, dtype=int)
+            X, G = np.empty_like(X0), np.empty((N, self._residual.size1_out(0)))
+            iters = np.empty(N, dtype=int)
             for k in range(N):
                 X[k] = np.array(self._solver(X0[k], P[k])).ravel()
                 iters[k] = self._solver.stats()["iter_count"]
                 G[k] = np.array(self._residual(X[k], P[k])).ravel()
-        residual = np.where(np.all(np.isfinite(X), axis=1), np.abs(G).max(axis=1), np.inf)
+        finite = np.all(np.isfinite(X), axis=1)
+        residual = np.where(finite, np.abs(G).max(axis=1), np.inf)
         converged = residual < 10 * self.tol
-        pose = X[:, : r.n_pose]
-        mode = self._working_mode(pose, X, Q) & converged
+        q = self._configurations(X, Q)
+        pose = np.empty((N, r.n_pose))
+        mech = self._pin.mech
+        for k in range(N):
+            mech.update(q[k])
+            pose[k] = mech.task_value(q[k])
+        mode = self._working_mode(pose, X, P, q) & converged
         return FKResult(
             pose.reshape(*batch, r.n_pose),
             residual.reshape(batch),
@@ -191,20 +236,18 @@ class CasadiFK:
             mode.reshape(batch),
         )
 
-    def _working_mode(self, pose: np.ndarray, X: np.ndarray, q_a: np.ndarray) -> np.ndarray:
-        r = self.robot
+    def _working_mode(self, pose: np.ndarray, X: np.ndarray, P: np.ndarray, q: np.ndarray) -> np.ndarray:
         finite = np.all(np.isfinite(X), axis=1)
-        safe_pose = np.where(finite[:, None], pose, r.home_pose)
-        if self._closed_form is not None:
-            J = self._closed_form.J_inv(torch.as_tensor(safe_pose)).numpy()
-        else:
-            q = np.broadcast_to(self._home_q, (len(pose), r.model.nq)).copy()
-            q[:, r.pose_idx_q] = safe_pose
-            q[:, self._passive_q] = np.where(finite[:, None], X[:, r.n_pose :], 0.0)
-            q[:, r.actuator_idx_q] = q_a - r.actuator_offsets
-            J = self._pin.J_inv_constraints(q)
-        side = np.sign(safe_pose[:, 2]) == self._home_side
-        return finite & side & (np.sign(np.linalg.det(J)) == self._home_sign)
+        fk_sign = np.array(
+            [np.sign(np.linalg.det(np.array(self._fk_jacobian(x, p)))) if f else 0.0 for x, p, f in zip(X, P, finite)]
+        )
+        ok = finite & (fk_sign == self._home_fk_sign)
+        if self._square:
+            J = self._pin.J_inv_constraints(np.where(finite[:, None], q, self._home_q))
+            ok &= np.sign(np.linalg.det(J)) == self._home_sign
+        if self._home_side is not None:
+            ok &= np.sign(pose[:, 2]) == self._home_side
+        return ok
 
 
 def solve_fk(robot: Robot, q_a: np.ndarray, seed: np.ndarray | None = None, mapped: bool | None = None) -> FKResult:

@@ -27,6 +27,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from pkpmp.errors import KinematicsError
 from pkpmp.kinematics.legs import LegGeometry, leg_geometry
 from pkpmp.kinematics.pose import anchor_kernel, euler_rate_to_angular_velocity, split_pose
 from pkpmp.robot.description import Robot
@@ -54,6 +55,11 @@ class ClosedFormKinematics:
     """
 
     def __init__(self, robot: Robot):
+        if not robot.legs:
+            raise KinematicsError(
+                f"{robot.name} has no platform legs (a closed form needs legs from the base to platform anchors); "
+                "use the Pinocchio path"
+            )
         self.robot = robot
         self.geometry: tuple[LegGeometry, ...] = tuple(leg_geometry(robot, leg) for leg in robot.legs)
         g = self.geometry

@@ -35,9 +35,10 @@ def central_difference_jacobian(q_a_fn, pose: np.ndarray, eps: float = 1e-6) -> 
 
 @dataclass(frozen=True)
 class CrossCheckReport:
-    """Largest disagreements over ``n_poses`` sampled workspace poses (SI units).
+    """Largest disagreements over ``n_poses`` sampled workspace poses (SI units), with the scale of each
+    quantity: agreement is judged relative to it (a 6-RSS head has ``J_inv`` entries of tens of rad/m).
 
-    ``None`` marks a comparison that does not apply (no closed form for this mechanism).
+    ``None`` marks a comparison that does not apply; ``closed_form`` and ``fk`` then say why.
     """
 
     n_poses: int
@@ -47,39 +48,69 @@ class CrossCheckReport:
     J_closed_vs_constraints: float | None
     J_frames_vs_constraints: float | None
     J_constraints_vs_differences: float
-    fk_round_trip: float
-    fk_ok: int
+    fk_round_trip: float | None
+    fk_ok: int | None
     worst_inverse_condition: float
+    q_scale: float = 1.0
+    J_scale: float = 1.0
+    pose_scale: float = 1.0
+    closed_form: str = "applies"
+    fk: str = "CasADi"
+
+    #: tolerance of two float64 methods, relative to the quantity's scale (and at least absolute)
+    FLOAT64 = 1e-9
+    #: tolerance of central differences (eps = 1e-6), relative
+    DIFFERENCES = 1e-6
 
     @property
     def worst_float64(self) -> float:
-        """The largest disagreement between float64 methods that apply (closed form, frames, FK round trip)."""
-        values = (self.q_a_closed_vs_pinocchio, self.J_closed_vs_constraints, self.J_frames_vs_constraints,
-                  self.fk_round_trip)  # fmt: skip
-        return max(v for v in values if v is not None)
+        """The largest disagreement between float64 methods that apply, relative to each one's scale."""
+        pairs = ((self.q_a_closed_vs_pinocchio, self.q_scale), (self.J_closed_vs_constraints, self.J_scale),
+                 (self.J_frames_vs_constraints, self.J_scale), (self.fk_round_trip, self.pose_scale))  # fmt: skip
+        return max((v / max(1.0, sc) for v, sc in pairs if v is not None), default=0.0)
+
+    @property
+    def agrees(self) -> bool:
+        """Every pose assembled, every method within tolerance, every FK answer in the working mode."""
+        return (
+            self.assembly_converged == self.n_poses
+            and self.worst_float64 < self.FLOAT64
+            and self.J_constraints_vs_differences / max(1.0, self.J_scale) < self.DIFFERENCES
+            and (self.fk_ok is None or self.fk_ok == self.assembly_converged)
+        )
 
     def lines(self, robot: Robot) -> list[str]:
-        def fmt(v):
-            return "n/a (no closed form)" if v is None else f"{v:.2e}"
+        def fmt(v, why):
+            return "n/a" if v is None else f"{v:.2e}"
 
+        cf = self.closed_form
         scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (180 / np.pi, "deg")
+        fk_line = (
+            f"  FK       CasADi round trip |T - FK(q_a(T))|     {self.fk_round_trip:.2e}"
+            f"   ({self.fk_ok}/{self.n_poses} converged in working mode)"
+            if self.fk_round_trip is not None
+            else f"  FK       n/a ({self.fk})"
+        )
+        why = [] if cf == "applies" else [f"closed form  not applicable: {cf}"]
         return [
             "home q_a   " + " ".join(f"{v * scale:.3f}" for v in self.home_q_a) + f" {unit}",
-            f"cross-check over {self.n_poses} seeded workspace poses (largest disagreement, SI units):",
-            f"  q_a      closed form vs Pinocchio assembly      {fmt(self.q_a_closed_vs_pinocchio)}"
+            *why,
+            f"cross-check over {self.n_poses} seeded workspace poses (largest disagreement, SI units; scales: "
+            f"q_a {self.q_scale:.3g}, J_inv {self.J_scale:.3g}, pose {self.pose_scale:.3g}):",
+            f"  q_a      closed form vs Pinocchio assembly      {fmt(self.q_a_closed_vs_pinocchio, cf)}"
             f"   ({self.assembly_converged}/{self.n_poses} assembled)",
-            f"  J_inv    closed form vs Pinocchio constraints   {fmt(self.J_closed_vs_constraints)}",
-            f"  J_inv    Pinocchio frames vs constraints (IFT)  {fmt(self.J_frames_vs_constraints)}",
+            f"  J_inv    closed form vs Pinocchio constraints   {fmt(self.J_closed_vs_constraints, cf)}",
+            f"  J_inv    Pinocchio frames vs constraints (IFT)  {fmt(self.J_frames_vs_constraints, cf)}",
             f"  J_inv    constraints vs central differences     {self.J_constraints_vs_differences:.2e}",
-            f"  FK       CasADi round trip |T - FK(q_a(T))|     {self.fk_round_trip:.2e}"
-            f"   ({self.fk_ok}/{self.n_poses} converged in working mode)",
+            fk_line,
             f"conditioning  worst sigma_min/sigma_max of J_inv in the workspace: "
             f"{self.worst_inverse_condition:.4f} (0 = singular)",
         ]
 
 
 def cross_check(robot: Robot, n_poses: int = 200, seed: int = 0) -> CrossCheckReport:
-    """Compare closed form, Pinocchio (frames, constraints), differences and CasADi FK.
+    """Compare closed form (where it applies), Pinocchio (frames, constraints), central differences and
+    CasADi FK, for any mechanism.
 
     Raises:
         ConfigError: ``n_poses`` outside [1, 100000] (the Pinocchio loop costs about a millisecond a
@@ -89,39 +120,58 @@ def cross_check(robot: Robot, n_poses: int = 200, seed: int = 0) -> CrossCheckRe
     T = sample_workspace(robot, n_poses, seed=seed)
     pk = PinocchioKinematics(robot)
     asm = pk.assemble(T)
+    good = asm.converged
     J_c = pk.J_inv_constraints(asm.q)
     try:
         cf = ClosedFormKinematics(robot)
-    except KinematicsError:
-        cf = None
+        cf_why = "applies"
+    except KinematicsError as e:
+        cf, cf_why = None, str(e).split(";")[0][:120]
+    dq = dJ = dJf = None
     if cf is not None:
         q_cf, J_cf = (x.numpy() for x in cf.q_a_and_J_inv(torch.as_tensor(T)))
-        dq = float(np.abs(q_cf - asm.q_a).max())
-        dJ = float(np.abs(J_cf - J_c).max())
-        J_f = pk.J_inv_frames(asm.q)
-        dJf = float(np.abs(J_f - J_c).max())
+        dq = float(np.abs(q_cf - asm.q_a)[good].max(initial=0.0))
+        dJ = float(np.abs(J_cf - J_c)[good].max(initial=0.0))
+        if robot.legs:
+            dJf = float(np.abs(pk.J_inv_frames(asm.q) - J_c)[good].max(initial=0.0))
 
         def q_fn(x):
             return cf.q_a(torch.as_tensor(x)).numpy()
     else:
-        q_cf, dq, dJ, dJf = asm.q_a, None, None, None
+        q_cf = asm.q_a
 
         def q_fn(x):
             return pk.assemble(x, q_seed=asm.q).q_a
 
     J_fd = central_difference_jacobian(q_fn, T)
-    fk = solve_fk(robot, q_cf, seed=None)
-    err = np.abs(fk.pose - T).max(axis=-1)
+    fk_rt = fk_ok = None
+    fk_why = "CasADi"
+    targets = good & asm.in_stroke
+    try:
+        fk = solve_fk(robot, q_cf[targets], seed=None) if targets.any() else None
+        if fk is not None:
+            err = np.abs(fk.pose - T[targets]).max(axis=-1)
+            fk_rt = float(err[fk.ok].max()) if fk.ok.any() else float("inf")
+            fk_ok = int(fk.ok.sum())
+    except KinematicsError as e:
+        fk_why = str(e)[:120]
     home = pk.assemble(robot.home_pose)
     return CrossCheckReport(
         n_poses=n_poses,
         home_q_a=home.q_a,
-        assembly_converged=int(asm.converged.sum()),
+        assembly_converged=int(good.sum()),
         q_a_closed_vs_pinocchio=dq,
         J_closed_vs_constraints=dJ,
         J_frames_vs_constraints=dJf,
-        J_constraints_vs_differences=float(np.abs(J_fd - J_c).max()),
-        fk_round_trip=float(err[fk.ok].max()) if fk.ok.any() else float("inf"),
-        fk_ok=int(fk.ok.sum()),
-        worst_inverse_condition=float(inverse_condition_number(J_c, robot.characteristic_length).min()),
+        J_constraints_vs_differences=float(np.abs(J_fd - J_c)[good].max(initial=0.0)),
+        fk_round_trip=fk_rt,
+        fk_ok=fk_ok,
+        worst_inverse_condition=float(
+            np.nanmin(inverse_condition_number(J_c[good], robot.characteristic_length), initial=np.inf)
+        ),  # fmt: skip
+        q_scale=float(np.abs(robot.stroke_upper - robot.stroke_lower).max()),
+        J_scale=float(np.abs(J_c[good]).max(initial=0.0)),
+        pose_scale=float(np.abs(robot.workspace_upper - robot.workspace_lower).max()),
+        closed_form=cf_why,
+        fk=fk_why,
     )

@@ -16,7 +16,7 @@ import torch
 
 from pkpmp.robot.description import Robot
 
-__all__ = ["BodySchema"]
+__all__ = ["BodySchema", "geometric_schema"]
 
 
 @runtime_checkable
@@ -30,3 +30,19 @@ class BodySchema(Protocol):
     def J_inv(self, pose: torch.Tensor) -> torch.Tensor: ...
 
     def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+def geometric_schema(robot: Robot) -> BodySchema:
+    """The robot's own geometry as a body schema: the closed form where it applies (a detected fast
+    path: platform legs of a known family), else the Pinocchio path, which handles any mechanism.
+
+    A new instance each call: the Pinocchio member keeps warm starts and is not thread-safe.
+    """
+    from pkpmp.errors import KinematicsError
+    from pkpmp.kinematics.closed_form import ClosedFormKinematics
+    from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+
+    try:
+        return ClosedFormKinematics(robot)
+    except KinematicsError:
+        return PinocchioKinematics(robot)

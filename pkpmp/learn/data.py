@@ -27,8 +27,8 @@ import torch
 
 from pkpmp.errors import InputFileError, PkpmpError, PkpmpWarning
 from pkpmp.inputs import read_csv_table, read_npz
-from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.kinematics.schema import geometric_schema
 from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, integer
@@ -73,7 +73,7 @@ def self_supervised_dataset(robot: Robot, n: int, seed: int = 0, margin: float |
     # float64 labels, their float32 training copies and the split's index copies
     check_memory(n * per_sample * (8 + 4 + 8), f"{n} training samples", "use fewer samples")
     poses = torch.as_tensor(sample_workspace(robot, n, seed=seed, margin=margin))
-    q, J = ClosedFormKinematics(robot).q_a_and_J_inv(poses)
+    q, J = geometric_schema(robot).q_a_and_J_inv(poses)
     return Dataset(poses, q, J, f"self-supervised from {robot.name} ({n} poses, seed {seed})")
 
 

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from pkpmp.errors import ConfigError, LimitError, PkpmpError
-from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.limits import stroke_violations
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.kinematics.schema import geometric_schema
 from pkpmp.learn.data import Dataset, self_supervised_dataset
 from pkpmp.learn.models import LearnedSchema
 from pkpmp.outputs import atomic_write, check_writable, save_figure
@@ -312,7 +312,7 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
     band = number("band", band, lo=0.0, hi=10.0)
     per_pose = robot.n_pose + 2 * robot.n_act + 2 * robot.n_act * robot.n_pose  # poses, q_a, J_inv twice
     check_memory(8 * per_pose * n * (4 if band > 0 else 1), f"evaluating on {n} poses", "use fewer poses")
-    cf = ClosedFormKinematics(robot)
+    cf = geometric_schema(robot)
     half = (robot.workspace_upper - robot.workspace_lower) / 2
     if band > 0:
         T = sample_workspace(robot, 4 * n, seed=seed, margin=band * half)

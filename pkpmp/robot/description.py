@@ -268,6 +268,11 @@ class Robot:
         return self._cache["mechanism"]
 
     @property
+    def home_q_a(self) -> np.ndarray:
+        """``(n_act,)`` actuator coordinates at home [m or rad]."""
+        return self.home_q[self.actuator_idx_q] + self.actuator_offsets
+
+    @property
     def characteristic_length(self) -> float:
         """Mean distance of the closure points from the output frame at home [m]: scales rotation
         columns for conditioning (the platform-anchor radius of a Stewart platform)."""
@@ -333,22 +338,37 @@ class Robot:
         return q
 
     def summary(self) -> str:
-        """A few lines describing the robot (used by ``pkpmp check``)."""
+        """A few lines describing the robot, with every inferred value and its source (``pkpmp check``)."""
         unit = {"prismatic": "mm", "revolute": "deg"}
         scale = {"prismatic": 1e3, "revolute": 180.0 / np.pi}
+        kinds = {k: sum(c.kind == k for c in self.closures) for k in ("3d", "6d")}
+        chain = " (a virtual pose chain)" if self.pose_joint_ids else ""
         lines = [
             f"robot      {self.name}  ({self.source})",
-            f"legs       {len(self.legs)} closures, {self.n_act} actuators ({self.actuator_kind}), "
-            f"pose {'[x y z]' if self.translation_only else '[x y z roll pitch yaw]'}",
+            f"task       [{' '.join(self.pose_names)}] of frame {self.task.frame!r} in {self.task.reference!r}{chain}",
+            f"closures   {len(self.closures)} ({kinds['3d']} x 3-D point, {kinds['6d']} x 6-D frame)"
+            + (f"; {len(self.legs)} platform legs" if self.legs else ""),
+            f"actuators  {self.n_act} ({self.actuator_kind})",
         ]
         for a in self.actuators:
             s, u = scale[a.kind], unit[a.kind]
             lines.append(f"  {a.joint:<16s} stroke {a.lower * s:9.3f} .. {a.upper * s:9.3f} {u}")
-        ws = []
-        for n, lo, hi in zip(self.pose_names, self.workspace_lower, self.workspace_upper):
-            if n in ("x", "y", "z"):
-                ws.append(f"{n} {lo * 1e3:.1f}..{hi * 1e3:.1f} mm")
-            else:
-                ws.append(f"{n} {np.degrees(lo):.1f}..{np.degrees(hi):.1f} deg")
+        mob = self.mobility
+        if mob:
+            lines.append(
+                f"mobility   {mob['mobility']} DoF with the closures: {mob['actuated']} actuated, {mob['task']} task "
+                f"coordinates, {mob['idle']} idle (closure rank {mob['closure_rank']} of {mob['closure_rows']} rows)"
+            )
+        for h in self.held:
+            lines.append(f"held       {h.joint} at {h.value:g}")
+
+        def value(n, v):
+            return f"{v * 1e3:.1f} mm" if n in ("x", "y", "z") else f"{np.degrees(v):.1f} deg"
+
+        ws = [f"{n} {value(n, lo)}..{value(n, hi)}" for n, lo, hi in zip(self.pose_names, self.workspace_lower,
+                                                                           self.workspace_upper)]  # fmt: skip
         lines.append("workspace  " + ", ".join(ws))
+        lines.append("home       " + ", ".join(f"{n} {value(n, v)}" for n, v in zip(self.pose_names, self.home_pose)))
+        for what, source in self.inferred.items():
+            lines.append(f"inferred   {what}: {source}")
         return "\n".join(lines)
