@@ -167,7 +167,7 @@ def test_demo_runs_end_to_end(tmp_path, monkeypatch):
 
 def test_train_bad_input(tmp_path, capsys):
     assert main(["train", "nonexistent_robot", "--out", str(tmp_path / "x.pt")]) == 2
-    assert "bundled robot: stewart_sim" in capsys.readouterr().err
+    assert "a bundled robot (stewart_sim" in capsys.readouterr().err
     bad = tmp_path / "m.csv"
     bad.write_text("x,y\n1,2\n")
     assert main(["train", "delta_kr3_legs", "--data", str(bad), "--out", str(tmp_path / "x.pt")]) == 2

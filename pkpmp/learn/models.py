@@ -262,7 +262,7 @@ class PINNSchema(_AnchorSchema):
 
     @classmethod
     def network_io(cls, robot: Robot) -> tuple[int, int]:
-        return 3 * len(robot.legs), robot.n_act
+        return 3 * len(robot.output_points()[0]), robot.n_act
 
     def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
         """``q_a`` from the global anchors ``P_g (..., n, 3)``: the learned part of the PINN."""
@@ -298,6 +298,11 @@ class LegwiseSchema(_AnchorSchema):
     def __init__(
         self, robot: Robot, hidden: tuple[int, ...] = (128, 128, 128), evaluator: Literal["direct", "pk"] = "direct"
     ):
+        if not robot.legs:
+            raise PkpmpError(
+                f"the leg-wise schema needs legs (one serial chain per actuator from the base to a platform anchor); "
+                f"{robot.name} has none: use 'pinn' or 'ann'"
+            )
         super().__init__(robot, hidden, evaluator)
         pk = PinocchioKinematics(robot)
         pin.forwardKinematics(robot.model, pk.data, robot.neutral_configuration())
@@ -317,7 +322,7 @@ class LegwiseSchema(_AnchorSchema):
 
     @classmethod
     def network_io(cls, robot: Robot) -> tuple[int, int]:
-        return 3 + len(robot.legs), 1
+        return 3 + max(1, len(robot.legs)), 1
 
     def _leg_vectors(self, pose: torch.Tensor) -> torch.Tensor:
         return self._local(self.transform(pose))

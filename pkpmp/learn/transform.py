@@ -4,6 +4,11 @@
 ``P_g (..., n_legs, 3)`` [m]. It builds a pytorch-kinematics chain from the robot's own
 URDF, reduced to the pose chain and the platform anchor frames (legs and the ``pkpmp``
 block removed, so the chain is exactly ``base -> pose joints -> platform -> anchors``).
+A mechanism without a virtual pose chain gets a convention chain (x, y, z, yaw, pitch, roll)
+carrying its output body's points (:meth:`~pkpmp.robot.description.Robot.output_points`: the
+closure points rigid with the output frame); its task coordinates drive that chain with the
+other coordinates held at their home values -- exact when the task is the output's full pose, a
+physics-shaped feature map otherwise (a planar task whose output also turns).
 
 Two evaluators of that same chain:
 
@@ -40,8 +45,36 @@ from pkpmp.robot.description import Robot
 __all__ = ["TransformLayer", "pose_chain_urdf"]
 
 
+_CHAIN = (("pose_x", "prismatic", "1 0 0", 0), ("pose_y", "prismatic", "0 1 0", 1), ("pose_z", "prismatic", "0 0 1", 2),
+          ("pose_yaw", "revolute", "0 0 1", 5), ("pose_pitch", "revolute", "0 1 0", 4),
+          ("pose_roll", "revolute", "1 0 0", 3))  # fmt: skip
+_FULL_POSE_JOINTS = ("pose_x", "pose_y", "pose_z", "pose_roll", "pose_pitch", "pose_yaw")
+
+
+def _task_chain_urdf(robot: Robot) -> str:
+    """A convention pose chain (x, y, z, yaw, pitch, roll) carrying the output body's points
+    (:meth:`Robot.output_points`), for a mechanism without a virtual pose chain of its own."""
+    names, pts = robot.output_points()
+    parts = ['<robot name="pkpmp_task_chain">', '<link name="base"/>']
+    parent = "base"
+    for name, kind, axis, _ in _CHAIN:
+        child = "platform" if name == "pose_roll" else f"{name}_link"
+        parts += [f'<link name="{child}"/>', f'<joint name="{name}" type="{kind}"><parent link="{parent}"/>'
+                  f'<child link="{child}"/><axis xyz="{axis}"/><limit lower="-100" upper="100" effort="1" '
+                  'velocity="1"/></joint>']  # fmt: skip
+        parent = child
+    for k, p in enumerate(pts):
+        xyz = " ".join(repr(float(v)) for v in p)
+        parts += [f'<link name="pkpmp_point{k}"/>', f'<joint name="pkpmp_point{k}_fixed" type="fixed"><parent '
+                  f'link="platform"/><child link="pkpmp_point{k}"/><origin xyz="{xyz}"/></joint>']  # fmt: skip
+    return "".join(parts) + "</robot>"
+
+
 def pose_chain_urdf(robot: Robot) -> str:
-    """The robot's URDF reduced to base, pose chain, platform and the closures' anchor frames."""
+    """The robot's URDF reduced to base, pose chain, platform and the closures' anchor frames; for a
+    mechanism without a pose chain, a convention chain carrying its output body's points."""
+    if not robot.pose_joint_ids:
+        return _task_chain_urdf(robot)
     root = ET.fromstring(robot.urdf_xml)
     keep_joints = {robot.model.names[j] for j in robot.pose_joint_ids}
     anchors = {c.anchor for c in robot.closures}
@@ -78,10 +111,21 @@ class TransformLayer(torch.nn.Module):
         self.evaluator = evaluator
         self.chain = pk.build_chain_from_urdf(pose_chain_urdf(robot).encode())
         names = self.chain.get_joint_parameter_names()
-        pose_joint_names = [robot.model.names[j] for j in robot.pose_joint_ids]
+        if robot.pose_joint_ids:  # the robot's own pose chain: the pose vector is the chain's input
+            pose_joint_names = [robot.model.names[j] for j in robot.pose_joint_ids]
+            self.platform_link = robot.platform
+            self.anchor_names = [leg.closure.anchor for leg in robot.legs]
+            self._task_index = None
+        else:  # any mechanism: the task coordinates, the others held at home, drive a convention chain
+            from pkpmp.robot.assembly import TASK_COORDINATES
+
+            pose_joint_names = list(_FULL_POSE_JOINTS)
+            self.platform_link = "platform"
+            self.anchor_names = [f"pkpmp_point{k}" for k in range(len(robot.output_points()[0]))]
+            self._task_index = torch.tensor([TASK_COORDINATES.index(c) for c in robot.pose_names])
+            self.register_buffer("_full_home", torch.as_tensor(robot.output_home_pose, dtype=torch.float64))
         # pytorch-kinematics orders joints in tree order; the pose vector has its own order.
         self.register_buffer("_to_chain", torch.tensor([pose_joint_names.index(n) for n in names]))
-        self.anchor_names = [leg.closure.anchor for leg in robot.legs]
         self._direct = self._build_direct(names)
         self._cast_cache: dict = {}
         kinds = [k for k, *_ in self._direct[0]]
@@ -102,7 +146,7 @@ class TransformLayer(torch.nn.Module):
             j = f.joint
             return j.offset.get_matrix()[0].double() if j.offset is not None else torch.eye(4, dtype=torch.float64)
 
-        platform_frames = pk.SerialChain(self.chain, self.robot.platform)._serial_frames
+        platform_frames = pk.SerialChain(self.chain, self.platform_link)._serial_frames
         steps = []
         for f in platform_frames:
             M = matrix(f)
@@ -123,7 +167,16 @@ class TransformLayer(torch.nn.Module):
             offsets.append(M[:3, 3])  # anchor orientation does not matter for a point
         return steps, torch.stack(offsets)
 
+    def _full(self, pose: torch.Tensor) -> torch.Tensor:
+        """The chain's input: the pose itself, or the task coordinates placed in the full output pose."""
+        if self._task_index is None:
+            return pose
+        full = self._full_home.to(pose.dtype).expand(*pose.shape[:-1], 6).clone()
+        full[..., self._task_index] = pose
+        return full
+
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        pose = self._full(pose)
         if self.evaluator == "pk":
             return self._forward_pk(pose)
         return self._forward_direct(pose)
@@ -198,11 +251,12 @@ class TransformLayer(torch.nn.Module):
         translation accumulated before joint ``j``: here the prismatic joints come first and
         ``o_j = t``.
         """
+        pose = self._full(pose)
         R, t, axes = self._platform_transform(pose, with_axes=True)
         anchors = self._cast(pose.dtype, pose.device)[1]
         RP = anchors @ R.transpose(-1, -2)  # (..., n, 3), = P_g - t
         cols = []
-        for k in range(pose.shape[-1]):
+        for k in range(pose.shape[-1]) if self._task_index is None else self._task_index.tolist():
             kind, a = axes[k]
             a = a.expand(*RP.shape[:-2], 3).unsqueeze(-2).expand_as(RP)
             cols.append(a if kind == "prismatic" else torch.linalg.cross(a, RP, dim=-1))
@@ -219,11 +273,21 @@ class TransformLayer(torch.nn.Module):
         chain = [(kind, axis.tolist(), idx) for kind, axis, _, _, idx in self._direct[0] if kind != "fixed"]
         unit = {"x": [1.0, 0.0, 0.0], "y": [0.0, 1.0, 0.0], "z": [0.0, 0.0, 1.0]}
         expected = [("prismatic", unit[c], i) for i, c in enumerate("xyz")]
-        if self.robot.n_pose == 6:
+        if self.robot.n_pose == 6 or self._task_index is not None:
             expected += [("revolute", unit[c], i) for i, c in ((5, "z"), (4, "y"), (3, "x"))]
         offsets = [(oR, ot) for kind, _, oR, ot, _ in self._direct[0]]
         if chain != expected or any(
             not torch.equal(oR, torch.eye(3, dtype=oR.dtype)) or ot.abs().max() > 0 for oR, ot in offsets
         ):
             raise KinematicsError(f"pose chain {chain} is not the convention chain {expected}")
-        return anchor_kernel(self._direct[1].numpy(), self.robot.n_pose)
+        if self._task_index is None:
+            return anchor_kernel(self._direct[1].numpy(), self.robot.n_pose)
+        full_kernel = anchor_kernel(self._direct[1].numpy(), 6)
+        index, full = self._task_index.numpy(), self._full_home.numpy().copy()
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            full[index] = T
+            P, dP = full_kernel(full)
+            return P, dP[..., index]
+
+        return kernel

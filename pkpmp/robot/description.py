@@ -267,6 +267,76 @@ class Robot:
             self._cache["mechanism"] = self.build_mechanism()
         return self._cache["mechanism"]
 
+    def output_points(self) -> tuple[tuple[str, ...], np.ndarray]:
+        """Points rigid with the output frame that describe where the mechanism closes on it, in the
+        output frame [m]: ``(names, (n, 3))`` (the PINN's transform layer places them from the task pose).
+
+        A platform robot's are its anchors. Otherwise: every closure frame origin, then every joint origin
+        (where a spherical joint written as revolutes meets the output body), that keeps its place in the
+        output frame as the mechanism moves (found at home and at assembled poses around it); and, if that
+        leaves fewer than three, the output origin and points along its x and y axes (at the characteristic
+        length), so that the points fix the output body's pose.
+        """
+        if "points" in self._cache:
+            return self._cache["points"]
+        if self.legs:
+            names = tuple(leg.closure.anchor for leg in self.legs)
+            pts = np.array([self.model.frames[leg.anchor_frame_id].placement.translation for leg in self.legs])
+            self._cache["points"] = (names, pts)
+            return self._cache["points"]
+        mech = self.build_mechanism()
+        rng = np.random.default_rng(0)
+        half = 0.25 * (self.workspace_upper - self.workspace_lower)
+        configs = [self.home_q]
+        for _ in range(3):
+            sol = mech.solve(self.home_q, task=self.home_pose + half * rng.uniform(-1, 1, self.n_pose), max_iter=30)
+            if sol.residual < 1e-9:
+                configs.append(sol.q)
+        out_id = self.frame_id(self.task.frame)
+        m, d = self.model, mech.data
+        candidates = {f: [] for c in self.closures for f in (c.frame_a, c.frame_b)}
+        joints = {f"joint {m.names[j]}": [] for j in range(1, m.njoints)}
+        for q in configs:
+            pin.framesForwardKinematics(m, d, q)
+            oMout = d.oMf[out_id]
+            for f in candidates:
+                candidates[f].append(oMout.actInv(d.oMf[self.frame_id(f)].translation))
+            for j in range(1, m.njoints):  # the joint's origin before its own motion: fixed in its parent
+                joints[f"joint {m.names[j]}"].append(
+                    oMout.actInv((d.oMi[m.parents[j]] * m.jointPlacements[j]).translation)
+                )
+        candidates.update(joints)
+        names, pts = [], []
+        for f, xs in candidates.items():
+            xs = np.array(xs)
+            if np.abs(xs - xs[0]).max() < 1e-9 and not any(np.linalg.norm(xs[0] - p) < 1e-9 for p in pts):
+                names.append(f)
+                pts.append(xs[0])
+        if len(pts) < 3:
+            L = self.characteristic_length
+            for name, p in (("output_origin", np.zeros(3)), ("output_x", np.array([L, 0, 0])),
+                            ("output_y", np.array([0, L, 0]))):  # fmt: skip
+                if not any(np.linalg.norm(p - x) < 1e-9 for x in pts):
+                    names.append(name)
+                    pts.append(p)
+        self._cache["points"] = (tuple(names), np.array(pts))
+        return self._cache["points"]
+
+    @property
+    def output_home_pose(self) -> np.ndarray:
+        """``(6,)`` the output frame's full pose ``[x y z roll pitch yaw]`` in the reference frame at home."""
+        from pkpmp.robot.assembly import TASK_COORDINATES
+
+        if self.pose_joint_ids and self.n_pose == 6:
+            return np.array(self.home_pose, dtype=float)
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, self.home_q)
+        refMout = data.oMf[self.frame_id(self.task.reference)].inverse() * data.oMf[self.frame_id(self.task.frame)]
+        full = np.concatenate([refMout.translation, pin.rpy.matrixToRpy(refMout.rotation)])
+        if self.pose_joint_ids:  # a translation-only platform: its own coordinates, orientation fixed
+            full[[TASK_COORDINATES.index(c) for c in self.pose_names]] = self.home_pose
+        return full
+
     @property
     def home_q_a(self) -> np.ndarray:
         """``(n_act,)`` actuator coordinates at home [m or rad]."""

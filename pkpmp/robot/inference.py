@@ -47,31 +47,44 @@ def assemble_home(
     stroke_mid: np.ndarray,
     task_home: np.ndarray | None,
     q0: np.ndarray | None = None,
+    substeps: int = 10,
 ) -> np.ndarray:
-    """The assembled home configuration: actuators at mid-stroke, then (if given) the task home,
-    from ``q0`` (default: the neutral configuration; held joints at their values).
+    """The assembled home configuration, on the assembly branch nearest the file's zero configuration.
+
+    First the closures alone from ``q0`` (default: the neutral configuration; held joints at their
+    values) -- least-squares steps move the joints as little as possible, so this lands on the
+    assembly nearest the configuration the file was drawn in; then, by continuation in ``substeps``
+    steps (staying on that branch), the actuators to mid-stroke, or the task to ``task_home`` if given.
 
     Raises:
         RobotDescriptionError: the closures cannot be closed (the message names the closure left open).
     """
     q0 = pin.neutral(mech.model) if q0 is None else q0
-    sol = mech.solve(q0, actuators=stroke_mid, max_iter=100)
+    sol = mech.solve(q0, max_iter=200)
     if not sol.residual < ASSEMBLY_TOL:
         raise RobotDescriptionError(
-            "cannot assemble the mechanism with the actuators at mid-stroke: "
-            + _worst_closure(mech, sol.q, closure_names)
-            + "; check the closure frames and the actuator strokes"
-        )
+            "cannot assemble the mechanism: " + _worst_closure(mech, sol.q, closure_names)
+            + "; check the closure frames (and that the zero configuration is near an assembled one)"
+        )  # fmt: skip
+    q = sol.q
     if task_home is None:
-        return sol.q
-    sol = mech.solve(sol.q, task=task_home, max_iter=100)
-    if not sol.residual < ASSEMBLY_TOL:
-        raise RobotDescriptionError(
-            f"the home pose {np.round(task_home, 6).tolist()} cannot be assembled ("
-            + _worst_closure(mech, sol.q, closure_names)
-            + f", residual {sol.residual:.3g}); give a home inside the workspace"
-        )
-    return sol.q
+        start, goal, key = mech.actuator_value(q), stroke_mid, "actuators"
+    else:
+        mech.update(q)
+        start, goal, key = mech.task_value(q), task_home, "task"
+    for k in range(1, substeps + 1):
+        target = start + (goal - start) * k / substeps
+        sol = mech.solve(q, **{key: target}, max_iter=50)
+        if not sol.residual < ASSEMBLY_TOL:
+            what = (
+                "the actuators to mid-stroke" if task_home is None else f"the task to home {np.round(goal, 6).tolist()}"
+            )
+            raise RobotDescriptionError(
+                f"cannot move {what} from the assembled configuration ({_worst_closure(mech, sol.q, closure_names)}, "
+                f"residual {sol.residual:.3g}); give strokes (or a home) around the configuration the file is drawn in"
+            )
+        q = sol.q
+    return q
 
 
 def _joint_names(mech: Mechanism, direction: np.ndarray, k: int = 3) -> str:
@@ -168,15 +181,31 @@ def infer_workspace(
     hi = np.where(np.isnan(known_upper), np.percentile(X, 90, axis=0), known_upper)
     lo, hi = np.minimum(lo, x_home), np.maximum(hi, x_home)
     free = np.isnan(known_lower) | np.isnan(known_upper)
-    for scale in (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1):
+    # Task coordinates are correlated through the mechanism (a box of their ranges has unreachable corners):
+    # scale the box so that, to first order (J_inv at home), no corner drives an actuator past 90 % of its
+    # distance to the stroke limit; then check by assembling poses of the box, shrinking if needed.
+    J = np.abs(mech.J_inv(q_home))
+    qa = mech.actuator_value(q_home)
+    margin = 0.9 * np.minimum(qa - stroke_lower, stroke_upper - qa)
+    reach = np.maximum(hi - x_home, x_home - lo)
+    fixed_use = J[:, ~free] @ reach[~free] if (~free).any() else np.zeros(len(qa))
+    free_use = J[:, free] @ reach[free]
+    ratios = (margin - fixed_use) / np.maximum(free_use, 1e-300)
+    if not np.all(margin - fixed_use > 0):
+        raise RobotDescriptionError(
+            "the workspace given for some coordinates already takes the actuators past their strokes"
+        )
+    first = float(min(1.0, ratios.min()))
+    for scale in first * np.array([1.0, 0.7, 0.5, 0.35, 0.25]):
         box_lo = np.where(free, x_home + scale * (lo - x_home), lo)
         box_hi = np.where(free, x_home + scale * (hi - x_home), hi)
         if _box_reachable(mech, q_home, box_lo, box_hi, stroke_lower, stroke_upper, rng):
             names = [TASK_COORDINATES[i] for i in mech.task_coordinates] or [str(i) for i in range(len(lo))]
+            sized = ", ".join(n for n, f in zip(names, free) if f)
             how = (
-                f"sized from the strokes: forward kinematics of {len(reached)} seeded actuator values, the 10-90 % "
-                f"range of {', '.join(n for n, f in zip(names, free) if f)}, scaled by {scale:g} about home so that "
-                "every checked pose of the box assembles inside the strokes"
+                f"sized from the strokes: the 10-90 % range of {sized} reached by forward kinematics of {len(reached)} "
+                f"seeded actuator values, scaled by {scale:.3g} about home so that the actuators stay inside their "
+                "strokes (first order, then checked by assembling poses of the box)"
             )
             return box_lo, box_hi, how
     raise RobotDescriptionError("no workspace box around home assembles inside the strokes; give the workspace")

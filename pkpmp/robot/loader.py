@@ -22,7 +22,7 @@ from pkpmp.robot.assembly import TASK_COORDINATES
 from pkpmp.robot.description import Actuator, Closure, HeldJoint, Leg, Robot, Task, frame_id
 from pkpmp.robot.inference import ASSEMBLY_TOL, assemble_home, check_mobility, infer_workspace
 
-__all__ = ["load_robot", "parse_robot"]
+__all__ = ["example_names", "load_robot", "parse_robot"]
 
 _POSE6 = ("x", "y", "z", "roll", "pitch", "yaw")
 _POSE3 = ("x", "y", "z")
@@ -67,10 +67,23 @@ def load_robot(path_or_name: str | Path) -> Robot:
         # The committed file, shipped inside the package (tests prove it equals the generator output).
         text = importlib.resources.files("pkpmp.urdf").joinpath(f"{name}.urdf").read_text()
         return parse_robot(text, source=f"bundled:{name}")
+    if name in example_names():
+        text = importlib.resources.files("pkpmp.urdf").joinpath("examples", f"{name}.urdf").read_text()
+        return parse_robot(text, source=f"example:{name}")
     raise RobotDescriptionError(
-        f"no robot file {str(p)!r}; give a path to a .urdf file or a bundled robot: "
+        f"no robot file {str(p)!r}; give a path to a .urdf file, a bundled robot ("
         + ", ".join(designs.bundled_names())
+        + ") or an example mechanism ("
+        + ", ".join(example_names())
+        + ")"
     )
+
+
+def example_names() -> tuple[str, ...]:
+    """The example mechanisms shipped with pkpmp (``urdf/examples``: closed-loop descriptions written by
+    other people, with a pkpmp block), loadable by name."""
+    folder = importlib.resources.files("pkpmp.urdf").joinpath("examples")
+    return tuple(sorted(f.name[:-5] for f in folder.iterdir() if f.name.endswith(".urdf")))
 
 
 def _num(el: ET.Element, attr: str, what: str) -> float:

@@ -1,0 +1,156 @@
+"""Any closed-loop mechanism, end to end, on descriptions written by other people (``urdf/examples``,
+from the Gepetto collection): each loads, its kinematics agree three ways (Pinocchio's implicit
+function theorem, central differences of its assembly, CasADi FK), PMP moves it to a target that FK
+confirms, and a learned schema trains on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import pkpmp
+from pkpmp import PMPConfig, run_pmp
+from pkpmp.errors import RobotDescriptionError
+from pkpmp.kinematics import PinocchioKinematics, geometric_schema, solve_fk
+from pkpmp.kinematics.crosscheck import central_difference_jacobian, cross_check
+from pkpmp.robot import parse_robot
+from pkpmp.robot.loader import example_names
+
+EXAMPLES = ("robot_delta", "five_bar", "five_bar_3d", "wl16_like", "cassie_like")
+#: what each is, as counted at home: (task coordinates, actuators, idle DoF)
+COUNTS = {
+    "robot_delta": (("y", "z"), 2, 3),
+    "five_bar": (("y", "z"), 2, 1),
+    "five_bar_3d": (("x", "z"), 2, 0),
+    "wl16_like": (("x", "y", "z", "roll", "pitch", "yaw"), 6, 6),
+    "cassie_like": (("x", "y", "z", "roll", "pitch"), 5, 2),
+}
+_ROBOTS: dict[str, pkpmp.Robot] = {}
+
+
+def _robot(name: str) -> pkpmp.Robot:
+    if name not in _ROBOTS:
+        _ROBOTS[name] = pkpmp.load_robot(name)
+    return _ROBOTS[name]
+
+
+def test_the_corpus_ships_with_the_package():
+    assert set(EXAMPLES) <= set(example_names())
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_loads_with_inferred_home_workspace_and_mobility(name):
+    robot = _robot(name)
+    coords, n_act, idle = COUNTS[name]
+    assert robot.pose_names == coords and robot.n_act == n_act and robot.mobility["idle"] == idle
+    assert robot.legs == () and "home" in robot.inferred and "workspace" in robot.inferred
+    assert (robot.workspace_lower < robot.home_pose).all() and (robot.home_pose < robot.workspace_upper).all()
+    # home is assembled, inside the strokes
+    mech = robot.build_mechanism()
+    mech.update(robot.home_q)
+    assert np.abs(mech.closure_residual(jacobian=False)[0]).max() < 1e-9
+    assert (robot.stroke_lower <= robot.home_q_a).all() and (robot.home_q_a <= robot.stroke_upper).all()
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_generic_path_agrees_with_differences_and_casadi_fk(name):
+    robot = _robot(name)
+    rep = cross_check(robot, n_poses=25, seed=3)
+    assert rep.agrees, "\n".join(rep.lines(robot))
+    assert rep.fk_ok == 25 and rep.J_constraints_vs_differences < 1e-6 * max(1.0, rep.J_scale)
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_the_body_schema_is_the_assembly_and_its_derivative(name):
+    """q_a(T) and J_inv(T) of the Pinocchio schema (warm-started, batched) against a cold assembly and
+    central differences of it, and against CasADi FK: FK(q_a(T)) = T."""
+    robot = _robot(name)
+    pk = PinocchioKinematics(robot)
+    T = pkpmp.sample_workspace(robot, 12, seed=5)
+    q_a, J = (x.numpy() for x in pk.q_a_and_J_inv(torch.as_tensor(T)))
+    cold = PinocchioKinematics(robot).assemble(T)
+    assert cold.converged.all()
+    np.testing.assert_allclose(q_a, cold.q_a, atol=1e-9, rtol=0)
+    J_fd = central_difference_jacobian(lambda x: PinocchioKinematics(robot).assemble(x, q_seed=cold.q).q_a, T)
+    np.testing.assert_allclose(J, J_fd, atol=1e-6 * max(1.0, np.abs(J).max()), rtol=0)
+    fk = solve_fk(robot, q_a)
+    assert fk.ok.all()
+    np.testing.assert_allclose(fk.pose, T, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_pmp_moves_it_to_a_target_that_fk_confirms(name):
+    robot = _robot(name)
+    schema = geometric_schema(robot)
+    assert isinstance(schema, PinocchioKinematics) and isinstance(schema, pkpmp.BodySchema)
+    target = robot.home_pose + 0.6 * (robot.workspace_upper - robot.home_pose)
+    q_t = schema.q_a(torch.as_tensor(target))
+    res = run_pmp(schema, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=60.0, duration=2.0, B_Q=0.02))
+    assert res.status == ("ok",)
+    np.testing.assert_allclose(res.q_a[-1, 0].numpy(), q_t.numpy(), atol=1e-9, rtol=0)
+    np.testing.assert_allclose(res.final_pose[0].numpy(), target, atol=1e-8, rtol=0)
+    fk = pkpmp.fk_cross_check(robot, res)
+    assert fk.fk_ok.all() and fk.same_mode.all() and fk.position_disagreement[0] < 1e-8
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.parametrize("kind", ["ann", "pinn"])
+def test_a_learned_schema_trains_on_labels_from_the_generic_path(name, kind):
+    robot = _robot(name)
+    recipe = pkpmp.learn.RECIPES["quick"].with_overrides(n_samples=3000, epochs=6)
+    res = pkpmp.train_schema(robot, pkpmp.build_model(robot, kind), recipe, progress=False)
+    span = float((robot.stroke_upper - robot.stroke_lower).max())
+    assert res.J_rel_error is not None and np.isfinite(res.val_rmse) and res.val_rmse < 0.1 * span
+    assert res.history[-1, 2] < res.history[0, 2]  # it learns
+    target = robot.home_pose + 0.3 * (robot.workspace_upper - robot.home_pose)
+    run = run_pmp(res.model, res.model.q_a(torch.as_tensor(target)), torch.as_tensor(robot.home_pose),
+                  PMPConfig(K=50.0, duration=1.0))  # fmt: skip
+    assert run.status == ("ok",) and torch.isfinite(run.pose).all()
+
+
+def test_the_pinn_transform_layer_places_the_output_points_where_pinocchio_does():
+    """wl16_like's task is the foot's full pose, so the layer is exact: the points it places from the task
+    pose are where Pinocchio's assembly puts those joint origins."""
+    import pinocchio as pin
+
+    from pkpmp.learn.transform import TransformLayer
+
+    robot = _robot("wl16_like")
+    names, _ = robot.output_points()
+    T = pkpmp.sample_workspace(robot, 6, seed=2)
+    P = TransformLayer(robot)(torch.as_tensor(T)).numpy()
+    asm = PinocchioKinematics(robot).assemble(T)
+    m, d = robot.model, robot.model.createData()
+    ids = [m.getJointId(n.removeprefix("joint ")) for n in names]
+    for k in range(len(T)):
+        pin.forwardKinematics(m, d, asm.q[k])
+        for i, j in enumerate(ids):
+            np.testing.assert_allclose(P[k, i], (d.oMi[m.parents[j]] * m.jointPlacements[j]).translation, atol=1e-7)
+
+
+def test_bad_mechanisms_are_refused_with_what_is_free():
+    import re
+
+    text = _robot("five_bar").urdf_xml
+    mot2 = re.search(r'\s*<actuator joint="mot2"[^>]*/>', text).group(0)
+    cases = [
+        (text.replace('coordinates="y z"', 'coordinates="x z"'), r"task coordinate\(s\) \['x'\] cannot move"),
+        (text.replace(mot2, ""), r"1 actuators for 2 task coordinates \['y', 'z'\]"),
+        (
+            text.replace('coordinates="y z"', 'coordinates="y"'),
+            r"actuator\(s\) \['mot1', 'mot2'\] can move while the task",
+        ),
+        # the idle spin actuated instead of a motor: the second motor's DoF is left free
+        (
+            text.replace('joint="mot2"', 'joint="closedloop1_A"'),
+            r"the actuators do not determine the task: .* along joints",
+        ),
+        (text.replace('type="6d"', 'type="7d"'), r"type '7d' is not supported; give type=\"3d\""),
+        (text.replace('frame_b="closedloop1_B"', 'frame_b="nope"'), r"closure 'loop1' frame_b: unknown frame 'nope'"),
+        (text.replace('coordinates="y z"', 'coordinates="z y"'), r"must be in the order \['y', 'z'\]"),
+    ]
+    for variant, match in cases:
+        with pytest.raises(RobotDescriptionError, match=match):
+            parse_robot(variant)
