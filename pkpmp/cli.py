@@ -122,7 +122,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
                 f"--target-pose needs {robot.n_pose} values {list(robot.pose_names)} "
                 f"(m, and degrees for angles), got {len(T)}"
             )
-        T[3:] = np.radians(T[3:])
+        angular = [n in ("roll", "pitch", "yaw") for n in robot.pose_names]
+        T[angular] = np.radians(T[angular])
         outside = workspace_violations(robot, T)
         q_t = analytic.q_a(torch.as_tensor(T)).numpy()
         try:

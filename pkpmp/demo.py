@@ -90,29 +90,38 @@ def _fmt_pose(robot: Robot, T: np.ndarray) -> str:
 
 
 def _plot_robot(robot: Robot, poses: dict[str, np.ndarray], path: Path, force: bool = False) -> None:
-    """3-D picture (base, legs, platform) from Pinocchio's assembly at each pose."""
+    """3-D stick figure of the assembled mechanism at each pose (Pinocchio's assembly): every joint
+    origin joined to its parent's (the pose chain of a platform robot left out), the closures as red
+    points, the output frame as a black square."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     pk = PinocchioKinematics(robot)
+    m, d = robot.model, pk.data
+    virtual = set(robot.pose_joint_ids)
     fig = plt.figure(figsize=(5 * len(poses), 4.6))
-    for j, (label, T) in enumerate(poses.items()):
-        ax = fig.add_subplot(1, len(poses), j + 1, projection="3d")
+    for k, (label, T) in enumerate(poses.items()):
+        ax = fig.add_subplot(1, len(poses), k + 1, projection="3d")
         asm = pk.assemble(T)
-        pin.forwardKinematics(robot.model, pk.data, asm.q)
-        pin.updateFramePlacements(robot.model, pk.data)
-        base, plat = [], []
-        for leg in robot.legs:
-            pts = [pk.data.oMi[jid].translation for jid in leg.joint_ids] + [pk.data.oMf[leg.tip_frame_id].translation]
-            pts = np.array(pts) * 1e3
-            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color="tab:blue", ms=2)
-            base.append(pts[0])
-            plat.append(pk.data.oMf[leg.anchor_frame_id].translation * 1e3)
-        for ring, color in ((base, "k"), (plat, "tab:red")):
-            r = np.array(ring + ring[:1])
-            ax.plot(r[:, 0], r[:, 1], r[:, 2], color=color)
+        pin.forwardKinematics(m, d, asm.q)
+        pin.updateFramePlacements(m, d)
+        for j in range(1, m.njoints):
+            parent = m.parents[j]
+            if j in virtual or parent in virtual:
+                continue
+            seg = np.array([d.oMi[parent].translation, d.oMi[j].translation]) * 1e3
+            ax.plot(seg[:, 0], seg[:, 1], seg[:, 2], "-o", color="tab:blue", ms=2, lw=1)
+        for c in robot.closures:  # a closure point joins the two sides it closes
+            for f in (c.frame_a, c.frame_b):
+                fr = m.frames[robot.frame_id(f)]
+                seg = np.array([d.oMi[fr.parentJoint].translation, d.oMf[robot.frame_id(f)].translation]) * 1e3
+                ax.plot(seg[:, 0], seg[:, 1], seg[:, 2], color="tab:blue", lw=1)
+            p = d.oMf[robot.frame_id(c.frame_b)].translation * 1e3
+            ax.scatter(*p, color="tab:red", s=10)
+        o = d.oMf[robot.frame_id(robot.task.frame)].translation * 1e3
+        ax.scatter(*o, color="k", marker="s", s=20)
         ax.set(title=label, xlabel="x [mm]", ylabel="y [mm]", zlabel="z [mm]")
     fig.tight_layout()
     save_figure(fig, path, dpi=90, force=force)

@@ -154,3 +154,38 @@ def test_bad_mechanisms_are_refused_with_what_is_free():
     for variant, match in cases:
         with pytest.raises(RobotDescriptionError, match=match):
             parse_robot(variant)
+
+
+def test_every_command_works_on_a_general_mechanism(tmp_path, capsys):
+    from pkpmp.cli import main
+
+    def run(*args):
+        rc = main([str(a) for a in args])
+        return rc, capsys.readouterr()
+
+    rc, out = run("check", "five_bar", "--poses", "10")
+    assert rc == 0 and "task       [y z] of frame 'effector'" in out.out and "inferred   workspace" in out.out
+    rc, out = run("move", "five_bar", "--target-pose", "0.03", "-0.91", "--out", tmp_path / "mv", "--bus")
+    assert rc == 0 and "status ok" in out.out and "same mode True" in out.out and "lost 0" in out.out
+    rc, out = run("stream", "five_bar", tmp_path / "mv" / "trajectory.npz")
+    assert rc == 0 and "lost 0, not sent 0" in out.out
+    rc, out = run("train", "five_bar", "--model", "pinn", "--recipe", "quick", "--samples", "400", "--epochs", "1",
+                  "--out", tmp_path / "p.pt")  # fmt: skip
+    assert rc == 0 and "trained pinn" in out.out
+    rc, out = run("evaluate", "five_bar", tmp_path / "p.pt", "--poses", "40")
+    assert rc == 0 and "in workspace" in out.out and "outside (+20%)" in out.out
+    rc, out = run("train", "five_bar", "--model", "legwise", "--recipe", "quick", "--out", tmp_path / "l.pt")
+    assert rc == 2 and "the leg-wise schema needs legs" in out.err
+
+
+@pytest.mark.slow
+def test_the_demo_runs_on_a_general_mechanism(tmp_path, monkeypatch):
+    from pkpmp.demo import run_demo
+    from pkpmp.learn import RECIPES
+
+    monkeypatch.setenv("PKPMP_CACHE", str(tmp_path / "cache"))
+    lines = []
+    out = run_demo("five_bar", out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=2000, epochs=2),
+                   print_fn=lines.append)  # fmt: skip
+    text = "\n".join(lines)
+    assert text.count("analytic  ") == 5 and (out / "robot_3d.png").is_file() and (out / "report.md").is_file()

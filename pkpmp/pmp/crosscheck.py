@@ -19,8 +19,8 @@ class FKCrossCheck:
 
     Attributes:
         fk_pose: CasADi FK of the target actuator coordinates (seeded at the home pose).
-        position_disagreement: ``|t_fk - t_pmp|`` [m].
-        rotation_disagreement: max ``|rpy_fk - rpy_pmp|`` [rad] (0 for translation-only robots).
+        position_disagreement: ``|t_fk - t_pmp|`` over the translational task coordinates [m].
+        rotation_disagreement: max ``|rpy_fk - rpy_pmp|`` over the angular ones [rad] (0 if none).
         fk_ok: FK converged in the working assembly mode.
         same_mode: PMP's final pose is in the same assembly mode as the FK answer.
     """
@@ -39,6 +39,7 @@ def fk_cross_check(robot: Robot, result: PMPResult) -> FKCrossCheck:
     fk = solve_fk(robot, q_t)
     # PMP's own mode: FK seeded at PMP's final pose says which mode that pose is in.
     own = solve_fk(robot, q_t, seed=final)
-    dpos = np.linalg.norm(fk.pose[..., :3] - final[..., :3], axis=-1)
-    drot = np.abs(fk.pose[..., 3:] - final[..., 3:]).max(-1) if robot.n_pose == 6 else np.zeros(len(final))
+    linear = np.array([n in ("x", "y", "z") for n in robot.pose_names])
+    dpos = np.linalg.norm(fk.pose[..., linear] - final[..., linear], axis=-1)
+    drot = np.abs(fk.pose[..., ~linear] - final[..., ~linear]).max(-1) if (~linear).any() else np.zeros(len(final))
     return FKCrossCheck(fk.pose, dpos, drot, fk.ok, own.working_mode == fk.working_mode)

@@ -32,8 +32,16 @@ def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int =
     s, unit = _scale(robot)
     t = result.time.cpu().numpy()
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
-    ax[0].plot(t, result.pose[:, sample, 2].cpu().numpy() * 1e3)
-    ax[0].set(xlabel="t [s]", ylabel="platform z [mm]", title="platform height")
+    names = list(robot.pose_names)
+    k = names.index("z") if "z" in names else 0  # the platform height, or the first task coordinate
+    value = result.pose[:, sample, k].cpu().numpy()
+    linear = names[k] in ("x", "y", "z")
+    ax[0].plot(t, value * 1e3 if linear else np.degrees(value))
+    ax[0].set(
+        xlabel="t [s]",
+        ylabel=f"{robot.task.frame} {names[k]} [{'mm' if linear else 'deg'}]",
+        title="platform height" if robot.legs and names[k] == "z" else f"task coordinate {names[k]}",
+    )
     q = result.q_a[:, sample].cpu().numpy() * s
     qr = result.q_ref[:, sample].cpu().numpy() * s
     for i in range(robot.n_act):
