@@ -189,3 +189,35 @@ def test_the_demo_runs_on_a_general_mechanism(tmp_path, monkeypatch):
                    print_fn=lines.append)  # fmt: skip
     text = "\n".join(lines)
     assert text.count("analytic  ") == 5 and (out / "robot_3d.png").is_file() and (out / "report.md").is_file()
+
+
+def test_cad_closed_form_is_detected_on_wl16_as_it_is():
+    """wl16_like's joint origins sit anywhere along their axes and its sliders point tip -> pivot: the
+    closed form is detected with a geometric tolerance and equals the Pinocchio path."""
+    from pkpmp.kinematics import ClosedFormKinematics
+
+    robot = _robot("wl16_like")
+    cf = geometric_schema(robot)
+    assert isinstance(cf, ClosedFormKinematics) and all(g.length_sign == -1 for g in cf.geometry)
+    T = torch.as_tensor(pkpmp.sample_workspace(robot, 50, seed=4))
+    q_c, J_c = cf.q_a_and_J_inv(T)
+    q_p, J_p = PinocchioKinematics(robot).q_a_and_J_inv(T)
+    torch.testing.assert_close(q_c, q_p, atol=1e-11, rtol=0)
+    torch.testing.assert_close(J_c, J_p, atol=1e-11, rtol=0)
+
+
+def test_a_leg_off_the_closed_form_falls_back_to_pinocchio_and_says_why():
+    import re
+
+    from pkpmp.errors import KinematicsError
+    from pkpmp.kinematics import ClosedFormKinematics
+
+    text = _robot("wl16_like").urdf_xml
+    joint = re.search(r'<joint name="foot_part_axis_1_4_rev1".*?</joint>', text, flags=re.S).group(0)
+    # its axis (y) moved 0.1 mm sideways in x and z: the three revolutes of that spherical joint no longer meet
+    shifted = joint.replace('<axis xyz="0 1 0" />', '<axis xyz="0 1 0" /><origin xyz="1e-4 0 1e-4" rpy="0 0 0" />')
+    assert shifted != joint
+    robot = parse_robot(text.replace(joint, shifted))  # it still loads: the Pinocchio path needs no closed form
+    with pytest.raises(KinematicsError, match=r"output-side joint axes miss each other by [\d.]+ um \(a closed"):
+        ClosedFormKinematics(robot)
+    assert isinstance(geometric_schema(robot), PinocchioKinematics)

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from pkpmp.errors import KinematicsError
-from pkpmp.kinematics.legs import LegGeometry, leg_geometry
+from pkpmp.kinematics.legs import LegGeometry, detect_length_legs, leg_geometry
 from pkpmp.kinematics.pose import anchor_kernel, euler_rate_to_angular_velocity, split_pose
 from pkpmp.robot.description import Robot
 
@@ -55,13 +55,14 @@ class ClosedFormKinematics:
     """
 
     def __init__(self, robot: Robot):
-        if not robot.legs:
-            raise KinematicsError(
-                f"{robot.name} has no platform legs (a closed form needs legs from the base to platform anchors); "
-                "use the Pinocchio path"
-            )
         self.robot = robot
-        self.geometry: tuple[LegGeometry, ...] = tuple(leg_geometry(robot, leg) for leg in robot.legs)
+        if robot.legs:
+            self.geometry: tuple[LegGeometry, ...] = tuple(leg_geometry(robot, leg) for leg in robot.legs)
+        else:
+            try:
+                self.geometry = detect_length_legs(robot)
+            except KinematicsError as e:
+                raise KinematicsError(f"no closed form for {robot.name}: {e}; the Pinocchio path applies") from e
         g = self.geometry
         self._np = {
             "anchor": np.stack([x.anchor for x in g]),
@@ -72,6 +73,8 @@ class ClosedFormKinematics:
             "forearm": np.array([x.forearm for x in g]),
             "branch": np.array([x.branch for x in g]),
             "offset": robot.actuator_offsets,
+            "base": np.array([x.length_base for x in g]),
+            "sign": np.array([x.length_sign for x in g]),
         }
         self._buffers: dict = {}
         self._all_length = not self._np["rotary"].any()
@@ -106,8 +109,8 @@ class ClosedFormKinematics:
         v = P_g - b["pivot"]
         length = torch.linalg.vector_norm(v, dim=-1)
         u = v / length.unsqueeze(-1)
-        if self._all_length:
-            q_a, g = length, u  # q_a = |P_g - B|; the loader checked offset = pivot-tip distance
+        if self._all_length:  # q_a = base + sign |P_g - B| (for a pose-chain platform: the length itself)
+            q_a, g = b["base"] + b["sign"] * length, b["sign"].unsqueeze(-1) * u
         else:
             q_a, g = self._rotary(b, P_g, v, length, u, need_jacobian)
         if not need_jacobian:
@@ -130,7 +133,7 @@ class ClosedFormKinematics:
         B = torch.where(rot, 2 * (v * nxr).sum(-1), torch.zeros_like(length))
         c = torch.where(rot, (v * v).sum(-1) + (r0 * r0).sum(-1) - lf**2, torch.zeros_like(length))
         theta = torch.atan2(B, A) + b["branch"] * torch.acos(c / torch.sqrt(A * A + B * B))
-        q_a = torch.where(rot, theta, length - b["offset"]) + b["offset"]
+        q_a = torch.where(rot, theta + b["offset"], b["base"] + b["sign"] * length)
         if not need_jacobian:
             return q_a, None
         ct, st = torch.cos(theta).unsqueeze(-1), torch.sin(theta).unsqueeze(-1)
@@ -139,7 +142,7 @@ class ClosedFormKinematics:
         w = P_g - elbow
         denom = (w * d_elbow).sum(-1, keepdim=True)
         g_rot = w / torch.where(rot.unsqueeze(-1), denom, torch.ones_like(denom))
-        return q_a, torch.where(rot.unsqueeze(-1), g_rot, u)  # dq_a / dP_g, (..., n, 3)
+        return q_a, torch.where(rot.unsqueeze(-1), g_rot, b["sign"].unsqueeze(-1) * u)  # dq_a / dP_g, (..., n, 3)
 
     def pose_kernel(self) -> PoseKernel:
         """``q_a`` and ``J_inv`` of one pose ``(n_pose,)`` in numpy float64 (see the module docstring).
@@ -153,14 +156,16 @@ class ClosedFormKinematics:
         rot = np.flatnonzero(g["rotary"])
         r0, ax, lf = g["arm"][rot], g["axis"][rot], g["forearm"][rot]
         branch, offset = g["branch"][rot], g["offset"][rot]
+        base, sign = g["base"], g["sign"]
         nxr = np.cross(ax, r0)
         r0_sq = (r0 * r0).sum(-1)
 
         def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             P, dP = anchors(T)
             v = P - pivot
-            q = np.sqrt((v * v).sum(-1))
-            grad = v / q[:, None]  # dq/dP_g of a length leg: the unit leg vector
+            length = np.sqrt((v * v).sum(-1))
+            q = base + sign * length
+            grad = (sign / length)[:, None] * v  # dq/dP_g of a length leg: the unit leg vector (signed)
             if len(rot):
                 vr = v[rot]
                 A, B = 2 * (vr * r0).sum(-1), 2 * (vr * nxr).sum(-1)

@@ -27,6 +27,10 @@ from pkpmp.robot.description import Leg, Robot
 __all__ = ["LegGeometry", "joint_axis_local", "leg_geometry"]
 
 _TOL = 1e-9
+#: how far apart the axes of a "concurrent" set of joints may pass, and a slider's line from the pivots [m]:
+#: CAD exports place joint origins anywhere along their axes (36 mm apart in one file) while the axes meet
+#: within a fraction of a micrometre
+CAD_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,9 @@ class LegGeometry:
         forearm: elbow -> tip distance [m] (``rotary``).
         elbow_joint_id: Pinocchio id of the first joint after the motor (``rotary``).
         branch: +1 or -1, the sign of the ``acos`` term that gives the working mode (``rotary``).
+        length_base, length_sign: ``q_a = length_base + length_sign * |P - B|`` (``length``): ``0, +1`` when
+            the actuator coordinate is the leg length; a CAD slider measures from its own zero and may
+            point from the tip to the pivot (``-1``).
     """
 
     kind: Literal["length", "rotary"]
@@ -52,6 +59,8 @@ class LegGeometry:
     forearm: float = 0.0
     elbow_joint_id: int = 0
     branch: float = 1.0
+    length_base: float = 0.0
+    length_sign: float = 1.0
 
 
 def joint_axis_local(model: pin.Model, jid: int) -> np.ndarray:
@@ -141,3 +150,94 @@ def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:
     A, B = 2 * d @ geo.arm, 2 * d @ nxr
     C = d @ d + geo.arm @ geo.arm - geo.forearm**2
     return float(np.arctan2(B, A) + branch * np.arccos(np.clip(C / np.hypot(A, B), -1, 1)))
+
+
+def _axes_meet(points: list[np.ndarray], axes: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """The point nearest to every line ``p + s a`` (least squares) and the largest distance to one."""
+    A = sum(np.eye(3) - np.outer(a, a) for a in axes)
+    b = sum((np.eye(3) - np.outer(a, a)) @ p for p, a in zip(points, axes))
+    c = np.linalg.lstsq(A, b, rcond=None)[0]
+    return c, max(float(np.linalg.norm((np.eye(3) - np.outer(a, a)) @ (c - p))) for p, a in zip(points, axes))
+
+
+def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
+    """Closed-form length legs of a mechanism without a virtual pose chain (a CAD export of a Stewart
+    platform), one per actuator, with the geometric tolerance of :data:`CAD_TOL`.
+
+    For each prismatic actuator, its leg is the path through the tree from the reference body to the
+    output body through the actuator (the tree path itself, or a loop closed on the output body
+    minus the output body's own support). Before the slider the joints must be revolutes whose axes
+    meet in one point (the pivot ``B``), after it revolutes meeting in one point (the anchor ``P``, on
+    the output body); the slider's line must pass through both. Then ``q_a = a + s |P - B|`` with ``s``
+    the slider's direction relative to ``B -> P``. Measured at the assembled home configuration.
+
+    Raises:
+        KinematicsError: the task is not the output's full pose, or a leg is not of this family; the
+            message names the leg and the condition that failed, with the distance measured.
+    """
+    if robot.pose_names != ("x", "y", "z", "roll", "pitch", "yaw"):
+        raise KinematicsError(f"a closed form needs the output's full pose as the task, not {list(robot.pose_names)}")
+    m = robot.model
+    d = m.createData()
+    pin.forwardKinematics(m, d, robot.home_q)
+    pin.updateFramePlacements(m, d)
+    out_fid, ref_fid = robot.frame_id(robot.task.frame), robot.frame_id(robot.task.reference)
+    oMout, oMref = d.oMf[out_fid], d.oMf[ref_fid]
+    out_support = set(m.supports[m.frames[out_fid].parentJoint])
+    held = set(robot.held_joint_ids)
+    # (joints from the base to the output body, how many of them are on the base side in tree order)
+    tree = [j for j in m.supports[m.frames[out_fid].parentJoint] if j]
+    paths = [(tree, len(tree))]
+    for c in robot.closures:
+        sa, sb = (list(m.supports[m.frames[robot.frame_id(f)].parentJoint]) for f in (c.frame_a, c.frame_b))
+        loop = set(sa) ^ set(sb)
+        base = [j for j in sa if j in loop and j not in out_support]
+        tip = [j for j in sb if j in loop and j not in out_support]
+        if not base:
+            base, tip = tip, base
+        paths.append((base + tip[::-1], len(base)))
+    legs = []
+    for a in robot.actuators:
+        jid = m.getJointId(a.joint)
+        if a.kind != "prismatic":
+            raise KinematicsError(f"actuator {a.joint!r} is revolute: the CAD closed form knows length legs only")
+        found = next(((p, n) for p, n in paths if jid in p), None)
+        if found is None:
+            raise KinematicsError(f"actuator {a.joint!r} is on no leg from the base to the output body")
+        path, n_base = found
+        k = path.index(jid)
+        moving = [j for j in path if j not in held and m.joints[j].nv > 0]
+        before, after = [j for j in moving if path.index(j) < k], [j for j in moving if path.index(j) > k]
+        if (
+            not before
+            or not after
+            or any(not m.joints[j].shortname().startswith("JointModelR") for j in before + after)
+        ):
+            raise KinematicsError(f"leg of {a.joint!r}: revolutes, then the slider, then revolutes are needed")
+
+        def world_axis(j):
+            return d.oMi[j].rotation @ joint_axis_local(m, j)
+
+        B, gap_b = _axes_meet([d.oMi[j].translation for j in before], [world_axis(j) for j in before])
+        P, gap_p = _axes_meet([d.oMi[j].translation for j in after], [world_axis(j) for j in after])
+        for where, gap in (("base-side", gap_b), ("output-side", gap_p)):
+            if gap > CAD_TOL:
+                raise KinematicsError(
+                    f"leg of {a.joint!r}: the {where} joint axes miss each other by {gap * 1e6:.3g} um (a closed "
+                    f"form needs them to meet within {CAD_TOL * 1e6:g} um)"
+                )
+        axis = world_axis(jid)
+        off_line = max(float(np.linalg.norm(np.cross(x - d.oMi[jid].translation, axis))) for x in (B, P))
+        if off_line > CAD_TOL:
+            raise KinematicsError(
+                f"leg of {a.joint!r}: the slider's line passes {off_line * 1e6:.3g} um from the pivots (tolerance "
+                f"{CAD_TOL * 1e6:g} um)"
+            )
+        # dL/ds = +-1: the slider moves its child side along its axis; the child side is the output's if
+        # the slider is on the base side of the path (in tree order), the base's otherwise.
+        L = float(np.linalg.norm(P - B))
+        sign = float(np.sign(axis @ (P - B))) * (1.0 if k < n_base else -1.0)
+        q_home = robot.home_q[m.joints[jid].idx_q] + a.offset
+        legs.append(LegGeometry("length", oMout.actInv(P), oMref.actInv(B), length_base=q_home - sign * L,
+                                length_sign=sign))  # fmt: skip
+    return tuple(legs)
