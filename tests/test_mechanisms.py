@@ -82,8 +82,8 @@ def test_the_body_schema_is_the_assembly_and_its_derivative(name):
 @pytest.mark.parametrize("name", EXAMPLES)
 def test_pmp_moves_it_to_a_target_that_fk_confirms(name):
     robot = _robot(name)
-    schema = geometric_schema(robot)
-    assert isinstance(schema, PinocchioKinematics) and isinstance(schema, pkpmp.BodySchema)
+    schema = PinocchioKinematics(robot)  # the generic path drives PMP on every mechanism
+    assert isinstance(schema, pkpmp.BodySchema) and isinstance(geometric_schema(robot), pkpmp.BodySchema)
     target = robot.home_pose + 0.6 * (robot.workspace_upper - robot.home_pose)
     q_t = schema.q_a(torch.as_tensor(target))
     res = run_pmp(schema, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=60.0, duration=2.0, B_Q=0.02))
