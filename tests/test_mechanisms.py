@@ -221,3 +221,57 @@ def test_a_leg_off_the_closed_form_falls_back_to_pinocchio_and_says_why():
     with pytest.raises(KinematicsError, match=r"output-side joint axes miss each other by [\d.]+ um \(a closed"):
         ClosedFormKinematics(robot)
     assert isinstance(geometric_schema(robot), PinocchioKinematics)
+
+
+def _with_third_motor() -> pkpmp.Robot:
+    text = _robot("five_bar").urdf_xml
+    return parse_robot(text.replace("  </pkpmp>", '    <actuator joint="free1" min="-3" max="3"/>\n  </pkpmp>'))
+
+
+def test_redundant_actuation_drives_pmp_with_a_rectangular_J_inv():
+    robot = _with_third_motor()  # three motors for two task coordinates
+    assert robot.n_act == 3 and robot.n_pose == 2 and robot.mobility["actuated"] == 3
+    pk = PinocchioKinematics(robot)
+    target = robot.home_pose + 0.005
+    assert pk.J_inv(torch.as_tensor(target)).shape == (3, 2)
+    for cfg in (PMPConfig(duration=2.0), PMPConfig(duration=2.0, mapping="dls")):
+        for batch in (1, 2):  # the one-robot loop and the batched loop
+            res = run_pmp(pk, target_pose=torch.as_tensor(target).expand(batch, 2), cfg=cfg)
+            assert all(s == "ok" for s in res.status)
+            np.testing.assert_allclose(res.final_pose[:, :].numpy(), np.broadcast_to(target, (batch, 2)), atol=1e-9)
+    assert pkpmp.compute_metrics(res).final_mad.max() < 1e-9 and pkpmp.fk_cross_check(res).fk_ok.all()
+    assert cross_check(robot, n_poses=10, seed=1).agrees
+
+
+def test_the_api_speaks_poses_and_results_know_their_robot():
+    robot = _robot("five_bar")
+    res = run_pmp(PinocchioKinematics(robot), target_pose=robot.home_pose + 0.004, cfg=PMPConfig(duration=2.0))
+    assert res.status == ("ok",) and torch.equal(res.pose[0, 0], torch.as_tensor(robot.home_pose))  # starts at home
+    assert pkpmp.compute_metrics(res).final_mad[0] < 1e-9
+    assert pkpmp.fk_cross_check(res).position_disagreement[0] < 1e-8
+    assert pkpmp.stream_result(res).counts()["lost"] == 0
+    with pytest.raises(pkpmp.ConfigError, match="give exactly one of q_target"):
+        run_pmp(PinocchioKinematics(robot))
+    with pytest.raises(pkpmp.LimitError, match="cannot be assembled"):
+        run_pmp(PinocchioKinematics(robot), target_pose=robot.home_pose + 10.0)
+
+
+def test_mimic_joints_are_honoured_not_loaded_as_independent_joints():
+    text = _robot("five_bar").urdf_xml
+    antenna = (
+        '<link name="antenna1"/><link name="antenna2"/>'
+        '<joint name="antenna_a" type="revolute"><parent link="built"/><child link="antenna1"/><axis xyz="0 0 1"/>'
+        '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
+        '<joint name="antenna_b" type="revolute"><parent link="antenna1"/><child link="antenna2"/><axis xyz="0 0 1"/>'
+        '<origin xyz="0.1 0 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/>'
+        '<mimic joint="antenna_a" multiplier="2" offset="0"/></joint>'
+    )
+    robot = parse_robot(text.replace("  <pkpmp", antenna + "\n  <pkpmp"))
+    m = robot.model
+    assert (
+        m.joints[m.getJointId("antenna_b")].shortname() == "JointModelMimic"
+        and m.joints[m.getJointId("antenna_b")].nv == 0
+    )
+    assert [h.joint for h in robot.held] == ["antenna_a"]  # outside every loop: held; its mimic follows
+    with pytest.raises(RobotDescriptionError, match="actuator 'antenna_b' is a <mimic> joint"):
+        parse_robot(text.replace("  <pkpmp", antenna + "\n  <pkpmp").replace('joint="mot2"', 'joint="antenna_b"'))

@@ -176,12 +176,16 @@ def stream_trajectory(
             drives.shutdown()
 
 
-def stream_result(robot, result: PMPResult, sample: int = 0, **kw) -> StreamLog:
+def stream_result(robot, result: PMPResult | None = None, sample: int = 0, **kw) -> StreamLog:
     """Stream one sample of a PMP result (its actuator states) at the result's time step.
+
+    Call as ``stream_result(result)`` (the result knows its robot) or ``stream_result(robot, result)``.
 
     Raises:
         ConfigError: a result of another robot, or a sample it does not have.
     """
+    if result is None:
+        robot, result = robot.schema.robot, robot
     if result.schema.robot.geometry_hash != robot.geometry_hash:
         raise ConfigError(
             f"the result was made for {result.schema.robot.name} (geometry {result.schema.robot.geometry_hash}), "

@@ -32,8 +32,13 @@ class FKCrossCheck:
     same_mode: np.ndarray
 
 
-def fk_cross_check(robot: Robot, result: PMPResult) -> FKCrossCheck:
-    """Solve FK from ``result.q_target`` (independently of PMP) and compare with the final poses."""
+def fk_cross_check(robot: Robot | PMPResult, result: PMPResult | None = None) -> FKCrossCheck:
+    """Solve FK from ``result.q_target`` (independently of PMP) and compare with the final poses.
+
+    Call as ``fk_cross_check(result)`` (the result knows its robot) or ``fk_cross_check(robot, result)``.
+    """
+    if result is None:  # fk_cross_check(result): the result knows its robot
+        robot, result = robot.schema.robot, robot
     q_t = result.q_target.detach().cpu().numpy()
     final = result.final_pose.detach().cpu().numpy()
     fk = solve_fk(robot, q_t)

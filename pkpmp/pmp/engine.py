@@ -37,7 +37,7 @@ import torch
 
 from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.limits import check_stroke, inverse_condition_number
-from pkpmp.kinematics.schema import BodySchema
+from pkpmp.kinematics.schema import BodySchema, geometric_schema
 from pkpmp.pmp.references import (
     constant_reference,
     min_jerk_reference,
@@ -307,12 +307,13 @@ def _as_float_tensor(x, name: str, like: torch.Tensor | None = None) -> torch.Te
 
 def run_pmp(
     schema: BodySchema,
-    q_target: torch.Tensor,
-    pose0: torch.Tensor,
+    q_target: torch.Tensor | None = None,
+    pose0: torch.Tensor | None = None,
     cfg: PMPConfig = PMPConfig(),
     measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
     reference: tuple[torch.Tensor, torch.Tensor] | None = None,
     q0: torch.Tensor | None = None,
+    target_pose: torch.Tensor | None = None,
 ) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
@@ -323,8 +324,13 @@ def run_pmp(
     Args:
         schema: any body schema (analytic, Pinocchio, learned).
         q_target: ``(B, n_act)`` or ``(n_act,)`` target actuator coordinates (a tensor, array or list;
-            integers and float16 are read as float64, float32 runs in float32).
-        pose0: ``(B, n_pose)`` or ``(n_pose,)`` start poses (broadcast against the targets).
+            integers and float16 are read as float64, float32 runs in float32); or give ``target_pose``.
+        pose0: ``(B, n_pose)`` or ``(n_pose,)`` start poses (broadcast against the targets); default
+            the robot's home pose.
+        target_pose: ``(B, n_pose)`` or ``(n_pose,)`` target poses in task coordinates instead of
+            ``q_target``: the actuator targets are the robot's own geometry at those poses
+            (:func:`~pkpmp.kinematics.schema.geometric_schema`, as the paper scores final poses), never
+            a learned schema's belief.
         cfg: gains and settings.
         measure: for ``feedback="measured"``: ``measure(k, pose_k+1) -> q (B, n_act)``.
         reference: an explicit ``(q_ref, dq_ref)``, each ``(steps + 1, B, n_act)`` (e.g. from
@@ -349,6 +355,17 @@ def run_pmp(
         )
     robot = schema.robot
     n_act, n_pose = robot.n_act, robot.n_pose
+    if (q_target is None) == (target_pose is None):
+        raise ConfigError("give exactly one of q_target (actuator coordinates) and target_pose (task coordinates)")
+    if target_pose is not None:
+        T = _as_float_tensor(target_pose, "target_pose")
+        if T.dim() == 0 or T.shape[-1] != n_pose:
+            raise ConfigError(f"target_pose must be (..., {n_pose}) {list(robot.pose_names)}; got {tuple(T.shape)}")
+        q_target = geometric_schema(robot).q_a(T.double()).to(T.dtype)
+        if not torch.isfinite(q_target).all():
+            raise LimitError(f"target_pose {T.tolist()} cannot be assembled: it is outside what the mechanism reaches")
+    if pose0 is None:
+        pose0 = robot.home_pose
     q_target = _as_float_tensor(q_target, "q_target")
     pose0 = _as_float_tensor(pose0, "pose0", like=q_target)
     if q_target.dim() == 0 or pose0.dim() == 0 or q_target.shape[-1] != n_act or pose0.shape[-1] != n_pose:

@@ -17,8 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.limits import inverse_condition_number
-from pkpmp.kinematics.schema import BodySchema
+from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+from pkpmp.kinematics.schema import BodySchema, geometric_schema
 from pkpmp.pmp.engine import PMPResult
 
 __all__ = ["PMPMetrics", "compute_metrics", "conditioning_along"]
@@ -45,7 +47,7 @@ class PMPMetrics:
 
 def compute_metrics(
     result: PMPResult,
-    analytic: BodySchema,
+    analytic: BodySchema | None = None,
     schema: BodySchema | None = None,
     band: float = 2e-5,
     tracking_window: float | None = None,
@@ -53,13 +55,19 @@ def compute_metrics(
     """Metrics of ``result``.
 
     Args:
-        result: a PMP run.
-        analytic: the reference geometry (closed form) that scores the final pose.
-        schema: the schema that drove the run, if it is not ``analytic`` (a learned one).
+        result: a PMP run (it knows its schema and robot: ``compute_metrics(result)`` is enough).
+        analytic: the reference geometry that scores the final pose; default the robot's own
+            (:func:`~pkpmp.kinematics.schema.geometric_schema`: closed form or Pinocchio).
+        schema: the schema that drove the run, if it is not ``analytic`` (a learned one); default
+            the run's own schema when it is a learned one.
         band: settling band around the target [m or rad] (the paper's +-0.02 mm).
         tracking_window: average the tracking residual over ``t <= tracking_window`` [s] (the
             paper's Table I uses the 1.5 s of the reference); ``None`` for the whole horizon.
     """
+    if analytic is None:
+        analytic = geometric_schema(result.schema.robot)
+    if schema is None and not isinstance(result.schema, (ClosedFormKinematics, PinocchioKinematics)):
+        schema = result.schema
     with torch.no_grad():
         e_final = (result.q_target - analytic.q_a(result.final_pose)).cpu().numpy()
         r = (result.q_ref - result.q_a).cpu().numpy()

@@ -194,11 +194,12 @@ class Mechanism:
             rs.append(e)
             if jacobian:
                 Js.append(self.task_jacobian())
-        if actuators is not None:
-            rs.append(self.actuator_value(q) - actuators)
+        if actuators is not None:  # NaN entries: that actuator is free (a redundant one left to follow)
+            held = np.isfinite(actuators)
+            rs.append((self.actuator_value(q) - actuators)[held])
             if jacobian:
-                Ja = np.zeros((len(self.act_v), self.model.nv))
-                Ja[np.arange(len(self.act_v)), self.act_v] = 1.0
+                Ja = np.zeros((int(held.sum()), self.model.nv))
+                Ja[np.arange(int(held.sum())), self.act_v[held]] = 1.0
                 Js.append(Ja)
         return np.concatenate(rs), (np.concatenate(Js)[:, self.free_v] if jacobian else None)
 
@@ -212,7 +213,7 @@ class Mechanism:
         jacobian_hint: np.ndarray | None = None,
     ) -> Solution:
         """Newton (Gauss-Newton, least-squares steps, step halving) on the closures, plus the task
-        and/or the actuators held at given values, from ``q0``.
+        and/or the actuators held at given values (NaN: that actuator is free), from ``q0``.
 
         Returns the last iterate; ``Solution.residual`` says whether it is assembled (callers decide).
         The stacked Jacobian at the returned configuration is kept in :attr:`last_jacobian` (rows:
@@ -223,6 +224,8 @@ class Mechanism:
         evaluating the Jacobian at ``q0``.
         """
         kind = "task" if task is not None and actuators is None else "actuators" if task is None else None
+        if actuators is not None and not np.isfinite(actuators).all():
+            kind = None  # the reduced pattern holds every actuator
         q = np.array(q0, dtype=float)
         if jacobian_hint is not None:
             r, J = self._system(q, task, actuators, jacobian=False)[0], jacobian_hint

@@ -20,9 +20,9 @@ import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.robot.assembly import TASK_COORDINATES, Mechanism
+from pkpmp.robot.assembly import TASK_COORDINATES, Mechanism, _independent
 
-__all__ = ["ASSEMBLY_TOL", "assemble_home", "check_mobility", "infer_workspace"]
+__all__ = ["ASSEMBLY_TOL", "assemble_home", "check_mobility", "independent_actuators", "infer_workspace"]
 
 #: largest closure residual of an assembled configuration [m, rad]
 ASSEMBLY_TOL = 1e-9
@@ -54,7 +54,8 @@ def assemble_home(
     First the closures alone from ``q0`` (default: the neutral configuration; held joints at their
     values) -- least-squares steps move the joints as little as possible, so this lands on the
     assembly nearest the configuration the file was drawn in; then, by continuation in ``substeps``
-    steps (staying on that branch), the actuators to mid-stroke, or the task to ``task_home`` if given.
+    steps (staying on that branch), the actuators to mid-stroke (with redundant actuation, an
+    independent set of them: the others follow), or the task to ``task_home`` if given.
 
     Raises:
         RobotDescriptionError: the closures cannot be closed (the message names the closure left open).
@@ -68,7 +69,13 @@ def assemble_home(
         )  # fmt: skip
     q = sol.q
     if task_home is None:
-        start, goal, key = mech.actuator_value(q), stroke_mid, "actuators"
+        # Redundant actuation: only an independent set of actuators can be placed at mid-stroke; the
+        # others follow (and must stay inside their strokes: the caller checks).
+        independent = independent_actuators(mech, q)
+        goal = np.full(len(stroke_mid), np.nan)
+        goal[independent] = stroke_mid[independent]
+        start = np.where(np.isfinite(goal), mech.actuator_value(q), np.nan)
+        key = "actuators"
     else:
         mech.update(q)
         start, goal, key = mech.task_value(q), task_home, "task"
@@ -85,6 +92,16 @@ def assemble_home(
             )
         q = sol.q
     return q
+
+
+def independent_actuators(mech: Mechanism, q: np.ndarray) -> list[int]:
+    """Indices of a largest set of actuators that can be set independently at an assembled ``q`` (all of
+    them unless the actuation is redundant)."""
+    Jc, _ = mech.jacobians(q)
+    _, s, Vt = np.linalg.svd(Jc) if len(Jc) else (None, np.zeros(0), np.eye(len(mech.free_v)))
+    N = Vt[int(np.sum(s > 1e-9 * (s[0] if len(s) else 1.0))) :].T
+    cols = [int(np.flatnonzero(mech.free_v == v)[0]) for v in mech.act_v]
+    return _independent(N[cols], 1e-7)
 
 
 def _joint_names(mech: Mechanism, direction: np.ndarray, k: int = 3) -> str:
@@ -165,6 +182,8 @@ def infer_workspace(
     x_home = mech.task_value(q_home)
     span = stroke_upper - stroke_lower
     samples = stroke_lower + 0.1 * span + 0.8 * span * rng.random((n_samples, len(span)))
+    redundant = np.setdiff1d(np.arange(len(span)), independent_actuators(mech, q_home))
+    samples[:, redundant] = np.nan  # redundant actuators follow the independent ones
     reached = []
     for qa in samples:
         sol = mech.solve(q_home, actuators=qa, max_iter=30)
