@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import torch
 
 from pkpmp.errors import KinematicsError, LimitError
 from pkpmp.kinematics.legs import joint_axis_local
@@ -45,10 +46,10 @@ class FKResult:
         residual: ``(...,)`` largest closure gap at the answer [m].
         converged: ``(...,)`` Newton reached the tolerance with a finite answer.
         iterations: ``(...,)`` Newton iterations, ``-1`` where a mapped solve does not report them.
-        working_mode: ``(...,)`` the answer is in the robot's working assembly mode: the same sign
-            of the forward system's determinant as at home (no parallel singularity crossed), of
-            ``det J_inv`` where it is square (no leg branch switched), and for a platform on a pose
-            chain the platform on the same side of the base.
+        working_mode: ``(...,)`` the answer is in the robot's working assembly mode: the same sign of
+            ``det J_inv`` as at home where ``J_inv`` is square (no leg branch switched), else of the
+            forward system's determinant (no parallel singularity crossed); for a platform on a pose
+            chain, the platform on the same side of the base.
     """
 
     pose: np.ndarray
@@ -157,12 +158,31 @@ class CasadiFK:
         self._maps: dict[int, tuple[ca.Function, ca.Function]] = {}
         self._x_home = self._home_q[self._unknown_q]
         self._fk_jacobian = ca.Function("fk_jacobian", [x, p], [ca.jacobian(g, x)])
+        # The task coordinates of a solution: the pose joints of a platform's pose chain, else the output
+        # frame in the reference frame, [x y z] and R = Rz(yaw) Ry(pitch) Rx(roll) (pin.rpy's convention).
+        if robot.pose_joint_ids:
+            task = x[: robot.n_pose]
+        else:
+            (Rr, pr), (Ro, po) = oMf(mech.reference_frame), oMf(mech.task_frame)
+            R, t = Rr.T @ Ro, Rr.T @ (po - pr)
+            rpy = [ca.atan2(R[2, 1], R[2, 2]), ca.atan2(-R[2, 0], ca.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2)),
+                   ca.atan2(R[1, 0], R[0, 0])]  # fmt: skip
+            full = ca.vertcat(t, *rpy)
+            task = ca.vertcat(*[full[i] for i in mech.task_coordinates])
+        self._task = ca.Function("task", [x, p], [task])
+        self._task_maps: dict[int, ca.Function] = {}
         p_home = self._home_q[robot.actuator_idx_q]
         self._home_fk_sign = np.sign(np.linalg.det(np.array(self._fk_jacobian(self._x_home, p_home))))
         J_home = self._pin.J_inv_constraints(self._home_q)
         self._square = robot.n_act == robot.n_pose
         self._home_sign = np.sign(np.linalg.det(J_home)) if self._square else 1.0
         self._home_side = np.sign(robot.home_pose[2]) or 1.0 if robot.pose_joint_ids else None
+        try:
+            from pkpmp.kinematics.closed_form import ClosedFormKinematics
+
+            self._closed_form = ClosedFormKinematics(robot)
+        except KinematicsError:
+            self._closed_form = None
 
     def _mapped(self, n: int):
         if n not in self._maps:
@@ -221,13 +241,15 @@ class CasadiFK:
         finite = np.all(np.isfinite(X), axis=1)
         residual = np.where(finite, np.abs(G).max(axis=1), np.inf)
         converged = residual < 10 * self.tol
-        q = self._configurations(X, Q)
-        pose = np.empty((N, r.n_pose))
-        mech = self._pin.mech
-        for k in range(N):
-            mech.update(q[k])
-            pose[k] = mech.task_value(q[k])
-        mode = self._working_mode(pose, X, P, q) & converged
+        if N not in self._task_maps:
+            self._task_maps[N] = (self._task.map(N), self._fk_jacobian.map(N))
+        task_map, jac_map = self._task_maps[N]
+        Xs = np.where(finite[:, None], X, self._x_home)
+        pose = np.array(task_map(Xs.T, P.T)).T.reshape(N, r.n_pose)
+        jac = None
+        if not self._square:  # the forward system's determinant tells the assembly mode
+            jac = np.array(jac_map(Xs.T, P.T)).reshape(len(self._x_home), N, len(self._x_home)).transpose(1, 0, 2)
+        mode = self._working_mode(pose, finite, jac, self._configurations(X, Q)) & converged
         return FKResult(
             pose.reshape(*batch, r.n_pose),
             residual.reshape(batch),
@@ -236,14 +258,19 @@ class CasadiFK:
             mode.reshape(batch),
         )
 
-    def _working_mode(self, pose: np.ndarray, X: np.ndarray, P: np.ndarray, q: np.ndarray) -> np.ndarray:
-        finite = np.all(np.isfinite(X), axis=1)
-        fk_sign = np.array(
-            [np.sign(np.linalg.det(np.array(self._fk_jacobian(x, p)))) if f else 0.0 for x, p, f in zip(X, P, finite)]
-        )
-        ok = finite & (fk_sign == self._home_fk_sign)
+    def _working_mode(
+        self, pose: np.ndarray, finite: np.ndarray, fk_jac: np.ndarray | None, q: np.ndarray
+    ) -> np.ndarray:
+        ok = finite.copy()
+        if fk_jac is not None:
+            ok &= np.sign(np.linalg.det(fk_jac)) == self._home_fk_sign
         if self._square:
-            J = self._pin.J_inv_constraints(np.where(finite[:, None], q, self._home_q))
+            if self._closed_form is not None:
+                J = self._closed_form.J_inv(
+                    torch.as_tensor(np.where(finite[:, None], pose, self.robot.home_pose))
+                ).numpy()
+            else:
+                J = self._pin.J_inv_constraints(np.where(finite[:, None], q, self._home_q))
             ok &= np.sign(np.linalg.det(J)) == self._home_sign
         if self._home_side is not None:
             ok &= np.sign(pose[:, 2]) == self._home_side

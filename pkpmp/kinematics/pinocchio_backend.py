@@ -38,9 +38,10 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 #: largest closure and task residual of an assembled configuration [m, rad]
 ASSEMBLED = 1e-10
-#: Newton tolerance of the body-schema evaluations [m, rad]: ``q_a`` within about 1e-11 of the exact
-#: assembly, which a warm-started chord step reaches in one iteration along a PMP trajectory
-SCHEMA_TOL = 1e-11
+#: Newton tolerance of the body-schema evaluations [m, rad]: ``q_a`` within about 1e-10 of the exact
+#: assembly (a tenth of a nanometre), which a warm-started chord step reaches in one iteration along a
+#: PMP trajectory
+SCHEMA_TOL = 1e-10
 
 
 @dataclass(frozen=True)

@@ -273,18 +273,21 @@ class Mechanism:
             rows = _independent(A, tol, first=range(len(Jc), len(A)))
             cols = _independent(A[rows].T, tol, first=act_cols)
             if len(rows) == len(cols):
-                self._patterns[kind] = (np.array(rows), np.array(cols), np.ix_(rows, cols))
+                full = len(rows) == A.shape[0] == A.shape[1]  # square and regular: no reduction at all
+                self._patterns[kind] = (np.array(rows), np.array(cols), None if full else np.ix_(rows, cols))
 
     def _step(self, A: np.ndarray, b: np.ndarray, kind: str | None) -> np.ndarray:
         """A solution of ``A x = b`` (least squares, minimum norm; or the reduced square solve)."""
         if kind is not None:
             rows, cols, square = self._patterns[kind]
-            x = np.zeros(A.shape[1] if b.ndim == 1 else (A.shape[1], b.shape[1]))
             try:
+                if square is None:
+                    return np.linalg.solve(A, b)
+                x = np.zeros(A.shape[1] if b.ndim == 1 else (A.shape[1], b.shape[1]))
                 x[cols] = np.linalg.solve(A[square], b[rows])
+                return x
             except np.linalg.LinAlgError:
-                return np.linalg.lstsq(A, b, rcond=None)[0]
-            return x
+                pass
         return np.linalg.lstsq(A, b, rcond=None)[0]
 
     def J_inv_from(self, stacked: np.ndarray) -> np.ndarray:
@@ -298,9 +301,12 @@ class Mechanism:
         A = stacked[:n]
         rhs = np.zeros((n, self.n_task))
         rhs[self.n_closure_rows :] = np.eye(self.n_task)
-        dv = self._step(A, rhs, "task" if "task" in self._patterns else None)
-        if "task" in self._patterns and not np.abs(A @ dv - rhs).max() < 1e-9:
-            dv = np.linalg.lstsq(A, rhs, rcond=None)[0]  # the structure changed here (a singularity nearby)
+        pattern = self._patterns.get("task")
+        dv = self._step(A, rhs, "task" if pattern else None)
+        # A reduced solve leaves the dependent rows to the rank structure: check them (a singularity nearby
+        # changes the structure); a full square solve is exact.
+        if pattern is not None and pattern[2] is not None and not np.abs(A @ dv - rhs).max() < 1e-9:
+            dv = np.linalg.lstsq(A, rhs, rcond=None)[0]
         full = np.zeros((self.model.nv, self.n_task))
         full[self.free_v] = dv
         return full
