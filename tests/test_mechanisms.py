@@ -275,3 +275,105 @@ def test_mimic_joints_are_honoured_not_loaded_as_independent_joints():
     assert [h.joint for h in robot.held] == ["antenna_a"]  # outside every loop: held; its mimic follows
     with pytest.raises(RobotDescriptionError, match="actuator 'antenna_b' is a <mimic> joint"):
         parse_robot(text.replace("  <pkpmp", antenna + "\n  <pkpmp").replace('joint="mot2"', 'joint="antenna_b"'))
+
+
+def _with_sphericals(name: str) -> tuple[pkpmp.Robot, pkpmp.Robot]:
+    """The example as it is (revolute triples) and with every triple declared ``<spherical>``."""
+    from pkpmp.robot.spherical import spherical_candidates
+
+    robot = _robot(name)
+    found = spherical_candidates(robot.model)
+    block = "".join(f'    <spherical joints="{" ".join(g)}"/>\n' for g in found)
+    return robot, parse_robot(robot.urdf_xml.replace("  </pkpmp>", block + "  </pkpmp>"), f"{name}_spherical.urdf")
+
+
+def test_spherical_joints_merge_revolute_triples_without_changing_the_kinematics():
+    """wl16_like's twelve ball joints as Pinocchio spherical joints (quaternions, no gimbal lock): the
+    body schema is the revolute model's, and CasADi FK (which integrates the quaternion) inverts it."""
+    revolute, spherical = _with_sphericals("wl16_like")
+    assert len(spherical.sphericals) == 12 and spherical.model.nq == revolute.model.nq + 12
+    assert spherical.model.nv == revolute.model.nv and spherical.mobility == revolute.mobility
+    assert "12 revolute triples merged" in spherical.summary() and "note" not in spherical.summary()
+    assert "12 chains of three revolutes meet in a point" in revolute.summary()
+    np.testing.assert_allclose(spherical.home_pose, revolute.home_pose, atol=1e-10, rtol=0)
+    T = torch.as_tensor(pkpmp.sample_workspace(revolute, 10, seed=4))
+    q0, J0 = PinocchioKinematics(revolute).q_a_and_J_inv(T)
+    q1, J1 = PinocchioKinematics(spherical).q_a_and_J_inv(T)
+    np.testing.assert_allclose(q1.numpy(), q0.numpy(), atol=1e-10, rtol=0)
+    np.testing.assert_allclose(J1.numpy(), J0.numpy(), atol=1e-9 * float(J0.abs().max()), rtol=0)
+    fk = solve_fk(spherical, q1.numpy())
+    assert fk.ok.all()
+    np.testing.assert_allclose(fk.pose, T.numpy(), atol=1e-9, rtol=0)
+    assert cross_check(spherical, n_poses=10, seed=2).agrees
+
+
+def test_bad_spherical_declarations_are_refused():
+    import pinocchio as pin
+
+    text = _robot("wl16_like").urdf_xml
+    triple = "hip_part_motor_part_rev0 hip_part_motor_part_rev1 hip_part_motor_part_rev2"
+
+    def declare(joints: str, src: str = text) -> str:
+        return src.replace("  </pkpmp>", f'    <spherical joints="{joints}"/>\n  </pkpmp>')
+
+    # a frame on a link inside the triple has no place after the merge
+    m = _robot("wl16_like").model
+    first_link = next(f.name for f in m.frames if f.type == pin.FrameType.BODY and f.parentJoint == m.getJointId(
+        triple.split()[0]))  # fmt: skip
+    on_ball = (
+        f'<link name="on_ball"/><joint name="fix" type="fixed"><parent link="{first_link}"/><child link="on_ball"/>'
+    )
+    on_ball = declare(triple, text.replace("  <pkpmp version", on_ball + "</joint>\n  <pkpmp version"))
+    cases = [
+        (declare("nope a b"), r"unknown joint 'nope'"),
+        (declare("hip_part_motor_part_rev0 hip_part_motor_part_rev0 x"), "name three different revolute joints"),
+        (declare("hip_part_motor_part_rev1 hip_part_motor_part_rev0 hip_part_motor_part_rev2"), "must form a chain"),
+        (declare("motor_1 " + triple.split(" ", 1)[1]), r"'motor_1' is an actuator or held"),
+        (on_ball.replace('<task frame="foot"', '<task frame="on_ball"'), r"'on_ball' is on a link inside a <spher"),
+    ]
+    for variant, match in cases:
+        with pytest.raises(RobotDescriptionError, match=match):
+            parse_robot(variant)
+
+
+def _three_revolutes(third_origin: str):
+    import pinocchio as pin
+
+    axes = {1: "1 0 0", 2: "0 1 0", 3: "0 0 1"}
+    chain = "".join(
+        f'<link name="l{i}"/><joint name="r{i}" type="revolute"><parent link="l{i - 1}"/><child link="l{i}"/>'
+        f'<origin xyz="{third_origin if i == 3 else "0 0 0"}" rpy="{"0 0 0" if i == 3 else "0.1 0.2 0.3"}"/>'
+        f'<axis xyz="{axes[i]}"/>'
+        '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
+        for i in (1, 2, 3)
+    )
+    tip = '<link name="tip"/><joint name="tip_fix" type="fixed"><parent link="l3"/><child link="tip"/>'
+    return pin.buildModelFromXML(
+        f'<robot name="c"><link name="l0"/>{chain}{tip}<origin xyz="0.1 0.2 0.3"/></joint></robot>'
+    )
+
+
+def test_a_spherical_joint_places_the_links_after_it_like_the_three_revolutes():
+    """Independent of any robot: for random angles, the tip of three revolutes whose axes meet (the third
+    origin offset along its own axis, as CAD exports do) sits where the merged spherical joint puts it
+    with the same rotation, and revolutes whose axes miss each other are refused with the miss."""
+    import pinocchio as pin
+
+    from pkpmp.robot.spherical import merge_sphericals
+
+    revolute = _three_revolutes("0 0 0.01")
+    spherical, dropped = merge_sphericals(revolute, [("r1", "r2", "r3")])
+    assert spherical.nq == 4 and spherical.nv == 3 and "l1" in dropped and "l2" in dropped
+    rd, sd = revolute.createData(), spherical.createData()
+    tip_r, tip_s = revolute.getFrameId("tip"), spherical.getFrameId("tip")
+    for angles in np.random.default_rng(0).uniform(-1, 1, (5, 3)):
+        pin.framesForwardKinematics(revolute, rd, angles)
+        # the spherical joint's rotation, from its zero frame (the third revolute's) to the moved one
+        zero = revolute.createData()
+        pin.framesForwardKinematics(revolute, zero, np.zeros(3))
+        R0, R = zero.oMi[3].rotation, rd.oMi[3].rotation
+        quat = pin.Quaternion(R0.T @ R)
+        pin.framesForwardKinematics(spherical, sd, np.r_[quat.coeffs()])
+        np.testing.assert_allclose(sd.oMf[tip_s].homogeneous, rd.oMf[tip_r].homogeneous, atol=1e-12)
+    with pytest.raises(RobotDescriptionError, match=r"the axes miss each other by [0-9.]+e\+03 um"):
+        merge_sphericals(_three_revolutes("0.01 0 0"), [("r1", "r2", "r3")])

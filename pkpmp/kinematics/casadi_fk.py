@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import pinocchio as pin
 import torch
 
 from pkpmp.errors import KinematicsError, LimitError
@@ -70,6 +71,15 @@ class FKResult:
         return s
 
 
+def _exp3(w) -> ca.SX:
+    """Rotation matrix of a rotation vector (symbolic), smooth through 0: ``sin(t)/t`` and
+    ``(1 - cos t)/t^2 = sinc(t/2)^2 / 2`` with ``t = sqrt(w.w + 1e-200)``."""
+    t = ca.sqrt(ca.dot(w, w) + 1e-200)
+    K = ca.vertcat(ca.horzcat(0, -w[2], w[1]), ca.horzcat(w[2], 0, -w[0]), ca.horzcat(-w[1], w[0], 0))
+    half = ca.sin(t / 2) / (t / 2)
+    return ca.DM.eye(3) + (ca.sin(t) / t) * K + 0.5 * half**2 * (K @ K)
+
+
 def _rot(axis: np.ndarray, angle) -> ca.SX:
     """Rodrigues rotation about a unit axis (numeric) by a symbolic angle."""
     K = ca.DM([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
@@ -96,28 +106,39 @@ class CasadiFK:
         moving = [j for j in range(1, m.njoints) if m.joints[j].nv > 0]
         for j in moving:
             short = m.joints[j].shortname()
-            if m.joints[j].nq != 1 or m.joints[j].nv != 1 or short == "JointModelMimic":
-                raise KinematicsError(f"CasADi FK: joint {m.names[j]!r} is {short}; it builds 1-DoF joints only")
+            one_dof = m.joints[j].nq == 1 and m.joints[j].nv == 1 and short != "JointModelMimic"
+            if not (one_dof or short == "JointModelSpherical"):
+                raise KinematicsError(
+                    f"CasADi FK: joint {m.names[j]!r} is {short}; it builds 1-DoF and spherical joints only"
+                )
         if robot.legs:  # platform on a pose chain: the square system of pose + passive leg joints
-            unknowns = list(robot.pose_joint_ids) + list(robot.passive_joint_ids)
+            unknown_v = [m.joints[j].idx_v for j in list(robot.pose_joint_ids) + list(robot.passive_joint_ids)]
             rows = np.arange(mech.n_closure_rows)
         else:
             if "actuators" not in mech._patterns:
                 raise KinematicsError(f"{robot.name}: no square forward system at home (CasADi FK)")
             prow, pcol, _ = mech._patterns["actuators"]
             rows = prow[prow < mech.n_closure_rows]
-            cols = {int(mech.free_v[c]) for c in pcol}
-            unknowns = [j for j in moving if j not in act and j not in held and m.joints[j].idx_v in cols]
-        self._unknowns = unknowns
-        self._unknown_q = np.array([m.joints[j].idx_q for j in unknowns], dtype=int)
-        x = ca.SX.sym("x", len(unknowns))
+            fixed = {m.joints[j].idx_v for j in act} | {m.joints[j].idx_v for j in held}
+            unknown_v = sorted(int(mech.free_v[c]) for c in pcol if int(mech.free_v[c]) not in fixed)
+        self._unknown_v = unknown_v
+        self._spherical = [j for j in moving if m.joints[j].shortname() == "JointModelSpherical"]
+        # a spherical joint turns by exp(w) from its home rotation; w's components are unknowns (or 0: idle)
+        self._R_home = {j: pin.Quaternion(self._home_q[m.joints[j].idx_q : m.joints[j].idx_q + 4]).matrix()
+                        for j in self._spherical}  # fmt: skip
+        x = ca.SX.sym("x", len(unknown_v))
         p = ca.SX.sym("p", robot.n_act)
-        value: dict[int, ca.SX | float] = {j: x[k] for k, j in enumerate(unknowns)}
-        for k, j in enumerate(robot.actuator_joint_ids):
-            value[j] = p[k]
-        for j in moving:  # held joints and idle joints left out of the square system: their home value
-            value.setdefault(j, float(self._home_q[m.joints[j].idx_q]))
+        slot = {v: k for k, v in enumerate(unknown_v)}
+        act_k = {j: k for k, j in enumerate(robot.actuator_joint_ids)}
         placements: dict[int, tuple] = {0: (ca.DM.eye(3), ca.DM.zeros(3))}
+
+        def joint_value(j: int):
+            v = m.joints[j].idx_v
+            if v in slot:
+                return x[slot[v]]
+            if j in act_k:
+                return p[act_k[j]]
+            return float(self._home_q[m.joints[j].idx_q])  # held, or idle and left out of the square system
 
         def oMi(j: int):
             if j in placements:
@@ -125,12 +146,16 @@ class CasadiFK:
             R0, t0 = oMi(m.parents[j])
             M = m.jointPlacements[j]
             R, t = R0 @ ca.DM(M.rotation), R0 @ ca.DM(M.translation) + t0
-            if m.joints[j].nv:
+            if j in self._R_home:
+                v = m.joints[j].idx_v
+                w = ca.vertcat(*[x[slot[v + i]] if v + i in slot else 0.0 for i in range(3)])
+                R = R @ ca.DM(self._R_home[j]) @ _exp3(w)
+            elif m.joints[j].nv:
                 axis = joint_axis_local(m, j)
                 if m.joints[j].shortname().startswith("JointModelR"):
-                    R = R @ _rot(axis, value[j])
+                    R = R @ _rot(axis, joint_value(j))
                 else:
-                    t = t + R @ (ca.DM(axis) * value[j])
+                    t = t + R @ (ca.DM(axis) * joint_value(j))
             placements[j] = (R, t)
             return placements[j]
 
@@ -156,11 +181,11 @@ class CasadiFK:
             "fk", "newton", {"x": x, "p": p, "g": g}, {"abstol": tol, "max_iter": max_iter, "error_on_fail": False}
         )
         self._maps: dict[int, tuple[ca.Function, ca.Function]] = {}
-        self._x_home = self._home_q[self._unknown_q]
+        self._x_home = self.unknowns_from(self._home_q[None])[0]
         self._fk_jacobian = ca.Function("fk_jacobian", [x, p], [ca.jacobian(g, x)])
         # The task coordinates of a solution: the pose joints of a platform's pose chain, else the output
         # frame in the reference frame, [x y z] and R = Rz(yaw) Ry(pitch) Rx(roll) (pin.rpy's convention).
-        if robot.pose_joint_ids:
+        if robot.pose_joint_ids:  # the pose joints come first among the unknowns
             task = x[: robot.n_pose]
         else:
             (Rr, pr), (Ro, po) = oMf(mech.reference_frame), oMf(mech.task_frame)
@@ -189,15 +214,42 @@ class CasadiFK:
             self._maps[n] = (self._solver.map(n), self._residual.map(n))
         return self._maps[n]
 
+    def unknowns_from(self, q: np.ndarray) -> np.ndarray:
+        """The unknown vectors ``(N, n_x)`` of configurations ``(N, nq)``."""
+        m = self.robot.model
+        X = np.empty((len(q), len(self._unknown_v)))
+        owner = {}
+        for j in range(1, m.njoints):
+            for i in range(m.joints[j].nv):
+                owner[m.joints[j].idx_v + i] = (j, i)
+        for k, v in enumerate(self._unknown_v):
+            j, i = owner[v]
+            if j in self._R_home:
+                iq = m.joints[j].idx_q
+                X[:, k] = [pin.log3(self._R_home[j].T @ pin.Quaternion(qq[iq : iq + 4]).matrix())[i] for qq in q]
+            else:
+                X[:, k] = q[:, m.joints[j].idx_q]
+        return X
+
     def seed_from_pose(self, pose: np.ndarray) -> np.ndarray:
         """Unknown-vector seeds ``(N, n_x)`` from pose seeds: the other joints from Pinocchio assembly."""
         asm = self._pin.assemble(pose, q_seed=self._home_q)
-        return asm.q[..., self._unknown_q]
+        return self.unknowns_from(asm.q.reshape(-1, self.robot.model.nq))
 
     def _configurations(self, X: np.ndarray, Q: np.ndarray) -> np.ndarray:
-        r = self.robot
-        q = np.broadcast_to(self._home_q, (len(X), r.model.nq)).copy()
-        q[:, self._unknown_q] = np.where(np.isfinite(X), X, self._home_q[self._unknown_q])
+        r, m = self.robot, self.robot.model
+        q = np.broadcast_to(self._home_q, (len(X), m.nq)).copy()
+        X = np.where(np.isfinite(X), X, self._x_home)
+        w = {j: np.zeros((len(X), 3)) for j in self._spherical}
+        for k, v in enumerate(self._unknown_v):
+            j = next(j for j in range(1, m.njoints) if m.joints[j].idx_v <= v < m.joints[j].idx_v + m.joints[j].nv)
+            if j in w:
+                w[j][:, v - m.joints[j].idx_v] = X[:, k]
+            else:
+                q[:, m.joints[j].idx_q] = X[:, k]
+        for j, wj in w.items():
+            iq = m.joints[j].idx_q
+            q[:, iq : iq + 4] = [pin.Quaternion(self._R_home[j] @ pin.exp3(a)).coeffs() for a in wj]
         q[:, r.actuator_idx_q] = Q - r.actuator_offsets
         return q
 
@@ -221,7 +273,7 @@ class CasadiFK:
                     f"seed must be finite poses (..., {r.n_pose}) or configurations (..., {nq}), got shape {seed.shape}"
                 )
             if seed.shape[-1] == nq:
-                X0 = np.broadcast_to(seed, (*batch, nq)).reshape(N, nq)[:, self._unknown_q]
+                X0 = self.unknowns_from(np.broadcast_to(seed, (*batch, nq)).reshape(N, nq))
             else:
                 X0 = self.seed_from_pose(np.broadcast_to(seed, (*batch, r.n_pose)).reshape(N, r.n_pose))
         P = Q - r.actuator_offsets

@@ -18,6 +18,8 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
+from pkpmp.robot.spherical import spherical_candidates
+
 __all__ = ["HASH_RESOLUTION", "Actuator", "Closure", "HeldJoint", "Leg", "Robot", "Task", "frame_id"]
 
 #: resolution of :attr:`Robot.geometry_hash` [m, rad, unit-axis components]
@@ -136,6 +138,7 @@ class Robot:
         inferred: what the description did not state and was inferred, ``name -> source``
             (printed by ``pkpmp check``).
         mobility: degree-of-freedom counts at home (:meth:`pkpmp.robot.assembly.Mechanism.mobility`).
+        sphericals: the revolute triples merged into spherical joints (``<spherical>``), URDF names.
     """
 
     name: str
@@ -156,6 +159,7 @@ class Robot:
     home_q: np.ndarray | None = None
     inferred: dict = field(default_factory=dict, repr=False, compare=False)
     mobility: dict = field(default_factory=dict, repr=False, compare=False)
+    sphericals: tuple[tuple[str, str, str], ...] = ()
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # --- sizes and index maps -------------------------------------------------------------
@@ -431,6 +435,13 @@ class Robot:
             )
         for h in self.held:
             lines.append(f"held       {h.joint} at {h.value:g}")
+        if self.sphericals:
+            lines.append(f"spherical  {len(self.sphericals)} revolute triples merged into spherical joints")
+        if self.task is not None and not self.pose_joint_ids and (found := spherical_candidates(self.model)):
+            lines.append(
+                f"note       {len(found)} chains of three revolutes meet in a point (first: {' '.join(found[0])}); "
+                'declaring them <spherical joints="a b c"/> removes their gimbal singularities'
+            )
 
         def value(n, v):
             return f"{v * 1e3:.1f} mm" if n in ("x", "y", "z") else f"{np.degrees(v):.1f} deg"

@@ -21,6 +21,7 @@ from pkpmp.robot import designs
 from pkpmp.robot.assembly import TASK_COORDINATES
 from pkpmp.robot.description import Actuator, Closure, HeldJoint, Leg, Robot, Task, frame_id
 from pkpmp.robot.inference import ASSEMBLY_TOL, assemble_home, check_mobility, infer_workspace
+from pkpmp.robot.spherical import merge_sphericals
 
 __all__ = ["example_names", "load_robot", "parse_robot"]
 
@@ -158,7 +159,25 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         raise RobotDescriptionError(f"Pinocchio could not build {source}: {e}") from e
     name = root.get("name") or Path(source).stem
     if block.find("pose_chain") is None and block.find("task") is not None:
-        return _parse_mechanism(root, block, model, links, joints, text, source, name)
+        groups = [tuple(el.get("joints", "").split()) for el in block.findall("spherical")]
+        named = {el.get("joint") for el in (*block.findall("actuator"), *block.findall("hold"))}
+        for group in groups:
+            if clash := named.intersection(group):
+                raise RobotDescriptionError(
+                    f"joint {sorted(clash)[0]!r} is an actuator or held, and also in <spherical joints="
+                    f"{' '.join(group)!r}>: a spherical joint is passive; name only passive revolutes"
+                )
+        if groups:
+            model, dropped = merge_sphericals(model, groups)
+            task_el = block.find("task")
+            used = [task_el.get("frame"), task_el.get("reference")]
+            used += [el.get(k) for el in block.findall("closure") for k in ("frame_a", "frame_b")]
+            if on_ball := next((f for f in used if f in dropped), None):
+                raise RobotDescriptionError(
+                    f"frame {on_ball!r} is on a link inside a <spherical> triple; after the merge it has no place: "
+                    "use a frame after the third joint"
+                )
+        return _parse_mechanism(root, block, model, links, joints, text, source, name, tuple(groups))
 
     pose_names, pose_joint_ids, platform, lower, upper, home = _parse_pose_chain(block, model, joints)
     closures = _parse_closures(block, model, links)
@@ -556,7 +575,7 @@ def _parse_held(block, model, joints, closures, actuators) -> tuple[tuple[HeldJo
     return tuple(HeldJoint(n, v) for n, v in held.items()), inferred
 
 
-def _parse_mechanism(root, block, model, links, joints, text, source, name) -> Robot:
+def _parse_mechanism(root, block, model, links, joints, text, source, name, sphericals=()) -> Robot:
     """The general model: an output frame and its task coordinates, closures between any two frames."""
     root_link = _root_link(root)
     task, ws_lo, ws_hi, task_home = _parse_task(block, model, root_link)
@@ -586,6 +605,7 @@ def _parse_mechanism(root, block, model, links, joints, text, source, name) -> R
         task=task,
         held=held,
         inferred=inferred,
+        sphericals=sphericals,
     )
     mech = robot.mechanism
     q = pin.neutral(model)
