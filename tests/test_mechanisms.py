@@ -377,3 +377,38 @@ def test_a_spherical_joint_places_the_links_after_it_like_the_three_revolutes():
         np.testing.assert_allclose(sd.oMf[tip_s].homogeneous, rd.oMf[tip_r].homogeneous, atol=1e-12)
     with pytest.raises(RobotDescriptionError, match=r"the axes miss each other by [0-9.]+e\+03 um"):
         merge_sphericals(_three_revolutes("0.01 0 0"), [("r1", "r2", "r3")])
+
+
+def test_continuous_joints_load_as_angles_on_every_path():
+    """Passive joints written ``continuous`` (Pinocchio: ``(cos, sin)``, nq = 2) give the kinematics of the
+    revolute file on the Pinocchio path and CasADi FK alike; a continuous joint outside the loops is held
+    at its stated angle; a continuous actuator is refused (it needs a stroke)."""
+    revolute = _robot("five_bar")
+    text = revolute.urdf_xml
+    for j in ("free1", "closedloop1_A"):
+        text = text.replace(f'<joint name="{j}" type="revolute">', f'<joint name="{j}" type="continuous">')
+    wheel = (
+        '<link name="wheel"/><joint name="wheel_spin" type="continuous"><parent link="built"/><child link="wheel"/>'
+        '<axis xyz="0 0 1"/></joint>\n  <pkpmp version'
+    )
+    text = text.replace("  <pkpmp version", wheel).replace(
+        "  </pkpmp>", '    <hold joint="wheel_spin" value="2.5"/>\n  </pkpmp>'
+    )
+    robot = parse_robot(text)
+    m = robot.model
+    assert m.nq == revolute.model.nq + 4 and m.nv == revolute.model.nv + 1  # (cos, sin) each, and the wheel
+    assert [(h.joint, h.value) for h in robot.held] == [("wheel_spin", 2.5)]
+    iq = m.joints[m.getJointId("wheel_spin")].idx_q
+    np.testing.assert_allclose(robot.home_q[iq : iq + 2], [np.cos(2.5), np.sin(2.5)], atol=1e-15)
+    np.testing.assert_allclose(robot.home_pose, revolute.home_pose, atol=1e-12)
+    T = torch.as_tensor(pkpmp.sample_workspace(revolute, 8, seed=1))
+    q0, J0 = PinocchioKinematics(revolute).q_a_and_J_inv(T)
+    q1, J1 = PinocchioKinematics(robot).q_a_and_J_inv(T)
+    np.testing.assert_allclose(q1.numpy(), q0.numpy(), atol=1e-12, rtol=0)
+    np.testing.assert_allclose(J1.numpy(), J0.numpy(), atol=1e-10, rtol=0)
+    fk = solve_fk(robot, q1.numpy())
+    assert fk.ok.all()
+    np.testing.assert_allclose(fk.pose, T.numpy(), atol=1e-10, rtol=0)
+    assert cross_check(robot, n_poses=8, seed=1).agrees
+    with pytest.raises(RobotDescriptionError, match="a continuous joint needs a stroke"):
+        parse_robot(text.replace('<joint name="mot1" type="revolute">', '<joint name="mot1" type="continuous">'))

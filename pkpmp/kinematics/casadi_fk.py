@@ -30,10 +30,10 @@ import pinocchio as pin
 import torch
 
 from pkpmp.errors import KinematicsError, LimitError
-from pkpmp.kinematics.legs import joint_axis_local
 from pkpmp.kinematics.limits import check_stroke
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.robot.description import Robot
+from pkpmp.robot.joints import joint_axis_local, joint_kind
 
 __all__ = ["FKResult", "CasadiFK", "solve_fk"]
 
@@ -90,8 +90,8 @@ class CasadiFK:
     """Reusable FK solver for one robot: build it once, solve many times (``benchmarks/kinematics.py``).
 
     Raises:
-        KinematicsError: a joint type the expression builder does not know (spherical, continuous,
-            mimic: the Pinocchio path handles those), or no square forward system at home.
+        KinematicsError: a joint type the expression builder does not know (mimic: the Pinocchio path
+            handles it), or no square forward system at home.
     """
 
     def __init__(self, robot: Robot, tol: float = 1e-12, max_iter: int = 50):
@@ -104,13 +104,15 @@ class CasadiFK:
         act = set(robot.actuator_joint_ids)
         held = set(robot.held_joint_ids)
         moving = [j for j in range(1, m.njoints) if m.joints[j].nv > 0]
-        for j in moving:
-            short = m.joints[j].shortname()
-            one_dof = m.joints[j].nq == 1 and m.joints[j].nv == 1 and short != "JointModelMimic"
-            if not (one_dof or short == "JointModelSpherical"):
+        kinds = {j: joint_kind(m, j) for j in moving}
+        for j, kind in kinds.items():
+            if kind not in ("revolute", "continuous", "prismatic", "spherical"):
                 raise KinematicsError(
-                    f"CasADi FK: joint {m.names[j]!r} is {short}; it builds 1-DoF and spherical joints only"
+                    f"CasADi FK: joint {m.names[j]!r} is {m.joints[j].shortname()}; it builds revolute, continuous, "
+                    "prismatic and spherical joints only"
                 )
+        # a continuous joint's configuration is (cos, sin) (Pinocchio's JointModelRUB*); its unknown is the angle
+        self._continuous = {j for j, kind in kinds.items() if kind == "continuous"}
         if robot.legs:  # platform on a pose chain: the square system of pose + passive leg joints
             unknown_v = [m.joints[j].idx_v for j in list(robot.pose_joint_ids) + list(robot.passive_joint_ids)]
             rows = np.arange(mech.n_closure_rows)
@@ -122,7 +124,7 @@ class CasadiFK:
             fixed = {m.joints[j].idx_v for j in act} | {m.joints[j].idx_v for j in held}
             unknown_v = sorted(int(mech.free_v[c]) for c in pcol if int(mech.free_v[c]) not in fixed)
         self._unknown_v = unknown_v
-        self._spherical = [j for j in moving if m.joints[j].shortname() == "JointModelSpherical"]
+        self._spherical = [j for j, kind in kinds.items() if kind == "spherical"]
         # a spherical joint turns by exp(w) from its home rotation; w's components are unknowns (or 0: idle)
         self._R_home = {j: pin.Quaternion(self._home_q[m.joints[j].idx_q : m.joints[j].idx_q + 4]).matrix()
                         for j in self._spherical}  # fmt: skip
@@ -138,7 +140,7 @@ class CasadiFK:
                 return x[slot[v]]
             if j in act_k:
                 return p[act_k[j]]
-            return float(self._home_q[m.joints[j].idx_q])  # held, or idle and left out of the square system
+            return self._angle_or_value(self._home_q[None], j)[0]  # held, or idle and out of the square system
 
         def oMi(j: int):
             if j in placements:
@@ -152,7 +154,7 @@ class CasadiFK:
                 R = R @ ca.DM(self._R_home[j]) @ _exp3(w)
             elif m.joints[j].nv:
                 axis = joint_axis_local(m, j)
-                if m.joints[j].shortname().startswith("JointModelR"):
+                if kinds[j] != "prismatic":
                     R = R @ _rot(axis, joint_value(j))
                 else:
                     t = t + R @ (ca.DM(axis) * joint_value(j))
@@ -228,8 +230,13 @@ class CasadiFK:
                 iq = m.joints[j].idx_q
                 X[:, k] = [pin.log3(self._R_home[j].T @ pin.Quaternion(qq[iq : iq + 4]).matrix())[i] for qq in q]
             else:
-                X[:, k] = q[:, m.joints[j].idx_q]
+                X[:, k] = self._angle_or_value(q, j)
         return X
+
+    def _angle_or_value(self, q: np.ndarray, j: int) -> np.ndarray:
+        """A 1-DoF joint's value in configurations ``(N, nq)``: the angle of a continuous joint's (cos, sin)."""
+        iq = self.robot.model.joints[j].idx_q
+        return np.arctan2(q[:, iq + 1], q[:, iq]) if j in self._continuous else q[:, iq]
 
     def seed_from_pose(self, pose: np.ndarray) -> np.ndarray:
         """Unknown-vector seeds ``(N, n_x)`` from pose seeds: the other joints from Pinocchio assembly."""
@@ -245,6 +252,8 @@ class CasadiFK:
             j = next(j for j in range(1, m.njoints) if m.joints[j].idx_v <= v < m.joints[j].idx_v + m.joints[j].nv)
             if j in w:
                 w[j][:, v - m.joints[j].idx_v] = X[:, k]
+            elif j in self._continuous:
+                q[:, m.joints[j].idx_q], q[:, m.joints[j].idx_q + 1] = np.cos(X[:, k]), np.sin(X[:, k])
             else:
                 q[:, m.joints[j].idx_q] = X[:, k]
         for j, wj in w.items():

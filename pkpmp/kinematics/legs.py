@@ -23,8 +23,9 @@ import pinocchio as pin
 
 from pkpmp.errors import KinematicsError, RobotDescriptionError
 from pkpmp.robot.description import Leg, Robot
+from pkpmp.robot.joints import axes_meet, joint_axis_local, joint_kind
 
-__all__ = ["LegGeometry", "joint_axis_local", "leg_geometry"]
+__all__ = ["LegGeometry", "leg_geometry"]
 
 _TOL = 1e-9
 #: how far apart the axes of a "concurrent" set of joints may pass, and a slider's line from the pivots [m]:
@@ -63,19 +64,8 @@ class LegGeometry:
     length_sign: float = 1.0
 
 
-def joint_axis_local(model: pin.Model, jid: int) -> np.ndarray:
-    """Unit axis of a 1-DoF revolute or prismatic joint in its own frame."""
-    short = model.joints[jid].shortname()
-    named = {"X": [1.0, 0, 0], "Y": [0, 1.0, 0], "Z": [0, 0, 1.0]}
-    if short[-1] in named and short[:-1] in ("JointModelR", "JointModelP"):
-        return np.array(named[short[-1]])
-    if short in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
-        return np.asarray(model.joints[jid].extract().axis, dtype=float)
-    raise KinematicsError(f"joint {model.names[jid]!r} ({short}) is not a 1-DoF revolute or prismatic joint")
-
-
 def _is_revolute(model, jid) -> bool:
-    return model.joints[jid].shortname().startswith("JointModelR")
+    return joint_kind(model, jid) in ("revolute", "continuous")
 
 
 def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
@@ -152,14 +142,6 @@ def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:
     return float(np.arctan2(B, A) + branch * np.arccos(np.clip(C / np.hypot(A, B), -1, 1)))
 
 
-def _axes_meet(points: list[np.ndarray], axes: list[np.ndarray]) -> tuple[np.ndarray, float]:
-    """The point nearest to every line ``p + s a`` (least squares) and the largest distance to one."""
-    A = sum(np.eye(3) - np.outer(a, a) for a in axes)
-    b = sum((np.eye(3) - np.outer(a, a)) @ p for p, a in zip(points, axes))
-    c = np.linalg.lstsq(A, b, rcond=None)[0]
-    return c, max(float(np.linalg.norm((np.eye(3) - np.outer(a, a)) @ (c - p))) for p, a in zip(points, axes))
-
-
 def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
     """Closed-form length legs of a mechanism without a virtual pose chain (a CAD export of a Stewart
     platform), one per actuator, with the geometric tolerance of :data:`CAD_TOL`.
@@ -208,18 +190,14 @@ def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
         k = path.index(jid)
         moving = [j for j in path if j not in held and m.joints[j].nv > 0]
         before, after = [j for j in moving if path.index(j) < k], [j for j in moving if path.index(j) > k]
-        if (
-            not before
-            or not after
-            or any(not m.joints[j].shortname().startswith("JointModelR") for j in before + after)
-        ):
+        if not before or not after or any(not _is_revolute(m, j) for j in before + after):
             raise KinematicsError(f"leg of {a.joint!r}: revolutes, then the slider, then revolutes are needed")
 
         def world_axis(j):
             return d.oMi[j].rotation @ joint_axis_local(m, j)
 
-        B, gap_b = _axes_meet([d.oMi[j].translation for j in before], [world_axis(j) for j in before])
-        P, gap_p = _axes_meet([d.oMi[j].translation for j in after], [world_axis(j) for j in after])
+        B, gap_b = axes_meet([d.oMi[j].translation for j in before], [world_axis(j) for j in before])
+        P, gap_p = axes_meet([d.oMi[j].translation for j in after], [world_axis(j) for j in after])
         for where, gap in (("base-side", gap_b), ("output-side", gap_p)):
             if gap > CAD_TOL:
                 raise KinematicsError(

@@ -21,6 +21,7 @@ from pkpmp.robot import designs
 from pkpmp.robot.assembly import TASK_COORDINATES
 from pkpmp.robot.description import Actuator, Closure, HeldJoint, Leg, Robot, Task, frame_id
 from pkpmp.robot.inference import ASSEMBLY_TOL, assemble_home, check_mobility, infer_workspace
+from pkpmp.robot.joints import ONE_DOF, joint_kind, set_joint_value
 from pkpmp.robot.spherical import merge_sphericals
 
 __all__ = ["example_names", "load_robot", "parse_robot"]
@@ -334,14 +335,11 @@ def _parse_actuators(block, model, joints) -> tuple[Actuator, ...]:
         if any(a.joint == jn for a in out):
             raise RobotDescriptionError(f"joint {jn!r} is declared as an actuator twice")
         jid = model.getJointId(jn)
-        short = model.joints[jid].shortname()
-        if short.startswith("JointModelP"):
-            kind = "prismatic"
-        elif short.startswith("JointModelR") and model.joints[jid].nq == 1:
-            kind = "revolute"
-        else:
+        kind = joint_kind(model, jid)
+        if kind not in ("prismatic", "revolute"):
             raise RobotDescriptionError(
-                f"actuator joint {jn!r} is {short}; actuators must be prismatic or (bounded) revolute"
+                f"actuator joint {jn!r} is {model.joints[jid].shortname()}; actuators must be prismatic or (bounded) "
+                "revolute"
             )
         what = f"actuator {jn!r}"
         lo, hi = _num(el, "min", what), _num(el, "max", what)
@@ -500,16 +498,15 @@ def _parse_general_actuators(block, model, joints) -> tuple[tuple[Actuator, ...]
             raise RobotDescriptionError("actuator: " + did_you_mean("joint", jn, joints))
         if any(a.joint == jn for a in out):
             raise RobotDescriptionError(f"joint {jn!r} is declared as an actuator twice")
-        jm = model.joints[model.getJointId(jn)]
-        short = jm.shortname()
-        if short == "JointModelMimic":
+        jid = model.getJointId(jn)
+        kind = joint_kind(model, jid)
+        if kind == "mimic":
             raise RobotDescriptionError(f"actuator {jn!r} is a <mimic> joint; actuate its primary joint instead")
-        if jm.nq != 1 or jm.nv != 1 or not short.startswith(("JointModelP", "JointModelR")):
+        if kind not in ("prismatic", "revolute"):
             raise RobotDescriptionError(
-                f"actuator joint {jn!r} is {short}; an actuator is a prismatic or revolute joint with limits "
-                "(a continuous joint needs a stroke: write it as a revolute with <limit lower upper>)"
+                f"actuator joint {jn!r} is {model.joints[jid].shortname()}; an actuator is a prismatic or revolute "
+                "joint with limits (a continuous joint needs a stroke: write it as a revolute with <limit lower upper>)"
             )
-        kind = "prismatic" if short.startswith("JointModelP") else "revolute"
         what = f"actuator {jn!r}"
         offset = _num(el, "offset", what) if el.get("offset") is not None else 0.0
         if el.get("min") is not None or el.get("max") is not None:
@@ -549,10 +546,10 @@ def _parse_held(block, model, joints, closures, actuators) -> tuple[tuple[HeldJo
         jn = el.get("joint", "")
         if jn not in joints or not model.existJointName(jn):
             raise RobotDescriptionError("hold: " + did_you_mean("joint", jn, joints))
-        jm = model.joints[model.getJointId(jn)]
-        if jm.nq != 1:
+        if joint_kind(model, model.getJointId(jn)) not in ONE_DOF:
             raise RobotDescriptionError(
-                f"hold joint {jn!r} is {jm.shortname()}; only 1-DoF joints can be held at a value"
+                f"hold joint {jn!r} is {model.joints[model.getJointId(jn)].shortname()}; only 1-DoF joints (revolute, "
+                "continuous, prismatic) can be held at a value"
             )
         held[jn] = _num(el, "value", f"hold {jn!r}") if el.get("value") is not None else 0.0
     loops = _loop_joints(model, closures)
@@ -563,7 +560,7 @@ def _parse_held(block, model, joints, closures, actuators) -> tuple[tuple[HeldJo
     for j in range(1, model.njoints):
         n = model.names[j]
         if j not in loops and n not in actuated and n not in held and model.joints[j].nv > 0:
-            if model.joints[j].nq != 1:
+            if joint_kind(model, j) not in ONE_DOF:
                 raise RobotDescriptionError(
                     f"joint {n!r} ({model.joints[j].shortname()}) is outside every loop and not actuated; pkpmp "
                     "holds such joints at a value, which needs a 1-DoF joint: actuate it or make it fixed"
@@ -610,7 +607,7 @@ def _parse_mechanism(root, block, model, links, joints, text, source, name, sphe
     mech = robot.mechanism
     q = pin.neutral(model)
     for h in held:
-        q[model.joints[model.getJointId(h.joint)].idx_q] = h.value
+        set_joint_value(model, q, model.getJointId(h.joint), h.value)
     mid = (robot.stroke_lower + robot.stroke_upper) / 2
     home_q = assemble_home(mech, [c.name for c in closures], mid, task_home, q0=q)
     mech.update(home_q)

@@ -17,21 +17,12 @@ import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
+from pkpmp.robot.joints import axes_meet, joint_axis_local, joint_kind
 
 __all__ = ["SPHERICAL_TOL", "merge_sphericals", "spherical_candidates"]
 
 #: how far apart the three axes of a spherical joint may pass [m] (CAD tolerance)
 SPHERICAL_TOL = 1e-6
-
-
-def _axis(model: pin.Model, j: int) -> np.ndarray:
-    short = model.joints[j].shortname()
-    named = {"JointModelRX": (1.0, 0, 0), "JointModelRY": (0, 1.0, 0), "JointModelRZ": (0, 0, 1.0)}
-    if short in named:
-        return np.array(named[short])
-    if short == "JointModelRevoluteUnaligned":
-        return np.asarray(model.joints[j].extract().axis, dtype=float)
-    raise RobotDescriptionError(f"spherical: joint {model.names[j]!r} is {short}, not a revolute")
 
 
 def _is_chain(model: pin.Model, js: list[int]) -> bool:
@@ -48,14 +39,14 @@ def _meeting_point(model: pin.Model, js: list[int]) -> tuple[np.ndarray, float, 
         The least-squares point nearest to the three axes, its largest distance to one of them [m], the
         determinant of the three unit axes (0 when coplanar, 1 when orthogonal), and the third joint's frame.
     """
+    for j in js:
+        if joint_kind(model, j) not in ("revolute", "continuous"):
+            raise RobotDescriptionError(f"spherical: joint {model.names[j]!r} is {model.joints[j].shortname()}, "
+                                        "not a revolute")  # fmt: skip
     A1, A2, A3 = (model.jointPlacements[j] for j in js)
     frames = (A1, A1 * A2, A1 * A2 * A3)
-    axes = [F.rotation @ _axis(model, j) for F, j in zip(frames, js)]
-    projectors = [np.eye(3) - np.outer(x, x) for x in axes]  # onto the plane normal to each axis
-    origins = [F.translation for F in frames]
-    rhs = sum(P @ o for P, o in zip(projectors, origins))
-    centre = np.linalg.lstsq(sum(projectors), rhs, rcond=None)[0]
-    gap = max(float(np.linalg.norm(P @ (centre - o))) for P, o in zip(projectors, origins))
+    axes = [F.rotation @ joint_axis_local(model, j) for F, j in zip(frames, js)]
+    centre, gap = axes_meet([F.translation for F in frames], axes)
     return centre, gap, abs(float(np.linalg.det(np.array(axes)))), frames[2]
 
 

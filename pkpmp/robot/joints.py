@@ -1,0 +1,78 @@
+"""What a Pinocchio joint is, and where joint axes meet: one implementation for the loader, the closed-form
+detection, spherical merging and CasADi FK.
+
+Facts of Pinocchio 4.1 relied on (``JointModel.shortname()``): URDF ``revolute`` joints load as
+``JointModelR{X,Y,Z}`` or ``JointModelRevoluteUnaligned`` (``nq = nv = 1``); ``continuous`` ones as
+``JointModelRUB{X,Y,Z}`` or ``JointModelRevoluteUnboundedUnaligned`` with ``q = (cos, sin)`` (``nq = 2``,
+``nv = 1``); ``prismatic`` as ``JointModelP{X,Y,Z}`` or ``JointModelPrismaticUnaligned``; with
+``mimic=True`` a mimicking joint is ``JointModelMimic`` (``nv = 0``).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+from pkpmp.errors import RobotDescriptionError
+
+__all__ = ["ONE_DOF", "axes_meet", "joint_axis_local", "joint_kind", "set_joint_value"]
+
+_AXIS = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+_KINDS = {
+    "JointModelR": "revolute",
+    "JointModelRevoluteUnaligned": "revolute",
+    "JointModelRUB": "continuous",
+    "JointModelRevoluteUnboundedUnaligned": "continuous",
+    "JointModelP": "prismatic",
+    "JointModelPrismaticUnaligned": "prismatic",
+    "JointModelSpherical": "spherical",
+    "JointModelMimic": "mimic",
+}
+
+
+#: the joint kinds with one scalar value (an angle or a length)
+ONE_DOF = ("revolute", "continuous", "prismatic")
+
+
+def _stem(short: str) -> str:
+    """``JointModelRX -> JointModelR``, ``JointModelRUBZ -> JointModelRUB``; other names unchanged."""
+    return short[:-1] if short[-1] in _AXIS and short[:-1] in _KINDS else short
+
+
+def joint_kind(model: pin.Model, jid: int) -> Literal["revolute", "continuous", "prismatic", "spherical", "mimic",
+                                                      "other"]:  # fmt: skip
+    """The kind of joint ``jid``: ``"other"`` for anything pkpmp does not build on (free flyer, planar...)."""
+    return _KINDS.get(_stem(model.joints[jid].shortname()), "other")
+
+
+def joint_axis_local(model: pin.Model, jid: int) -> np.ndarray:
+    """Unit axis of a 1-DoF revolute, continuous or prismatic joint, in its own frame.
+
+    Raises:
+        RobotDescriptionError: the joint is not one of those (the message names its type).
+    """
+    short = model.joints[jid].shortname()
+    if joint_kind(model, jid) not in ONE_DOF:
+        raise RobotDescriptionError(f"joint {model.names[jid]!r} ({short}) is not a 1-DoF revolute or prismatic joint")
+    if short[-1] in _AXIS and _stem(short) != short:
+        return np.array(_AXIS[short[-1]])
+    return np.asarray(model.joints[jid].extract().axis, dtype=float)
+
+
+def axes_meet(points: list[np.ndarray], axes: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """The point nearest to every line ``p + s a`` (least squares, unit ``a``) and its largest distance to
+    one of them [same unit as ``p``]."""
+    projectors = [np.eye(3) - np.outer(a, a) for a in axes]  # onto the plane normal to each axis
+    c = np.linalg.lstsq(sum(projectors), sum(P @ p for P, p in zip(projectors, points)), rcond=None)[0]
+    return c, max(float(np.linalg.norm(P @ (c - p))) for P, p in zip(projectors, points))
+
+
+def set_joint_value(model: pin.Model, q: np.ndarray, jid: int, value: float) -> None:
+    """Write a 1-DoF joint's value into configuration ``q`` (in place): ``(cos, sin)`` for a continuous joint."""
+    iq = model.joints[jid].idx_q
+    if joint_kind(model, jid) == "continuous":
+        q[iq : iq + 2] = np.cos(value), np.sin(value)
+    else:
+        q[iq] = value
