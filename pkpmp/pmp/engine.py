@@ -25,6 +25,7 @@ trajectories, statuses and guard decisions.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -247,15 +248,93 @@ def _nan_where_failed(X: torch.Tensor, info: torch.Tensor) -> torch.Tensor:
     return torch.where((info == 0).reshape(*info.shape, *([1] * (X.dim() - info.dim()))), X, torch.nan)
 
 
-def _mapping(cfg: PMPConfig, J: torch.Tensor, A: torch.Tensor | None) -> torch.Tensor:
-    Jt = J.transpose(-1, -2)
+class _TorchOps:
+    """Linear algebra of the batched loop: ``(B, m, n)`` tensors; a failed (singular) solve gives NaN for that
+    sample, and non-finite matrices are zeroed first (see :func:`_finite_or_zero`)."""
+
+    @staticmethod
+    def solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return _nan_where_failed(*torch.linalg.solve_ex(_finite_or_zero(A), b))
+
+    @staticmethod
+    def inv(A: torch.Tensor) -> torch.Tensor:
+        return _nan_where_failed(*torch.linalg.inv_ex(_finite_or_zero(A)))
+
+    metric = staticmethod(_metric)
+
+
+class _NumpyOps:
+    """The same for one robot: ``(m, n)`` float64 arrays (numpy's solve already passes NaN through)."""
+
+    @staticmethod
+    def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+        try:
+            return np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:  # exactly singular: a NaN step, which the guard stops
+            return np.full(np.broadcast_shapes(A.shape[:-1], b.shape), np.nan)
+
+    @staticmethod
+    def inv(A: np.ndarray) -> np.ndarray:
+        try:
+            return np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            return np.full_like(A, np.nan)
+
+    @staticmethod
+    def metric(J: np.ndarray) -> np.ndarray:
+        JtJ = J.T @ J
+        return np.linalg.pinv(JtJ) if np.isfinite(JtJ).all() else np.zeros_like(JtJ)
+
+
+def _matvec(M, v):
+    """``M @ v`` for a matrix and a vector, batched or not, torch or numpy."""
+    return (M @ v[..., None])[..., 0]
+
+
+def _mapping(ops, cfg: PMPConfig, J, A):
+    """The map ``M`` from actuator force to pose rate (paper eq. 3: ``A J_inv^T``; or ``J_inv^-1``,
+    ``J_inv^T``, damped least squares), for either loop's arrays."""
+    Jt = J.swapaxes(-1, -2)
     if cfg.mapping == "transpose":
         return Jt
     if cfg.mapping == "dls":
-        eye = torch.eye(J.shape[-2], dtype=J.dtype, device=J.device)
-        inv, info = torch.linalg.inv_ex(_finite_or_zero(J @ Jt + cfg.dls_lambda**2 * eye))
-        return Jt @ _nan_where_failed(inv, info)
+        return Jt @ ops.inv(J @ Jt + cfg.dls_lambda**2 * _eye_like(J, J.shape[-2]))
+    if isinstance(cfg.admittance, str) and cfg.admittance == "metric_updated":
+        A = ops.metric(J)
     return A @ Jt
+
+
+def _eye_like(X, n: int):
+    if isinstance(X, torch.Tensor):
+        return torch.eye(n, dtype=X.dtype, device=X.device)
+    return _np_eye(n)
+
+
+@functools.cache
+def _np_eye(n: int) -> np.ndarray:
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
+
+
+def _pose_rate(ops, plan_flags: tuple[bool, bool], cfg: PMPConfig, S, D, J, F, A):
+    """One PMP step's pose rate ``dT/dt`` and the actuator force after damping: the equations of both
+    loops, written once (torch ``(B, ...)`` tensors with :class:`_TorchOps`, numpy with :class:`_NumpyOps`).
+
+    ``dT = S M F`` with ``S = (I - B_Q) C``; with actuator damping ``D`` the force ``F - D J dT`` is
+    implicit in ``dT``: ``(I + S M D J) dT = S M F``. With the updated metric and a square ``J`` the
+    mapping is ``J^-1``: a solve, not an inverse.
+    """
+    exact_inverse, damped = plan_flags
+    if exact_inverse and not damped:
+        return S * ops.solve(J, F), F
+    M = ops.inv(J) if exact_inverse else _mapping(ops, cfg, J, A)
+    G = S[..., None] * M
+    dT = _matvec(G, F)
+    if damped:
+        dT = ops.solve(_eye_like(J, J.shape[-1]) + G @ (D[:, None] * J), dT)
+        F = F - D * _matvec(J, dT)
+    return dT, F
 
 
 def _admittance(cfg: PMPConfig, J0: torch.Tensor) -> torch.Tensor | None:
@@ -279,7 +358,7 @@ def stable_gain_limit(
     """
     finite_J = _finite_rows(J0)
     J0 = _finite_or_zero(J0)
-    G = ((1 - bq) * c).unsqueeze(-1) * _mapping(cfg, J0, A)
+    G = ((1 - bq) * c).unsqueeze(-1) * _mapping(_TorchOps, cfg, J0, A)
     P = J0 @ G * K
     finite = finite_J & _finite_rows(P)
     P = _finite_or_zero(P)
@@ -548,34 +627,15 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
     alive = _finite_rows(J0)
     valid = np.where(alive.cpu().numpy(), steps, 0)
     status = ["ok" if a else _BAD_START for a in alive.tolist()]
-    eye = torch.eye(n_pose, dtype=q0.dtype, device=q0.device)
-    damped, exact_inverse = plan.damped, plan.exact_inverse
+    flags = (plan.exact_inverse, plan.damped)
     all_alive = bool(alive.all())
     t_start = time.perf_counter()
     for k in range(steps):
         e = q_ref[k] - q
         F = (K if gain is None else K * gain[k]) * e + D * dq_ref[k]
-        if exact_inverse and not damped:
-            # solve_ex never raises: a singular or non-finite J gives info != 0 or NaN, and the
-            # NaN step is caught by the guard for that sample only.
-            sol, info = torch.linalg.solve_ex(J, F)
-            dT = S * _nan_where_failed(sol, info)
-        else:
-            if exact_inverse:
-                M, info = torch.linalg.inv_ex(J)
-                M = _nan_where_failed(M, info)
-            else:
-                if cfg.admittance == "metric_updated" and cfg.mapping == "admittance":
-                    A = _metric(J)
-                M = _mapping(cfg, J, A)
-            G = S.unsqueeze(-1) * M
-            rhs = (G @ F.unsqueeze(-1)).squeeze(-1)
-            if damped:
-                sol, info = torch.linalg.solve_ex(_finite_or_zero(eye + G @ (D.unsqueeze(-1) * J)), rhs)
-                dT = _nan_where_failed(sol, info)
-                F = F - D * (J @ dT.unsqueeze(-1)).squeeze(-1)
-            else:
-                dT = rhs
+        # solve_ex never raises: a singular or non-finite J gives NaN for that sample only, and the guard
+        # stops it.
+        dT, F = _pose_rate(_TorchOps, flags, cfg, S, D, J, F, A)
         T_new = T + dT * cfg.dt
         if cfg.feedback == "model":
             q_new, J_new = schema.q_a_and_J_inv(T_new)
@@ -627,20 +687,6 @@ def _measured(q, like: torch.Tensor) -> torch.Tensor:
     return q.reshape(like.shape)
 
 
-def _np_solve(J: np.ndarray, F: np.ndarray) -> np.ndarray:
-    try:
-        return np.linalg.solve(J, F)
-    except np.linalg.LinAlgError:  # exactly singular: a NaN step, which the guard stops
-        return np.full(np.broadcast_shapes(J.shape[:-1], F.shape), np.nan)
-
-
-def _np_inv(J: np.ndarray) -> np.ndarray:
-    try:
-        return np.linalg.inv(J)
-    except np.linalg.LinAlgError:
-        return np.full_like(J, np.nan)
-
-
 def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
     """The same step for one robot on the CPU in float64 numpy, the schema evaluated by its one-pose
     kernel (``schema.pose_kernel()``): a batch-1 torch step makes hundreds of aten calls, numpy far
@@ -658,10 +704,7 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
     force, rate = np.zeros((steps + 1, n_act)), np.zeros((steps + 1, n_pose))
     pose[0], qs[0] = T, q
     status, valid, steps_run = "ok", steps, steps
-    damped, exact_inverse = plan.damped, plan.exact_inverse
-    updated = cfg.mapping == "admittance" and cfg.admittance == "metric_updated"
-    eye_pose, eye_act = np.eye(n_pose), np.eye(n_act)
-    DJ = D[:, None]
+    damped, flags = plan.damped, (plan.exact_inverse, plan.damped)
     if not np.isfinite(J).all():
         pose[1:], qs[1:] = T, q
         steps = steps_run = 0
@@ -671,25 +714,7 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
         F = (K if gain is None else K * gain[k]) * (q_ref[k] - q)
         if damped:
             F = F + D * dq_ref[k]
-        if exact_inverse and not damped:
-            dT = S * _np_solve(J, F)
-        else:
-            if exact_inverse:
-                M = _np_inv(J)
-            elif cfg.mapping == "transpose":
-                M = J.T
-            elif cfg.mapping == "dls":
-                M = J.T @ _np_inv(J @ J.T + cfg.dls_lambda**2 * eye_act)
-            else:
-                if updated:
-                    JtJ = J.T @ J
-                    A = np.linalg.pinv(JtJ) if np.isfinite(JtJ).all() else np.zeros((n_pose, n_pose))
-                M = A @ J.T
-            G = S[:, None] * M
-            dT = G @ F
-            if damped:
-                dT = _np_solve(eye_pose + G @ (DJ * J), dT)
-                F = F - D * (J @ dT)
+        dT, F = _pose_rate(_NumpyOps, flags, cfg, S, D, J, F, A)
         T_new = T + dT * dt
         if cfg.feedback == "model":
             q_new, J_new = kernel(T_new)
