@@ -161,3 +161,5 @@ def test_euler_rate_map_matches_pinocchio():
         np.testing.assert_allclose(E, pin.rpy.computeRpyJacobian(rpy, pin.WORLD), atol=1e-14)
         R = rotation_from_rpy(torch.as_tensor(rpy)).numpy()
         np.testing.assert_allclose(R, pin.rpy.rpyToMatrix(*rpy), atol=1e-14)
+        R_pk = pk.transforms.euler_angles_to_matrix(torch.as_tensor(rpy).flip(-1), "ZYX").numpy()
+        np.testing.assert_allclose(R, R_pk, atol=1e-14)  # the library's form of the same convention

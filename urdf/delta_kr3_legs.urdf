@@ -83,7 +83,7 @@
   <joint name="leg2_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg2_mount"/>
-    <origin xyz="-0.24248711305964282 -0.14000000000000004 0" rpy="-2.9488555505220373 -0.30146276416974244 -0.05788156296635788"/>
+    <origin xyz="-0.24248711305964282 -0.14000000000000004 0" rpy="-2.948855550522037 -0.3014627641697425 -0.05788156296635805"/>
   </joint>
   <joint name="leg2_u1" type="revolute">
     <parent link="leg2_mount"/>
@@ -125,7 +125,7 @@
   <joint name="leg3_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg3_mount"/>
-    <origin xyz="0.24248711305964277 -0.14000000000000012 0" rpy="-2.9488555505220373 0.30146276416974255 0.05788156296635792"/>
+    <origin xyz="0.24248711305964277 -0.14000000000000012 0" rpy="-2.9488555505220373 0.3014627641697425 0.05788156296635792"/>
   </joint>
   <joint name="leg3_u1" type="revolute">
     <parent link="leg3_mount"/>

@@ -65,7 +65,7 @@
   <joint name="leg1_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg1_mount"/>
-    <origin xyz="0.3 0 0" rpy="-0.05741028080513561 -0.02764483393135891 0.001588639936235858"/>
+    <origin xyz="0.3 0 0" rpy="-0.05741028080513563 -0.02764483393135891 0.001588639936235858"/>
   </joint>
   <joint name="leg1_u1" type="revolute">
     <parent link="leg1_mount"/>
@@ -149,7 +149,7 @@
   <joint name="leg3_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg3_mount"/>
-    <origin xyz="-0.14999999999999994 0.2598076211353316 0" rpy="0.05273691495015254 -0.035767883379293174 -0.0018876336841138872"/>
+    <origin xyz="-0.14999999999999994 0.2598076211353316 0" rpy="0.052736914950152425 -0.03576788337929315 -0.0018876336841140429"/>
   </joint>
   <joint name="leg3_u1" type="revolute">
     <parent link="leg3_mount"/>
@@ -191,7 +191,7 @@
   <joint name="leg4_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg4_mount"/>
-    <origin xyz="-0.3 0 0" rpy="-0.05741028080513565 0.027644833931358956 -0.0015886399362358616"/>
+    <origin xyz="-0.3 0 0" rpy="-0.05741028080513555 0.027644833931358637 -0.001588639936235925"/>
   </joint>
   <joint name="leg4_u1" type="revolute">
     <parent link="leg4_mount"/>
@@ -233,7 +233,7 @@
   <joint name="leg5_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg5_mount"/>
-    <origin xyz="-0.15000000000000013 -0.2598076211353315 0" rpy="0.004708868748213287 0.0635389151170737 0.00029899733437159016"/>
+    <origin xyz="-0.15000000000000013 -0.2598076211353315 0" rpy="0.004708868748213288 0.0635389151170737 0.00029899733437159016"/>
   </joint>
   <joint name="leg5_u1" type="revolute">
     <parent link="leg5_mount"/>
@@ -275,7 +275,7 @@
   <joint name="leg6_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg6_mount"/>
-    <origin xyz="0.15000000000000002 -0.25980762113533157 0" rpy="0.004708868748213242 -0.06353891511707369 -0.00029899733437158723"/>
+    <origin xyz="0.15000000000000002 -0.25980762113533157 0" rpy="0.004708868748213302 -0.06353891511707355 -0.0002989973343714425"/>
   </joint>
   <joint name="leg6_u1" type="revolute">
     <parent link="leg6_mount"/>

@@ -107,7 +107,7 @@
   <joint name="leg2_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg2_mount"/>
-    <origin xyz="-0.08610377228214519 0.2078728948150395 0" rpy="0.10639962361480192 0.32063045289597775 0.033647845780786535"/>
+    <origin xyz="-0.08610377228214519 0.2078728948150395 0" rpy="0.10639962361480193 0.32063045289597775 0.033647845780786535"/>
   </joint>
   <joint name="leg2_u1" type="revolute">
     <parent link="leg2_mount"/>
@@ -149,7 +149,7 @@
   <joint name="leg3_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg3_mount"/>
-    <origin xyz="-0.13697132152696215 0.1785045015655279 0" rpy="0.3298387160326712 -0.07160760914705872 -0.02448864209367759"/>
+    <origin xyz="-0.13697132152696215 0.1785045015655279 0" rpy="0.329838716032671 -0.07160760914705877 -0.024488642093677626"/>
   </joint>
   <joint name="leg3_u1" type="revolute">
     <parent link="leg3_mount"/>
@@ -233,7 +233,7 @@
   <joint name="leg5_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg5_mount"/>
-    <origin xyz="-0.08610377228214514 -0.20787289481503954 0" rpy="-0.10639962361480197 0.32063045289597775 -0.033647845780786556"/>
+    <origin xyz="-0.08610377228214514 -0.20787289481503954 0" rpy="-0.10639962361480171 0.3206304528959776 -0.0336478457807865"/>
   </joint>
   <joint name="leg5_u1" type="revolute">
     <parent link="leg5_mount"/>
@@ -275,7 +275,7 @@
   <joint name="leg6_mount_fixed" type="fixed">
     <parent link="base"/>
     <child link="leg6_mount"/>
-    <origin xyz="0.22307509380910734 -0.02936839324951163 0" rpy="0.24249649579558333 -0.23671945799198624 -0.05794566322461055"/>
+    <origin xyz="0.22307509380910734 -0.02936839324951163 0" rpy="0.2424964957955833 -0.23671945799198602 -0.05794566322461048"/>
   </joint>
   <joint name="leg6_u1" type="revolute">
     <parent link="leg6_mount"/>

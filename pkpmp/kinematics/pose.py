@@ -3,6 +3,12 @@
 A 6-DoF pose is ``T = [x, y, z, roll, pitch, yaw]`` [m, m, m, rad, rad, rad] with
 ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (ROS, URDF ``rpy`` and ``pin.rpy`` agree).
 A translation-only robot (Delta) uses ``T = [x, y, z]`` and ``R = I``.
+
+One implementation per form: :func:`rotation_from_rpy` and :func:`euler_rate_to_angular_velocity` for
+batched torch tensors (autograd; ``pytorch_kinematics.transforms.euler_angles_to_matrix(rpy.flip(-1),
+"ZYX")`` gives the same matrices but takes three times longer on a 10,000-pose batch), ``pin.rpy``
+everywhere in numpy, CasADi's own expression in :mod:`pkpmp.kinematics.casadi_fk` (symbolic).
+``tests/test_kinematics.py`` checks the torch forms against ``pin.rpy`` and pytorch-kinematics.
 Arrays are batched on the leading axes.
 
 :func:`anchor_kernel` is the one-pose numpy form used by the one-robot PMP loop.
@@ -10,10 +16,10 @@ Arrays are batched on the leading axes.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
+import pinocchio as pin
 import torch
 
 POSE_NAMES_6 = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -81,8 +87,8 @@ def anchor_kernel(anchors: np.ndarray, n_pose: int) -> Callable[[np.ndarray], tu
     """One pose, numpy float64: ``T (n_pose,) -> (P_g (n, 3), dP_g/dT (n, 3, n_pose))``.
 
     ``P_g = t + R P_i`` and ``dP_g/dT = [I, -[R P_i]x E(rpy)]`` (column ``m`` of the rotation part is
-    ``E_m x R P_i``), the rotation and ``E`` built from Python floats, so one pose takes a handful
-    of numpy calls where a batch-1 torch evaluation needs several times more.
+    ``E_m x R P_i``), the rotation and ``E`` from ``pin.rpy`` (one C++ call each), so one pose takes a
+    handful of calls where a batch-1 torch evaluation needs several times more.
 
     Args:
         anchors: ``(n, 3)`` platform anchors in the platform frame [m].
@@ -95,16 +101,9 @@ def anchor_kernel(anchors: np.ndarray, n_pose: int) -> Callable[[np.ndarray], tu
         return lambda T: (anchors + T, eye.copy())
 
     def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        _, _, _, r, p, y = T.tolist()
-        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-        Rt = np.array(
-            [
-                [cy * cp, sy * cp, -sp],
-                [cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr],
-                [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr],
-            ]
-        )  # R^T
-        E = np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])
+        rpy = T[3:]
+        Rt = pin.rpy.rpyToMatrix(rpy).T
+        E = pin.rpy.computeRpyJacobian(rpy, pin.WORLD)  # = euler_rate_to_angular_velocity
         RP = anchors @ Rt
         dP = np.empty((n, 3, 6))
         dP[:, :, :3] = eye

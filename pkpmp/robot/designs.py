@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 
@@ -58,26 +59,6 @@ def _f(v: float) -> str:
 
 def _vec(v) -> str:
     return " ".join(_f(c) for c in v)
-
-
-def _rpy_from_matrix(R: np.ndarray) -> np.ndarray:
-    """URDF ``rpy`` (R = Rz Ry Rx) of a rotation matrix, away from pitch = +-90 deg."""
-    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    roll = math.atan2(R[2, 1], R[2, 2])
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    return np.array([roll, pitch, yaw])
-
-
-def _rotation_rpy(rpy) -> np.ndarray:
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def _frame_with_z(z: np.ndarray, x_hint: np.ndarray | None = None) -> np.ndarray:
@@ -222,7 +203,7 @@ class LinearLegDesign:
         poses = np.atleast_2d(poses)
         out = []
         for T in poses:
-            R = _rotation_rpy(T[3:]) if len(T) == 6 else np.eye(3)
+            R = pin.rpy.rpyToMatrix(np.asarray(T[3:], dtype=float)) if len(T) == 6 else np.eye(3)
             out.append(self.platform_anchors() @ R.T + T[:3] - self.base_pivots())
         return np.array(out)
 
@@ -262,7 +243,7 @@ class LinearLegDesign:
             names = [f"leg{k}_mount", f"leg{k}_cardan", f"leg{k}_cylinder", f"leg{k}_rod", f"leg{k}_tip"]
             for nm in names:
                 u.link(nm)
-            u.joint(f"leg{k}_mount_fixed", "fixed", "base", names[0], xyz=B[i], rpy=_rpy_from_matrix(R_leg))
+            u.joint(f"leg{k}_mount_fixed", "fixed", "base", names[0], xyz=B[i], rpy=pin.rpy.matrixToRpy(R_leg))
             u.joint(f"leg{k}_u1", "revolute", names[0], names[1], axis=(1, 0, 0), limit=(-1.5, 1.5))
             u.joint(f"leg{k}_u2", "revolute", names[1], names[2], axis=(0, 1, 0), limit=(-1.5, 1.5))
             # Prismatic joint placed at the retracted length: joint value = extension.
@@ -365,7 +346,7 @@ class RotaryDeltaDesign:
                 "base",
                 names[0],
                 xyz=C,
-                rpy=_rpy_from_matrix(R_arm),
+                rpy=pin.rpy.matrixToRpy(R_arm),
                 axis=(1, 0, 0),
                 limit=(lo - a, hi - a),
             )
@@ -375,7 +356,7 @@ class RotaryDeltaDesign:
                 names[0],
                 names[1],
                 xyz=(0, 0, la),
-                rpy=_rpy_from_matrix(R_arm.T @ R_fore),
+                rpy=pin.rpy.matrixToRpy(R_arm.T @ R_fore),
                 axis=(1, 0, 0),
                 limit=(-3.0, 3.0),
             )
