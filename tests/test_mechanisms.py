@@ -412,3 +412,16 @@ def test_continuous_joints_load_as_angles_on_every_path():
     assert cross_check(robot, n_poses=8, seed=1).agrees
     with pytest.raises(RobotDescriptionError, match="a continuous joint needs a stroke"):
         parse_robot(text.replace('<joint name="mot1" type="revolute">', '<joint name="mot1" type="continuous">'))
+
+
+def test_a_typo_in_the_block_is_refused_not_ignored():
+    text = _robot("five_bar").urdf_xml
+    cases = [
+        (text.replace('<actuator joint="mot2"', '<acuator joint="mot2"'), r"unknown element <acuator>; valid: "),
+        (text.replace('<actuator joint="mot2"', '<actuator jiont="mot2"'), r"<actuator>: unknown attribute 'jiont'"),
+        (text.replace("<task frame", "<task fame"), r"<task>: unknown attribute 'fame'; valid: coordinates, frame"),
+        (text.replace("  </pkpmp>", '    <hold joint="free1" vaule="0.2"/>\n  </pkpmp>'), r"unknown attribute 'vaule'"),
+    ]
+    for variant, match in cases:
+        with pytest.raises(RobotDescriptionError, match=match):
+            parse_robot(variant)

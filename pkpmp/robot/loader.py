@@ -139,6 +139,44 @@ def _check_tree(root: ET.Element) -> tuple[set[str], dict[str, ET.Element]]:
     return seen, joints
 
 
+#: what a ``<pkpmp>`` block may contain: element -> its attributes (docs/robot-format.md)
+_BLOCK_ELEMENTS = {
+    "pose_chain": {"platform"},
+    "task": {"frame", "reference", "coordinates"},
+    "closure": {"name", "tip", "anchor", "frame_a", "frame_b", "type"},
+    "actuator": {"joint", "offset", "min", "max"},
+    "hold": {"joint", "value"},
+    "spherical": {"joints"},
+}
+_COORDINATE = {"name", "joint", "min", "max", "home"}  # inside <pose_chain> or <task>
+
+
+def _check_block_schema(block: ET.Element) -> None:
+    """Refuse an element or attribute the block does not know: a typo (``<acuator>``, ``vaule=``) would
+    otherwise be ignored and the robot silently built without it."""
+
+    def check(el: ET.Element, where: str, allowed: set[str]) -> None:
+        for attr in el.attrib:
+            if attr not in allowed:
+                raise RobotDescriptionError(f"{where}: unknown attribute {attr!r}; valid: {', '.join(sorted(allowed))}")
+
+    check(block, "<pkpmp>", {"version"})
+    for el in block:
+        if not isinstance(el.tag, str):  # a comment or processing instruction
+            continue
+        if el.tag not in _BLOCK_ELEMENTS:
+            raise RobotDescriptionError(
+                "<pkpmp> block: " + did_you_mean("element", f"<{el.tag}>", [f"<{t}>" for t in _BLOCK_ELEMENTS])
+            )
+        check(el, f"<{el.tag}>", _BLOCK_ELEMENTS[el.tag])
+        for child in el:
+            if not isinstance(child.tag, str):
+                continue
+            if el.tag not in ("pose_chain", "task") or child.tag != "coordinate":
+                raise RobotDescriptionError(f"<{el.tag}> cannot contain <{child.tag}>")
+            check(child, f"<{el.tag}><coordinate>", _COORDINATE)
+
+
 def parse_robot(text: str, source: str = "<string>") -> Robot:
     """Parse and validate URDF text with a ``pkpmp`` block (see :func:`load_robot`)."""
     try:
@@ -154,6 +192,7 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
             f"{source} has no <pkpmp> block: a parallel robot needs its pose chain, closures and "
             "actuators declared (see docs/robot-format.md)"
         )
+    _check_block_schema(block)
     try:  # mimic=True: a <mimic> joint follows its primary (no DoF of its own), never an independent joint
         model = pin.buildModelFromXML(text, mimic=True)
     except Exception as e:  # Pinocchio raises bare RuntimeError / ValueError
