@@ -166,7 +166,7 @@ def _check_block_schema(block: ET.Element) -> None:
             continue
         if el.tag not in _BLOCK_ELEMENTS:
             raise RobotDescriptionError(
-                "<pkpmp> block: " + did_you_mean("element", f"<{el.tag}>", [f"<{t}>" for t in _BLOCK_ELEMENTS])
+                f"<pkpmp> block: unknown element <{el.tag}>; valid: " + ", ".join(f"<{t}>" for t in _BLOCK_ELEMENTS)
             )
         check(el, f"<{el.tag}>", _BLOCK_ELEMENTS[el.tag])
         for child in el:
