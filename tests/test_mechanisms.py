@@ -305,6 +305,11 @@ def test_spherical_joints_merge_revolute_triples_without_changing_the_kinematics
     assert fk.ok.all()
     np.testing.assert_allclose(fk.pose, T.numpy(), atol=1e-9, rtol=0)
     assert cross_check(spherical, n_poses=10, seed=2).agrees
+    # the CAD closed form still applies: a spherical joint's centre is a leg's pivot
+    from pkpmp.kinematics.closed_form import ClosedFormKinematics
+
+    assert isinstance(geometric_schema(spherical), ClosedFormKinematics)
+    np.testing.assert_allclose(geometric_schema(spherical).q_a(T).numpy(), q0.numpy(), atol=1e-10, rtol=0)
 
 
 def test_bad_spherical_declarations_are_refused():

@@ -142,6 +142,20 @@ def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:
     return float(np.arctan2(B, A) + branch * np.arccos(np.clip(C / np.hypot(A, B), -1, 1)))
 
 
+def _pivot(model: pin.Model, data: pin.Data, joints: list[int]) -> tuple[np.ndarray, float]:
+    """Where a group of joints pivots (world frame, at ``data``'s configuration) and how far it is from one
+    point: the axes of revolutes meet there, a spherical joint's centre is there."""
+    centres = [data.oMi[j].translation for j in joints if joint_kind(model, j) == "spherical"]
+    lines = [(data.oMi[j].translation, data.oMi[j].rotation @ joint_axis_local(model, j))
+             for j in joints if joint_kind(model, j) != "spherical"]  # fmt: skip
+    if not centres:
+        return axes_meet([p for p, _ in lines], [a for _, a in lines])
+    c = centres[0]
+    gaps = [float(np.linalg.norm(x - c)) for x in centres]
+    gaps += [float(np.linalg.norm(np.cross(c - p, a))) for p, a in lines]
+    return c, max(gaps)
+
+
 def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
     """Closed-form length legs of a mechanism without a virtual pose chain (a CAD export of a Stewart
     platform), one per actuator, with the geometric tolerance of :data:`CAD_TOL`.
@@ -190,21 +204,20 @@ def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
         k = path.index(jid)
         moving = [j for j in path if j not in held and m.joints[j].nv > 0]
         before, after = [j for j in moving if path.index(j) < k], [j for j in moving if path.index(j) > k]
-        if not before or not after or any(not _is_revolute(m, j) for j in before + after):
-            raise KinematicsError(f"leg of {a.joint!r}: revolutes, then the slider, then revolutes are needed")
-
-        def world_axis(j):
-            return d.oMi[j].rotation @ joint_axis_local(m, j)
-
-        B, gap_b = axes_meet([d.oMi[j].translation for j in before], [world_axis(j) for j in before])
-        P, gap_p = axes_meet([d.oMi[j].translation for j in after], [world_axis(j) for j in after])
+        pivots = ("revolute", "continuous", "spherical")
+        if not before or not after or any(joint_kind(m, j) not in pivots for j in before + after):
+            raise KinematicsError(
+                f"leg of {a.joint!r}: revolutes (or a spherical joint), then the slider, then revolutes are needed"
+            )
+        B, gap_b = _pivot(m, d, before)
+        P, gap_p = _pivot(m, d, after)
         for where, gap in (("base-side", gap_b), ("output-side", gap_p)):
             if gap > CAD_TOL:
                 raise KinematicsError(
                     f"leg of {a.joint!r}: the {where} joint axes miss each other by {gap * 1e6:.3g} um (a closed "
                     f"form needs them to meet within {CAD_TOL * 1e6:g} um)"
                 )
-        axis = world_axis(jid)
+        axis = d.oMi[jid].rotation @ joint_axis_local(m, jid)
         off_line = max(float(np.linalg.norm(np.cross(x - d.oMi[jid].translation, axis))) for x in (B, P))
         if off_line > CAD_TOL:
             raise KinematicsError(
