@@ -1,0 +1,64 @@
+"""The robot-format guide cannot drift from the code: its complete example loads, checks and moves,
+the blocks it quotes from ``urdf/examples`` are in those files verbatim, and its schema sketch names
+exactly the elements and attributes the loader accepts."""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import pkpmp
+from pkpmp import PMPConfig, run_pmp
+from pkpmp.kinematics import PinocchioKinematics
+from pkpmp.kinematics.crosscheck import cross_check
+from pkpmp.robot import parse_robot
+from pkpmp.robot.loader import _BLOCK_ELEMENTS, _COORDINATE
+
+ROOT = Path(__file__).resolve().parents[1]
+GUIDE = (ROOT / "docs" / "robot-format.md").read_text()
+BLOCKS = re.findall(r"```xml\n(.*?)```", GUIDE, flags=re.S)
+
+
+def _complete_examples() -> list[str]:
+    return [b for b in BLOCKS if "<robot" in b and "legs 2 and 3 alike" not in b]
+
+
+def test_the_complete_general_example_loads_checks_and_moves():
+    (text,) = _complete_examples()
+    robot = parse_robot(text, "tiny_five_bar.urdf")
+    mob = robot.mobility
+    assert (mob["actuated"], mob["task"], mob["idle"], mob["closure_rank"], mob["closure_rows"]) == (2, 2, 0, 2, 3)
+    np.testing.assert_allclose(robot.home_pose, [0.0, -0.1929], atol=1e-4)  # as the guide says
+    assert cross_check(robot, n_poses=20, seed=1).agrees
+    res = run_pmp(
+        PinocchioKinematics(robot),
+        target_pose=torch.tensor([0.01, -0.2], dtype=torch.float64),
+        cfg=PMPConfig(duration=4.0),
+    )
+    assert res.status == ("ok",) and pkpmp.fk_cross_check(res).position_disagreement[0] < 1e-8
+
+
+@pytest.mark.parametrize("block", [b for b in BLOCKS if b.startswith("<!-- from urdf/examples/")])
+def test_quoted_blocks_are_in_the_example_files_verbatim(block):
+    first, rest = block.split("\n", 1)
+    path = ROOT / re.match(r"<!-- from (\S+) -->", first).group(1)
+    assert rest.rstrip() in path.read_text(), f"{path.name}'s block differs from docs/robot-format.md"
+
+
+def test_the_schema_sketch_names_what_the_loader_accepts():
+    sketch = ET.fromstring(BLOCKS[0])
+    assert sketch.tag == "pkpmp"
+    seen: dict[str, set[str]] = {}
+    for el in sketch.iter():
+        if el is not sketch and el.tag != "coordinate":
+            seen.setdefault(el.tag, set()).update(el.attrib)
+    # every general-model element appears with attributes the loader knows (pose_chain has its own section)
+    assert set(seen) == set(_BLOCK_ELEMENTS) - {"pose_chain"}
+    for tag, attrs in seen.items():
+        assert attrs <= _BLOCK_ELEMENTS[tag], tag
+    assert {a for c in sketch.iter("coordinate") for a in c.attrib} <= _COORDINATE
