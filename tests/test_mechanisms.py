@@ -430,3 +430,22 @@ def test_a_typo_in_the_block_is_refused_not_ignored():
     for variant, match in cases:
         with pytest.raises(RobotDescriptionError, match=match):
             parse_robot(variant)
+
+
+@pytest.mark.parametrize("name", ["five_bar_3d", "wl16_like", "stewart_sim"])
+def test_closure_equations_from_constraint_models_and_from_frames_agree(name):
+    """The closures by Pinocchio's constraint models (the fast path) and by frame Jacobians (models with
+    mimic joints): the same residual, the same exact Jacobian, away from assembly too."""
+    import pinocchio as pin
+
+    robot = pkpmp.load_robot(name)
+    mech = robot.build_mechanism()
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = pin.integrate(robot.model, robot.home_q, 0.05 * rng.standard_normal(robot.model.nv))
+        mech.update(q)
+        r_fast, J_fast = mech.closure_residual()
+        r_frames, J_frames = mech._closure_residual_frames(jacobian=True)
+        assert np.abs(r_fast).max() > 1e-4  # not assembled: the nonlinear terms count
+        np.testing.assert_allclose(r_fast, r_frames, atol=1e-13, rtol=0)
+        np.testing.assert_allclose(J_fast, J_frames, atol=1e-12, rtol=0)

@@ -4,7 +4,7 @@ The CasADi expression is built from the **Pinocchio model's own joint placements
 frame placements** (no second, hand-written geometry). Parameters are the actuated joint values
 (``q_a - offset``); unknowns the other moving joints; equations the closures:
 
-- a 3-D closure: ``p_a - p_b`` (world frame);
+- a 3-D closure: ``R_a^T (p_b - p_a)`` (``b``'s origin in frame ``a``, as on the Pinocchio path);
 - a 6-D closure: ``R_a^T (p_b - p_a)`` and ``vee(R_a^T R_b - R_b^T R_a) / 2`` -- Pinocchio's
   ``log6(aMb)`` to first order, so the rank analysis of the Pinocchio path applies to it.
 
@@ -170,7 +170,7 @@ class CasadiFK:
         for c in mech.closures:
             (Ra, pa), (Rb, pb) = oMf(c.frame_a), oMf(c.frame_b)
             if c.kind == "3d":
-                gaps.append(pa - pb)
+                gaps.append(Ra.T @ (pb - pa))
             else:
                 S = Ra.T @ Rb
                 gaps += [Ra.T @ (pb - pa), 0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1])]

@@ -7,11 +7,14 @@ Unknowns are the velocity coordinates ``v`` of every joint that is not *held* (s
 the loops are held at a value); configurations are updated with ``pin.integrate``, so spherical
 joints (``nq = 4``, ``nv = 3``) work like any other. Equations, stacked:
 
-- a **3-D closure** between frames ``a`` and ``b``: ``p_a - p_b = 0`` in the world frame; Jacobian
-  ``J_a - J_b`` (linear rows of ``LOCAL_WORLD_ALIGNED`` frame Jacobians);
-- a **6-D closure**: ``log6(oMa^-1 oMb) = 0``; Jacobian ``Jlog6(aMb) (J_b - Ad(bMa) J_a)`` with
-  ``LOCAL`` frame Jacobians (the exact derivative of the residual, so Newton converges from far away:
-  the zero configuration of CAD exports is tens of centimetres and tens of degrees from assembled);
+- a **3-D closure** between frames ``a`` and ``b``: ``R_a^T (p_b - p_a) = 0``, the position of ``b`` in
+  ``a`` (Pinocchio's ``PointAnchorConstraintModel`` between the frames' parent joints, at the frames'
+  placements; its Jacobian is the exact derivative of that error);
+- a **6-D closure**: ``log6(oMa^-1 oMb) = 0`` (``FrameAnchorConstraintModel``'s position error); its
+  Jacobian ``Jlog6(aMb) Ad(bMa) J_c``, with ``J_c`` Pinocchio's constraint Jacobian (the relative twist
+  in ``a``, first order only) corrected to the exact derivative of the residual, so Newton converges from
+  far away: the zero configuration of CAD exports is tens of centimetres and tens of degrees from
+  assembled;
 - the **task** (optional): ``x(q) - T`` for the task coordinates ``x`` of the output frame in the
   reference frame, ``[x, y, z, roll, pitch, yaw]`` of ``refMout`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``
   (a subset of them); a virtual pose chain gives ``x`` as joint values directly;
@@ -21,8 +24,15 @@ Planar loops (6-D closures whose rotation rows repeat), idle spins and redundant
 Jacobian rank-deficient: steps are least-squares solutions (``numpy.linalg.lstsq``: SVD, minimum norm),
 which is exactly right for them, and the implicit function theorem is applied the same way.
 
-Facts of Pinocchio 4.1 relied on (``tests/test_mechanism.py`` checks them against central differences):
-``getFrameJacobian(..., LOCAL)`` is the body twist of the frame; ``pin.Jlog6`` is the derivative of
+All closures are evaluated by one ``pin.getConstraintsJacobian`` call after one ``calc`` per closure,
+which costs a third of a loop over frame Jacobians; a model with mimic joints, which those algorithms
+refuse, uses that loop (the same equations).
+
+Facts of Pinocchio 4.1 relied on (``tests/test_kinematics.py`` and ``tests/test_mechanisms.py`` check them
+against central differences): ``calc`` needs ``forwardKinematics`` and ``getConstraintsJacobian``
+``computeJointJacobians`` first; the typed data returned by ``ConstraintData.extract()`` is a view that
+later ``calc`` calls update; the rows of ``getConstraintsJacobian`` follow the order of the constraint
+vector; ``getFrameJacobian(..., LOCAL)`` is the body twist of the frame; ``pin.Jlog6`` is the derivative of
 ``log6`` with respect to a right perturbation ``M exp(nu)``; ``pin.rpy.computeRpyJacobianInverse(rpy,
 pin.WORLD)`` maps an angular velocity in the reference frame to ``rpy`` rates.
 """
@@ -65,6 +75,19 @@ class Solution:
     q: np.ndarray
     residual: float
     iterations: int
+
+
+def _constraint_models(model: pin.Model, closures: tuple[ClosureSpec, ...]):
+    """Pinocchio constraint models of the closures (between the frames' parent joints, at the frames'
+    placements), their data, and the typed views of that data the residuals are read from."""
+    models, datas = pin.StdVec_ConstraintModel(), pin.StdVec_ConstraintData()
+    for c in closures:
+        fa, fb = model.frames[c.frame_a], model.frames[c.frame_b]
+        kind = pin.PointAnchorConstraintModel if c.kind == "3d" else pin.FrameAnchorConstraintModel
+        models.append(pin.ConstraintModel(kind(model, fa.parentJoint, fa.placement, fb.parentJoint, fb.placement)))
+    for cm in models:
+        datas.append(cm.createData())
+    return models, datas, [cd.extract() for cd in datas]
 
 
 class Mechanism:
@@ -121,26 +144,57 @@ class Mechanism:
         self._angular = np.array([i >= 3 for i in self.task_coordinates], dtype=bool)
         self.last_jacobian: np.ndarray | None = None
         self._patterns: dict[str, tuple] = {}
+        # Pinocchio 4.1's constraint algorithms refuse mimic joints ("does not support Joint Mimic type")
+        mimic = any(model.joints[j].shortname() == "JointModelMimic" for j in range(1, model.njoints))
+        self._calc = None
+        if not mimic:
+            self._constraints, self._constraint_data, self._errors = _constraint_models(model, self.closures)
+            # the vectors' elements, listed once: iterating a bound std::vector makes a proxy per element
+            self._calc = [(cm.calc, cd) for cm, cd in zip(self._constraints, self._constraint_data)]
+        self._weld_rows = [(k, sum(c.rows for c in self.closures[:k])) for k, c in enumerate(self.closures)
+                           if c.kind == "6d"]  # fmt: skip
 
     # --- kinematics at a configuration -------------------------------------------------------------
-    def update(self, q: np.ndarray) -> None:
-        """Forward kinematics, joint Jacobians and frame placements at ``q`` (call before the others)."""
+    def update(self, q: np.ndarray, jacobians: bool = True) -> None:
+        """Forward kinematics, frame placements and (with ``jacobians``) joint Jacobians at ``q`` (call
+        before the others; :meth:`closure_residual` with ``jacobian=True`` needs ``jacobians``)."""
         pin.forwardKinematics(self.model, self.data, q)
-        pin.computeJointJacobians(self.model, self.data, q)
+        if jacobians:
+            pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
 
     def closure_residual(self, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """``(n_closure_rows,)`` residual and its ``(n_closure_rows, nv)`` Jacobian at the updated ``q``."""
         m, d = self.model, self.data
+        if not self.closures:
+            return np.zeros(0), np.zeros((0, m.nv)) if jacobian else None
+        if self._calc is None:
+            return self._closure_residual_frames(jacobian)
+        for calc, cd in self._calc:
+            calc(m, d, cd)
+        res = np.concatenate([e.constraint_position_error for e in self._errors])
+        if not jacobian:
+            return res, None
+        J = pin.getConstraintsJacobian(m, d, self._constraints, self._constraint_data)
+        for k, row in self._weld_rows:  # the exact derivative of log6 (see the module docstring)
+            aMb = self._errors[k].c1Mc2
+            J[row : row + 6] = pin.Jlog6(aMb) @ aMb.inverse().action @ J[row : row + 6]
+        return res, J
+
+    def _closure_residual_frames(self, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The same equations from frame placements and frame Jacobians, for models Pinocchio's constraint
+        algorithms refuse (mimic joints). ``tests/test_mechanisms.py`` checks that both agree."""
+        m, d = self.model, self.data
         res, jac = [], []
         for c in self.closures:
             oMa, oMb = d.oMf[c.frame_a], d.oMf[c.frame_b]
-            if c.kind == "3d":
-                res.append(oMa.translation - oMb.translation)
+            if c.kind == "3d":  # R_a^T (p_b - p_a); d/dq = R_a^T (v_b - v_a + (p_b - p_a) x w_a)
+                gap = oMb.translation - oMa.translation
+                res.append(oMa.rotation.T @ gap)
                 if jacobian:
-                    Ja = pin.getFrameJacobian(m, d, c.frame_a, _LWA)[:3]
-                    Jb = pin.getFrameJacobian(m, d, c.frame_b, _LWA)[:3]
-                    jac.append(Ja - Jb)
+                    Ja = pin.getFrameJacobian(m, d, c.frame_a, _LWA)
+                    Jb = pin.getFrameJacobian(m, d, c.frame_b, _LWA)
+                    jac.append(oMa.rotation.T @ (Jb[:3] - Ja[:3] + pin.skew(gap) @ Ja[3:]))
             else:
                 aMb = oMa.inverse() * oMb
                 res.append(pin.log6(aMb).vector)
@@ -148,8 +202,6 @@ class Mechanism:
                     Ja = pin.getFrameJacobian(m, d, c.frame_a, _LOCAL)
                     Jb = pin.getFrameJacobian(m, d, c.frame_b, _LOCAL)
                     jac.append(pin.Jlog6(aMb) @ (Jb - aMb.inverse().action @ Ja))
-        if not res:
-            return np.zeros(0), np.zeros((0, m.nv)) if jacobian else None
         return np.concatenate(res), (np.concatenate(jac) if jacobian else None)
 
     def task_value(self, q: np.ndarray) -> np.ndarray:
@@ -184,7 +236,7 @@ class Mechanism:
 
     # --- the stacked system ---------------------------------------------------------------------------
     def _system(self, q, task, actuators, jacobian=True):
-        self.update(q)
+        self.update(q, jacobians=jacobian)
         r, J = self.closure_residual(jacobian)
         rs, Js = [r], [J]
         if task is not None:
