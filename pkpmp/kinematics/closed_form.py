@@ -78,6 +78,8 @@ class ClosedFormKinematics:
         }
         self._buffers: dict = {}
         self._all_length = not self._np["rotary"].any()
+        # a pose-chain platform's q_a is the length itself: skip the affine map (three ops on a batch)
+        self._plain_length = self._all_length and not self._np["base"].any() and (self._np["sign"] == 1).all()
 
     def _buf(self, ref: torch.Tensor) -> dict[str, torch.Tensor]:
         key = (ref.dtype, ref.device)
@@ -109,7 +111,9 @@ class ClosedFormKinematics:
         v = P_g - b["pivot"]
         length = torch.linalg.vector_norm(v, dim=-1)
         u = v / length.unsqueeze(-1)
-        if self._all_length:  # q_a = base + sign |P_g - B| (for a pose-chain platform: the length itself)
+        if self._plain_length:
+            q_a, g = length, u
+        elif self._all_length:  # q_a = base + sign |P_g - B| (signed sliders of a CAD file)
             q_a, g = b["base"] + b["sign"] * length, b["sign"].unsqueeze(-1) * u
         else:
             q_a, g = self._rotary(b, P_g, v, length, u, need_jacobian)

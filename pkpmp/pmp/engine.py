@@ -250,15 +250,16 @@ def _nan_where_failed(X: torch.Tensor, info: torch.Tensor) -> torch.Tensor:
 
 class _TorchOps:
     """Linear algebra of the batched loop: ``(B, m, n)`` tensors; a failed (singular) solve gives NaN for that
-    sample, and non-finite matrices are zeroed first (see :func:`_finite_or_zero`)."""
+    sample. LU (``solve_ex``, ``inv_ex``) passes NaN and infinities through as NaN without raising, so only
+    the SVD-based metric needs :func:`_finite_or_zero`."""
 
     @staticmethod
     def solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return _nan_where_failed(*torch.linalg.solve_ex(_finite_or_zero(A), b))
+        return _nan_where_failed(*torch.linalg.solve_ex(A, b))
 
     @staticmethod
     def inv(A: torch.Tensor) -> torch.Tensor:
-        return _nan_where_failed(*torch.linalg.inv_ex(_finite_or_zero(A)))
+        return _nan_where_failed(*torch.linalg.inv_ex(A))
 
     metric = staticmethod(_metric)
 
