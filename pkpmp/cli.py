@@ -341,7 +341,11 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("robot")
     g = m.add_mutually_exclusive_group(required=True)
     g.add_argument(
-        "--target-pose", nargs="+", type=float, metavar="V", help="x y z [m] roll pitch yaw [deg] (x y z for a Delta)"
+        "--target-pose",
+        nargs="+",
+        type=float,
+        metavar="V",
+        help="the task coordinates in order (pkpmp check ROBOT lists them): x y z [m], roll pitch yaw [deg]",
     )
     g.add_argument("--target-lengths", nargs="+", type=float, metavar="Q", help="actuator coordinates [m or rad]")
     m.add_argument("--schema", default="analytic", help="'analytic' or a checkpoint path")
