@@ -86,41 +86,14 @@ class Recipe:
         return replace(self, **{k: v for k, v in kw.items() if v is not None})
 
 
+#: what the three training recipes share (the paper's recipe is :class:`Recipe`'s defaults)
+_SHARED = {"lr": 3e-3, "batch_size": 1024, "weight_decay": 0.0, "jac_weight": 0.1, "jac_fraction": 0.25}
+
 RECIPES = {
     "paper": Recipe("paper", n_samples=500_000),
-    "default": Recipe(
-        "default",
-        n_samples=200_000,
-        lr=3e-3,
-        lr_final=1e-6,
-        batch_size=1024,
-        weight_decay=0.0,
-        epochs=60,
-        jac_weight=0.1,
-        jac_fraction=0.25,
-    ),
-    "demo": Recipe(
-        "demo",
-        n_samples=40_000,
-        lr=3e-3,
-        lr_final=1e-5,
-        batch_size=1024,
-        weight_decay=0.0,
-        epochs=15,
-        jac_weight=0.1,
-        jac_fraction=0.25,
-    ),
-    "quick": Recipe(
-        "quick",
-        n_samples=20_000,
-        lr=3e-3,
-        lr_final=1e-5,
-        batch_size=512,
-        weight_decay=0.0,
-        epochs=8,
-        jac_weight=0.1,
-        jac_fraction=0.25,
-    ),
+    "default": Recipe("default", n_samples=200_000, lr_final=1e-6, epochs=60, **_SHARED),
+    "demo": Recipe("demo", n_samples=40_000, lr_final=1e-5, epochs=15, **_SHARED),
+    "quick": Recipe("quick", n_samples=20_000, lr_final=1e-5, epochs=8, **{**_SHARED, "batch_size": 512}),
 }
 
 

@@ -366,30 +366,12 @@ def _parse_closures(block, model, links) -> tuple[Closure, ...]:
 
 
 def _parse_actuators(block, model, joints) -> tuple[Actuator, ...]:
-    out: list[Actuator] = []
-    for el in block.findall("actuator"):
-        jn = el.get("joint", "")
-        if jn not in joints or not model.existJointName(jn):
-            raise RobotDescriptionError("actuator: " + did_you_mean("joint", jn, joints))
-        if any(a.joint == jn for a in out):
-            raise RobotDescriptionError(f"joint {jn!r} is declared as an actuator twice")
-        jid = model.getJointId(jn)
-        kind = joint_kind(model, jid)
-        if kind not in ("prismatic", "revolute"):
-            raise RobotDescriptionError(
-                f"actuator joint {jn!r} is {model.joints[jid].shortname()}; actuators must be prismatic or (bounded) "
-                "revolute"
-            )
-        what = f"actuator {jn!r}"
-        lo, hi = _num(el, "min", what), _num(el, "max", what)
-        if not hi > lo:
-            raise RobotDescriptionError(f"{what}: stroke max {hi} must be greater than min {lo} (non-positive stroke)")
-        if kind == "prismatic" and lo <= 0:
-            raise RobotDescriptionError(f"{what}: leg-length stroke min {lo} m must be positive")
-        out.append(Actuator(jn, kind, _num(el, "offset", what), lo, hi))
-    if not out:
-        raise RobotDescriptionError("the pkpmp block declares no <actuator>")
-    return tuple(out)
+    """A pose-chain robot's actuators: as in the general model, and a leg length is positive."""
+    out, _ = _parse_general_actuators(block, model, joints)
+    for a in out:
+        if a.kind == "prismatic" and a.lower <= 0:
+            raise RobotDescriptionError(f"actuator {a.joint!r}: leg-length stroke min {a.lower} m must be positive")
+    return out
 
 
 def _build_legs(model, closures, actuators, pose_joint_ids, platform) -> tuple[Leg, ...]:
