@@ -5,6 +5,8 @@ confirms, and a learned schema trains on it."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -449,3 +451,26 @@ def test_closure_equations_from_constraint_models_and_from_frames_agree(name):
         assert np.abs(r_fast).max() > 1e-4  # not assembled: the nonlinear terms count
         np.testing.assert_allclose(r_fast, r_frames, atol=1e-13, rtol=0)
         np.testing.assert_allclose(J_fast, J_frames, atol=1e-12, rtol=0)
+
+
+def test_mixed_prismatic_and_revolute_actuators():
+    """The guide's five-bar with its left crank replaced by a slider along y: one prismatic and one revolute
+    actuator; kinematics agree three ways and PMP reaches a target that FK confirms."""
+    from test_docs import _complete_examples
+
+    (text,) = _complete_examples()
+    slider = (
+        '<joint name="mot1" type="prismatic">\n    <parent link="base"/><child link="prox1"/>\n'
+        '    <origin xyz="0 -0.05 0"/><axis xyz="0 1 0"/>\n    <limit lower="-0.02" upper="0.02" effort="10" '
+        'velocity="5"/>\n  </joint>'
+    )
+    crank = re.search(r'<joint name="mot1" type="revolute">.*?</joint>', text, flags=re.S).group(0)
+    robot = parse_robot(text.replace(crank, slider), "slider_five_bar.urdf")
+    assert [a.kind for a in robot.actuators] == ["prismatic", "revolute"] and robot.mobility["idle"] == 0
+    rep = cross_check(robot, n_poses=20, seed=2)
+    assert rep.agrees, "\n".join(rep.lines(robot))
+    target = robot.home_pose + 0.5 * (robot.workspace_upper - robot.home_pose)
+    res = run_pmp(PinocchioKinematics(robot), target_pose=torch.as_tensor(target), cfg=PMPConfig(duration=3.0))
+    assert res.status == ("ok",)
+    np.testing.assert_allclose(res.final_pose[0].numpy(), target, atol=1e-9, rtol=0)
+    assert pkpmp.fk_cross_check(res).position_disagreement[0] < 1e-8

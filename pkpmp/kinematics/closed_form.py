@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from pkpmp.errors import KinematicsError
-from pkpmp.kinematics.legs import LegGeometry, detect_length_legs, leg_geometry
+from pkpmp.kinematics.legs import LegGeometry, detect_length_legs, leg_geometry, rotary_angle
 from pkpmp.kinematics.pose import anchor_kernel, euler_rate_to_angular_velocity, split_pose
 from pkpmp.robot.description import Robot
 
@@ -162,7 +162,6 @@ class ClosedFormKinematics:
         branch, offset = g["branch"][rot], g["offset"][rot]
         base, sign = g["base"], g["sign"]
         nxr = np.cross(ax, r0)
-        r0_sq = (r0 * r0).sum(-1)
 
         def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             P, dP = anchors(T)
@@ -172,10 +171,7 @@ class ClosedFormKinematics:
             grad = (sign / length)[:, None] * v  # dq/dP_g of a length leg: the unit leg vector (signed)
             if len(rot):
                 vr = v[rot]
-                A, B = 2 * (vr * r0).sum(-1), 2 * (vr * nxr).sum(-1)
-                c = (vr * vr).sum(-1) + r0_sq - lf**2
-                with np.errstate(invalid="ignore"):  # unreachable: NaN, as in the batched kernel
-                    theta = np.arctan2(B, A) + branch * np.arccos(c / np.sqrt(A * A + B * B))
+                theta = rotary_angle(vr, r0, nxr, lf, branch)  # unreachable: NaN, as in the batched kernel
                 ct, st = np.cos(theta)[:, None], np.sin(theta)[:, None]
                 w = vr - ct * r0 - st * nxr  # elbow -> tip, P_g - E(theta)
                 grad[rot] = w / (w * (ct * nxr - st * r0)).sum(-1, keepdims=True)

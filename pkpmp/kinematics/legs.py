@@ -133,13 +133,21 @@ def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
     )
 
 
+def rotary_angle(v: np.ndarray, arm: np.ndarray, nxr: np.ndarray, forearm, branch) -> np.ndarray:
+    """Motor angle of rotary legs (numpy, vectorised over legs): the elbow ``E(th) = B + cos th r0 + sin th
+    (n x r0)`` at distance ``forearm`` from the anchor, ``v = P_g - B``; ``A cos th + B sin th = c`` solved
+    on the ``branch`` (+-1) of ``acos``. NaN where the anchor is out of reach. (The batched torch form, with
+    its gradient-safe masking, is :meth:`pkpmp.kinematics.closed_form.ClosedFormKinematics._rotary`.)"""
+    A, B = 2 * (v * arm).sum(-1), 2 * (v * nxr).sum(-1)
+    c = (v * v).sum(-1) + (arm * arm).sum(-1) - np.asarray(forearm) ** 2
+    with np.errstate(invalid="ignore"):
+        return np.arctan2(B, A) + branch * np.arccos(c / np.sqrt(A * A + B * B))
+
+
 def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:
     R = pin.rpy.rpyToMatrix(*pose[3:]) if len(pose) == 6 else np.eye(3)
-    d = R @ geo.anchor + pose[:3] - geo.pivot
-    nxr = np.cross(geo.motor_axis, geo.arm)
-    A, B = 2 * d @ geo.arm, 2 * d @ nxr
-    C = d @ d + geo.arm @ geo.arm - geo.forearm**2
-    return float(np.arctan2(B, A) + branch * np.arccos(np.clip(C / np.hypot(A, B), -1, 1)))
+    v = R @ geo.anchor + pose[:3] - geo.pivot
+    return float(rotary_angle(v, geo.arm, np.cross(geo.motor_axis, geo.arm), geo.forearm, branch))
 
 
 def _pivot(model: pin.Model, data: pin.Data, joints: list[int]) -> tuple[np.ndarray, float]:
