@@ -124,6 +124,9 @@ class CasadiFK:
             fixed = {m.joints[j].idx_v for j in act} | {m.joints[j].idx_v for j in held}
             unknown_v = sorted(int(mech.free_v[c]) for c in pcol if int(mech.free_v[c]) not in fixed)
         self._unknown_v = unknown_v
+        # the joint of each unknown and its index among that joint's velocity coordinates
+        owner = {m.joints[j].idx_v + i: (j, i) for j in range(1, m.njoints) for i in range(m.joints[j].nv)}
+        self._unknown_owner = [owner[v] for v in unknown_v]
         self._spherical = [j for j, kind in kinds.items() if kind == "spherical"]
         # a spherical joint turns by exp(w) from its home rotation; w's components are unknowns (or 0: idle)
         self._R_home = {j: pin.Quaternion(self._home_q[m.joints[j].idx_q : m.joints[j].idx_q + 4]).matrix()
@@ -220,12 +223,7 @@ class CasadiFK:
         """The unknown vectors ``(N, n_x)`` of configurations ``(N, nq)``."""
         m = self.robot.model
         X = np.empty((len(q), len(self._unknown_v)))
-        owner = {}
-        for j in range(1, m.njoints):
-            for i in range(m.joints[j].nv):
-                owner[m.joints[j].idx_v + i] = (j, i)
-        for k, v in enumerate(self._unknown_v):
-            j, i = owner[v]
+        for k, (j, i) in enumerate(self._unknown_owner):
             if j in self._R_home:
                 iq = m.joints[j].idx_q
                 X[:, k] = [pin.log3(self._R_home[j].T @ pin.Quaternion(qq[iq : iq + 4]).matrix())[i] for qq in q]
@@ -248,10 +246,9 @@ class CasadiFK:
         q = np.broadcast_to(self._home_q, (len(X), m.nq)).copy()
         X = np.where(np.isfinite(X), X, self._x_home)
         w = {j: np.zeros((len(X), 3)) for j in self._spherical}
-        for k, v in enumerate(self._unknown_v):
-            j = next(j for j in range(1, m.njoints) if m.joints[j].idx_v <= v < m.joints[j].idx_v + m.joints[j].nv)
+        for k, (j, i) in enumerate(self._unknown_owner):
             if j in w:
-                w[j][:, v - m.joints[j].idx_v] = X[:, k]
+                w[j][:, i] = X[:, k]
             elif j in self._continuous:
                 q[:, m.joints[j].idx_q], q[:, m.joints[j].idx_q + 1] = np.cos(X[:, k]), np.sin(X[:, k])
             else:

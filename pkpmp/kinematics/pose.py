@@ -6,7 +6,7 @@ A translation-only robot (Delta) uses ``T = [x, y, z]`` and ``R = I``.
 
 One implementation per form: :func:`rotation_from_rpy` and :func:`euler_rate_to_angular_velocity` for
 batched torch tensors (autograd; ``pytorch_kinematics.transforms.euler_angles_to_matrix(rpy.flip(-1),
-"ZYX")`` gives the same matrices but takes three times longer on a 10,000-pose batch), ``pin.rpy``
+"ZYX")`` gives the same matrices through three matrix products, slower on large batches), ``pin.rpy``
 everywhere in numpy, CasADi's own expression in :mod:`pkpmp.kinematics.casadi_fk` (symbolic).
 ``tests/test_kinematics.py`` checks the torch forms against ``pin.rpy`` and pytorch-kinematics.
 Arrays are batched on the leading axes.

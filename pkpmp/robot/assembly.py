@@ -25,8 +25,8 @@ Jacobian rank-deficient: steps are least-squares solutions (``numpy.linalg.lstsq
 which is exactly right for them, and the implicit function theorem is applied the same way.
 
 All closures are evaluated by one ``pin.getConstraintsJacobian`` call after one ``calc`` per closure,
-which costs a third of a loop over frame Jacobians; a model with mimic joints, which those algorithms
-refuse, uses that loop (the same equations).
+instead of a Python loop over frame Jacobians (``benchmarks/kinematics.py`` times the result); a model
+with mimic joints, which those algorithms refuse, uses that loop (the same equations).
 
 Facts of Pinocchio 4.1 relied on (``tests/test_kinematics.py`` and ``tests/test_mechanisms.py`` check them
 against central differences): ``calc`` needs ``forwardKinematics`` and ``getConstraintsJacobian``

@@ -31,13 +31,12 @@ ASSEMBLY_TOL = 1e-9
 def _worst_closure(mech: Mechanism, q: np.ndarray, names: list[str]) -> str:
     mech.update(q)
     r, _ = mech.closure_residual(jacobian=False)
-    k, start, worst = 0, 0, (0.0, "")
+    start, worst = 0, (0.0, "")
     for c, name in zip(mech.closures, names):
         gap = float(np.max(np.abs(r[start : start + c.rows])))
         if gap > worst[0]:
             worst = (gap, name)
         start += c.rows
-        k += 1
     return f"closure {worst[1]!r} stays {worst[0]:.3g} (m or rad) apart"
 
 
