@@ -429,7 +429,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_import(args: argparse.Namespace) -> int:
-    from pkpmp.robot.importing import import_description
+    from pkpmp.importer import import_description
 
     path, gap = import_description(args.source, args.out, closures=args.closures, task=args.task,
                                    strokes=args.stroke, force=args.force)  # fmt: skip

@@ -47,6 +47,20 @@ def reference_for(name: str) -> Reference:
     return _REFS[name]
 
 
+def pinocchio_anchors(robot: pkpmp.Robot, poses: np.ndarray) -> np.ndarray:
+    """The platform anchors ``(N, n_legs, 3)`` [m] at poses ``(N, n_pose)`` from Pinocchio's frame placements
+    (the pose chain at the pose, legs at zero: anchors are rigid with the platform): a reference."""
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    out = np.empty((len(poses), len(robot.legs), 3))
+    for k, T in enumerate(np.asarray(poses, dtype=float)):
+        pin.framesForwardKinematics(robot.model, data, robot.neutral_configuration(T))
+        for i, leg in enumerate(robot.legs):
+            out[k, i] = data.oMf[leg.anchor_frame_id].translation
+    return out
+
+
 def central_targets(name: str, n: int, seed: int, fraction: float):
     """``robot, closed form, q_target (n, n_act), poses (n, n_pose)``: seeded poses in the central
     ``fraction`` of the workspace box (moderate motions from home)."""

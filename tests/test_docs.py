@@ -17,7 +17,7 @@ from pkpmp import PMPConfig, run_pmp
 from pkpmp.kinematics import PinocchioKinematics
 from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.robot import parse_robot
-from pkpmp.robot.loader import _BLOCK_ELEMENTS, _COORDINATE
+from pkpmp.robot.block import BLOCK_ELEMENTS, COORDINATE_ATTRIBUTES
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = (ROOT / "docs" / "robot-format.md").read_text()
@@ -32,7 +32,7 @@ def test_the_complete_general_example_loads_checks_and_moves():
     (text,) = _complete_examples()
     robot = parse_robot(text, "tiny_five_bar.urdf")
     mob = robot.mobility
-    assert (mob["actuated"], mob["task"], mob["idle"], mob["closure_rank"], mob["closure_rows"]) == (2, 2, 0, 2, 3)
+    assert (mob.actuated, mob.task, mob.idle, mob.closure_rank, mob.closure_rows) == (2, 2, 0, 2, 3)
     np.testing.assert_allclose(robot.home_pose, [0.0, -0.1929], atol=1e-4)  # as the guide says
     assert cross_check(robot, n_poses=20, seed=1).agrees
     res = run_pmp(
@@ -58,7 +58,7 @@ def test_the_schema_sketch_names_what_the_loader_accepts():
         if el is not sketch and el.tag != "coordinate":
             seen.setdefault(el.tag, set()).update(el.attrib)
     # every general-model element appears with attributes the loader knows (pose_chain has its own section)
-    assert set(seen) == set(_BLOCK_ELEMENTS) - {"pose_chain"}
+    assert set(seen) == set(BLOCK_ELEMENTS) - {"pose_chain"}
     for tag, attrs in seen.items():
-        assert attrs <= _BLOCK_ELEMENTS[tag], tag
-    assert {a for c in sketch.iter("coordinate") for a in c.attrib} <= _COORDINATE
+        assert attrs <= BLOCK_ELEMENTS[tag], tag
+    assert {a for c in sketch.iter("coordinate") for a in c.attrib} <= COORDINATE_ATTRIBUTES

@@ -20,9 +20,9 @@ import pkpmp
 from pkpmp import PMPConfig, run_pmp
 from pkpmp.cli import main
 from pkpmp.errors import RobotDescriptionError
+from pkpmp.importer import import_description, same_robot_gap
 from pkpmp.kinematics import PinocchioKinematics
 from pkpmp.kinematics.crosscheck import cross_check
-from pkpmp.robot.importing import import_description, same_robot_gap
 from pkpmp.robot.loader import load_robot
 
 DATA = Path(__file__).parent / "data"
@@ -59,7 +59,7 @@ def test_each_gepetto_file_loads_with_its_yaml_and_reports_what_it_inferred(name
     text = robot.summary()
     for what in ("inferred   task:", "inferred   stroke", "inferred   home:", "inferred   workspace:"):
         assert what in text
-    assert robot.mobility["task"] == robot.n_act == robot.n_pose
+    assert robot.mobility.task == robot.n_act == robot.n_pose
 
 
 def test_pkpmp_check_finds_the_yaml_beside_the_urdf(capsys):

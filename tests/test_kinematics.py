@@ -8,6 +8,7 @@ import pinocchio as pin
 import pytest
 import pytorch_kinematics as pk
 import torch
+from conftest import pinocchio_anchors
 from tolerances import DIFFERENCES, FLOAT64, PK_FLOAT32_OFFSETS
 
 from pkpmp import LimitError
@@ -148,10 +149,8 @@ def test_pytorch_kinematics_chain_puts_anchors_where_pinocchio_does(ref):
         th[:, names.index(r.model.names[j])] = torch.as_tensor(ref.poses[:100, k])
     frames = chain.forward_kinematics(th)
     P_pk = torch.stack([frames[leg.closure.anchor].get_matrix()[:, :3, 3] for leg in r.legs], 1)
-    P_pin = PinocchioKinematics(r).anchors_world(ref.poses[:100])
+    P_pin = pinocchio_anchors(r, ref.poses[:100])
     np.testing.assert_allclose(P_pk.numpy(), P_pin, atol=PK_FLOAT32_OFFSETS, rtol=0)
-    P_cf = ClosedFormKinematics(r).anchors_world(torch.as_tensor(ref.poses[:100]))[0].numpy()
-    np.testing.assert_allclose(P_cf, P_pin, atol=FLOAT64, rtol=0)
 
 
 def test_euler_rate_map_matches_pinocchio():

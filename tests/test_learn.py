@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import ROBOTS, reference_for
+from conftest import ROBOTS, pinocchio_anchors, reference_for
 from tolerances import PK_FLOAT32_OFFSETS
 
 from pkpmp import PkpmpError, load_robot
-from pkpmp.kinematics import ClosedFormKinematics, PinocchioKinematics, sample_workspace
+from pkpmp.kinematics import ClosedFormKinematics, sample_workspace
 from pkpmp.kinematics.crosscheck import central_difference_jacobian
 from pkpmp.learn import (
     RECIPES,
@@ -35,9 +35,7 @@ def test_transform_layer_matches_pinocchio_anchors(name, evaluator):
     ref = reference_for(name)
     layer = TransformLayer(ref.robot, evaluator)
     P = layer(torch.as_tensor(ref.poses[:200])).numpy()
-    np.testing.assert_allclose(
-        P, PinocchioKinematics(ref.robot).anchors_world(ref.poses[:200]), atol=PK_FLOAT32_OFFSETS, rtol=0
-    )
+    np.testing.assert_allclose(P, pinocchio_anchors(ref.robot, ref.poses[:200]), atol=PK_FLOAT32_OFFSETS, rtol=0)
 
 
 def test_direct_evaluator_equals_pytorch_kinematics_and_is_twice_differentiable():

@@ -16,6 +16,7 @@ from pkpmp import PMPConfig, run_pmp
 from pkpmp.errors import RobotDescriptionError
 from pkpmp.kinematics import PinocchioKinematics, geometric_schema, solve_fk
 from pkpmp.kinematics.crosscheck import central_difference_jacobian, cross_check
+from pkpmp.learn.transform import output_points
 from pkpmp.robot import parse_robot
 from pkpmp.robot.loader import example_names
 
@@ -45,7 +46,7 @@ def test_the_corpus_ships_with_the_package():
 def test_loads_with_inferred_home_workspace_and_mobility(name):
     robot = _robot(name)
     coords, n_act, idle = COUNTS[name]
-    assert robot.pose_names == coords and robot.n_act == n_act and robot.mobility["idle"] == idle
+    assert robot.pose_names == coords and robot.n_act == n_act and robot.mobility.idle == idle
     assert robot.legs == () and "home" in robot.inferred and "workspace" in robot.inferred
     assert (robot.workspace_lower < robot.home_pose).all() and (robot.home_pose < robot.workspace_upper).all()
     # home is assembled, inside the strokes
@@ -120,7 +121,7 @@ def test_the_pinn_transform_layer_places_the_output_points_where_pinocchio_does(
     from pkpmp.learn.transform import TransformLayer
 
     robot = _robot("wl16_like")
-    names, _ = robot.output_points()
+    names, _ = output_points(robot)
     T = pkpmp.sample_workspace(robot, 6, seed=2)
     P = TransformLayer(robot)(torch.as_tensor(T)).numpy()
     asm = PinocchioKinematics(robot).assemble(T)
@@ -232,7 +233,7 @@ def _with_third_motor() -> pkpmp.Robot:
 
 def test_redundant_actuation_drives_pmp_with_a_rectangular_J_inv():
     robot = _with_third_motor()  # three motors for two task coordinates
-    assert robot.n_act == 3 and robot.n_pose == 2 and robot.mobility["actuated"] == 3
+    assert robot.n_act == 3 and robot.n_pose == 2 and robot.mobility.actuated == 3
     pk = PinocchioKinematics(robot)
     target = robot.home_pose + 0.005
     assert pk.J_inv(torch.as_tensor(target)).shape == (3, 2)
@@ -281,7 +282,7 @@ def test_mimic_joints_are_honoured_not_loaded_as_independent_joints():
 
 def _with_sphericals(name: str) -> tuple[pkpmp.Robot, pkpmp.Robot]:
     """The example as it is (revolute triples) and with every triple declared ``<spherical>``."""
-    from pkpmp.robot.spherical import spherical_candidates
+    from pkpmp.mechanism.spherical import spherical_candidates
 
     robot = _robot(name)
     found = spherical_candidates(robot.model)
@@ -366,7 +367,7 @@ def test_a_spherical_joint_places_the_links_after_it_like_the_three_revolutes():
     with the same rotation, and revolutes whose axes miss each other are refused with the miss."""
     import pinocchio as pin
 
-    from pkpmp.robot.spherical import merge_sphericals
+    from pkpmp.mechanism.spherical import merge_sphericals
 
     revolute = _three_revolutes("0 0 0.01")
     spherical, dropped = merge_sphericals(revolute, [("r1", "r2", "r3")])
@@ -466,7 +467,7 @@ def test_mixed_prismatic_and_revolute_actuators():
     )
     crank = re.search(r'<joint name="mot1" type="revolute">.*?</joint>', text, flags=re.S).group(0)
     robot = parse_robot(text.replace(crank, slider), "slider_five_bar.urdf")
-    assert [a.kind for a in robot.actuators] == ["prismatic", "revolute"] and robot.mobility["idle"] == 0
+    assert [a.kind for a in robot.actuators] == ["prismatic", "revolute"] and robot.mobility.idle == 0
     rep = cross_check(robot, n_poses=20, seed=2)
     assert rep.agrees, "\n".join(rep.lines(robot))
     target = robot.home_pose + 0.5 * (robot.workspace_upper - robot.home_pose)

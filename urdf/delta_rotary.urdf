@@ -112,14 +112,14 @@
   <joint name="motor3" type="revolute">
     <parent link="base"/>
     <child link="arm3"/>
-    <origin xyz="0.17320508075688767 -0.10000000000000009 0" rpy="2.013468397087373 0 1.0471975511965972"/>
+    <origin xyz="0.17320508075688767 -0.10000000000000009 0" rpy="2.0134683970873732 0 1.0471975511965972"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.8856720702924763" upper="1.0973279297075238" effort="1000" velocity="10"/>
+    <limit lower="-0.8856720702924765" upper="1.0973279297075236" effort="1000" velocity="10"/>
   </joint>
   <joint name="elbow3_u1" type="revolute">
     <parent link="arm3"/>
     <child link="elbow3_cardan"/>
-    <origin xyz="0 0 0.35" rpy="1.7503306781710954 0 0"/>
+    <origin xyz="0 0 0.35" rpy="1.7503306781710952 0 0"/>
     <axis xyz="1 0 0"/>
     <limit lower="-3" upper="3" effort="1000" velocity="10"/>
   </joint>
@@ -146,6 +146,6 @@
     <closure name="leg3" tip="forearm3_tip" anchor="platform_anchor3"/>
     <actuator joint="motor1" offset="0.44267207029247624" min="-0.443" max="1.54"/>
     <actuator joint="motor2" offset="0.44267207029247624" min="-0.443" max="1.54"/>
-    <actuator joint="motor3" offset="0.44267207029247624" min="-0.443" max="1.54"/>
+    <actuator joint="motor3" offset="0.44267207029247646" min="-0.443" max="1.54"/>
   </pkpmp>
 </robot>

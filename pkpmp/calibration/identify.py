@@ -30,9 +30,11 @@ import pinocchio as pin
 
 from pkpmp.calibration.parameters import Parameter, apply_parameters, calibrated_urdf, candidate_parameters
 from pkpmp.errors import KinematicsError
-from pkpmp.robot.assembly import Mechanism, frame_closure_residual
+from pkpmp.mechanism.analysis import ASSEMBLY_TOL
+from pkpmp.mechanism.closures import frame_closure_residual
+from pkpmp.mechanism.linalg import independent_rows
+from pkpmp.mechanism.mechanism import Mechanism
 from pkpmp.robot.description import Robot
-from pkpmp.robot.inference import ASSEMBLY_TOL
 
 __all__ = ["Calibration", "CalibrationError", "identification_jacobian", "identify", "select_identifiable"]
 
@@ -98,22 +100,14 @@ def _scale(params: list[Parameter], length: float) -> np.ndarray:
 
 
 def select_identifiable(J: np.ndarray, params: list[Parameter], length: float) -> tuple[list[int], list[int]]:
-    """Indices of the identifiable parameters (preference order kept) and of the others."""
+    """Indices of the identifiable parameters (preference order kept) and of the others: each parameter whose
+    column (scaled to a length) keeps more than :data:`RANK_TOL` of its norm after removing the ones kept
+    before (:func:`~pkpmp.mechanism.linalg.independent_rows`); columns of negligible norm are not identifiable."""
     A = J * _scale(params, length)
     norms = np.linalg.norm(A, axis=0)
     big = norms.max(initial=0.0)
-    kept, basis = [], []
-    for k in range(len(params)):
-        if norms[k] <= 1e-9 * big:
-            continue
-        v = A[:, k] / norms[k]
-        for _ in range(2):
-            for b in basis:
-                v = v - (v @ b) * b
-        n = np.linalg.norm(v)
-        if n > RANK_TOL:
-            basis.append(v / n)
-            kept.append(k)
+    visible = [k for k in range(len(params)) if norms[k] > 1e-9 * big]
+    kept = [visible[i] for i in independent_rows(A[:, visible].T, RANK_TOL, floor=0.0)] if visible else []
     return kept, [k for k in range(len(params)) if k not in kept]
 
 

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from pkpmp.mechanism.joints import ONE_DOF, joint_kind
 from pkpmp.robot.description import Robot
-from pkpmp.robot.joints import ONE_DOF, joint_kind
 
 __all__ = ["Parameter", "apply_parameters", "calibrated_urdf", "candidate_parameters"]
 
@@ -72,7 +72,7 @@ def _ideal_follower(model: pin.Model, j: int) -> bool:
 
 def _loop_joints(robot: Robot) -> list[int]:
     """The joints whose placement is geometry: on a loop path, 1-DoF, not virtual, not an ideal follower."""
-    from pkpmp.robot.loader import loop_joints
+    from pkpmp.mechanism.analysis import loop_joints
 
     m = robot.model
     pairs = [(robot.frame_id(c.frame_a), robot.frame_id(c.frame_b)) for c in robot.closures]

@@ -10,7 +10,7 @@ frame placements** (no second, hand-written geometry). Parameters are the actuat
 
 A platform robot's system is square (pose + passive leg joints: 6 + 12 = 18 for a Stewart
 platform). For any other mechanism the square part is chosen at home from the rank structure of the
-forward system (:meth:`pkpmp.robot.assembly.Mechanism.set_pattern`): independent closure rows and
+forward system (:meth:`pkpmp.mechanism.Mechanism.set_pattern`): independent closure rows and
 as many unknowns; the other joints (idle spins) stay at their home values, which moves no actuator
 and no task coordinate. The task coordinates of a solution are then read by Pinocchio's forward
 kinematics. It is solved with ``casadi.rootfinder('newton')``; batches use ``.map``.
@@ -22,6 +22,7 @@ call but a mapped function reports no stats, so batched solves report ``iteratio
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import casadi as ca
@@ -32,8 +33,8 @@ import torch
 from pkpmp.errors import KinematicsError, LimitError
 from pkpmp.kinematics.limits import check_stroke
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+from pkpmp.mechanism.joints import joint_axis_local, joint_kind
 from pkpmp.robot.description import Robot
-from pkpmp.robot.joints import joint_axis_local, joint_kind
 
 __all__ = ["FKResult", "CasadiFK", "solve_fk"]
 
@@ -117,9 +118,10 @@ class CasadiFK:
             unknown_v = [m.joints[j].idx_v for j in list(robot.pose_joint_ids) + list(robot.passive_joint_ids)]
             rows = np.arange(mech.n_closure_rows)
         else:
-            if "actuators" not in mech._patterns:
+            pattern = mech.pattern("actuators")
+            if pattern is None:
                 raise KinematicsError(f"{robot.name}: no square forward system at home (CasADi FK)")
-            prow, pcol, _ = mech._patterns["actuators"]
+            prow, pcol = pattern.rows, pattern.cols
             rows = prow[prow < mech.n_closure_rows]
             fixed = {m.joints[j].idx_v for j in act} | {m.joints[j].idx_v for j in held}
             unknown_v = sorted(int(mech.free_v[c]) for c in pcol if int(mech.free_v[c]) not in fixed)
@@ -372,7 +374,11 @@ def solve_fk(
         LimitError: ``q_a`` has the wrong shape, is non-finite, or leaves the stroke (the
             message names the actuator, the value and the stroke).
     """
-    cache = robot._cache
-    if "casadi_fk" not in cache:
-        cache["casadi_fk"] = CasadiFK(robot)
-    return cache["casadi_fk"].solve(q_a, seed=seed, mapped=mapped, steps=steps)
+    solver = _SOLVERS.get(robot)
+    if solver is None:
+        solver = _SOLVERS[robot] = CasadiFK(robot)
+    return solver.solve(q_a, seed=seed, mapped=mapped, steps=steps)
+
+
+#: one CasADi FK solver per robot, built on first use (building it costs more than many solves)
+_SOLVERS: weakref.WeakKeyDictionary[Robot, CasadiFK] = weakref.WeakKeyDictionary()

@@ -28,20 +28,15 @@ import numpy as np
 import torch
 
 from pkpmp.errors import KinematicsError
-from pkpmp.kinematics.legs import LegGeometry, detect_length_legs, leg_geometry, rotary_angle
+from pkpmp.kinematics.legs import LegGeometry, detect_length_legs, leg_geometry
 from pkpmp.kinematics.pose import anchor_kernel, euler_rate_to_angular_velocity, split_pose
+from pkpmp.mechanism.legs import rotary_angle
 from pkpmp.robot.description import Robot
 
 __all__ = ["ClosedFormKinematics", "PoseKernel"]
 
 PoseKernel = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 """``kernel(T (n_pose,)) -> (q_a (n_act,), J_inv (n_act, n_pose))``, numpy float64, one pose."""
-
-
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    x, y, z = v.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2)
 
 
 class ClosedFormKinematics:
@@ -89,19 +84,6 @@ class ClosedFormKinematics:
                 for k, v in self._np.items()
             }
         return self._buffers[key]
-
-    def anchors_world(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Platform anchors ``P_g (..., n, 3)`` [m] and ``dP_g/dT (..., n, 3, n_pose)``."""
-        b = self._buf(pose)
-        t, R = split_pose(pose)
-        RP = torch.einsum("...ij,nj->...ni", R, b["anchor"])
-        P_g = RP + t.unsqueeze(-2)
-        eye = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(*RP.shape[:-1], 3, 3)
-        if pose.shape[-1] == 3:
-            return P_g, eye
-        E = euler_rate_to_angular_velocity(pose[..., 3:]).unsqueeze(-3)
-        dP_drot = -_skew(RP) @ E
-        return P_g, torch.cat([eye, dP_drot], -1)
 
     def _evaluate(self, pose: torch.Tensor, need_jacobian: bool):
         b = self._buf(pose)

@@ -15,6 +15,7 @@ closed form. Geometry is extracted at the neutral configuration of the leg joint
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Literal
 
@@ -22,10 +23,12 @@ import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import KinematicsError, RobotDescriptionError
+from pkpmp.mechanism.coordinates import TASK_COORDINATES, place_points
+from pkpmp.mechanism.joints import axes_meet, joint_axis_local, joint_kind
+from pkpmp.mechanism.legs import rotary_angle
 from pkpmp.robot.description import Leg, Robot
-from pkpmp.robot.joints import axes_meet, joint_axis_local, joint_kind
 
-__all__ = ["LegGeometry", "leg_geometry"]
+__all__ = ["CAD_TOL", "LegGeometry", "detect_length_legs", "leg_geometry"]
 
 _TOL = 1e-9
 #: how far apart the axes of a "concurrent" set of joints may pass, and a slider's line from the pivots [m]:
@@ -64,7 +67,11 @@ class LegGeometry:
     length_sign: float = 1.0
 
 
-def _is_revolute(model, jid) -> bool:
+#: the closed-form geometry of each robot's legs, by closure name (a robot never changes once built)
+_LEG_GEOMETRY: weakref.WeakKeyDictionary[Robot, dict[str, LegGeometry]] = weakref.WeakKeyDictionary()
+
+
+def _is_revolute(model: pin.Model, jid: int) -> bool:
     return joint_kind(model, jid) in ("revolute", "continuous")
 
 
@@ -75,7 +82,7 @@ def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
         KinematicsError: the leg belongs to neither closed-form family.
         RobotDescriptionError: the declared actuator offset contradicts the geometry.
     """
-    cache = robot._cache.setdefault("leg_geometry", {})
+    cache = _LEG_GEOMETRY.setdefault(robot, {})
     if leg.closure.name in cache:
         return cache[leg.closure.name]
     model = robot.model
@@ -133,20 +140,9 @@ def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
     )
 
 
-def rotary_angle(v: np.ndarray, arm: np.ndarray, nxr: np.ndarray, forearm, branch) -> np.ndarray:
-    """Motor angle of rotary legs (numpy, vectorised over legs): the elbow ``E(th) = B + cos th r0 + sin th
-    (n x r0)`` at distance ``forearm`` from the anchor, ``v = P_g - B``; ``A cos th + B sin th = c`` solved
-    on the ``branch`` (+-1) of ``acos``. NaN where the anchor is out of reach. (The batched torch form, with
-    its gradient-safe masking, is :meth:`pkpmp.kinematics.closed_form.ClosedFormKinematics._rotary`.)"""
-    A, B = 2 * (v * arm).sum(-1), 2 * (v * nxr).sum(-1)
-    c = (v * v).sum(-1) + (arm * arm).sum(-1) - np.asarray(forearm) ** 2
-    with np.errstate(invalid="ignore"):
-        return np.arctan2(B, A) + branch * np.arccos(c / np.sqrt(A * A + B * B))
-
-
 def _rotary_angle(geo: LegGeometry, pose: np.ndarray, branch: float) -> float:
-    R = pin.rpy.rpyToMatrix(*pose[3:]) if len(pose) == 6 else np.eye(3)
-    v = R @ geo.anchor + pose[:3] - geo.pivot
+    assert geo.motor_axis is not None and geo.arm is not None  # a rotary leg's
+    v = place_points(pose, geo.anchor[None])[0] - geo.pivot
     return float(rotary_angle(v, geo.arm, np.cross(geo.motor_axis, geo.arm), geo.forearm, branch))
 
 
@@ -179,7 +175,7 @@ def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
         KinematicsError: the task is not the output's full pose, or a leg is not of this family; the
             message names the leg and the condition that failed, with the distance measured.
     """
-    if robot.pose_names != ("x", "y", "z", "roll", "pitch", "yaw"):
+    if robot.pose_names != TASK_COORDINATES:
         raise KinematicsError(f"a closed form needs the output's full pose as the task, not {list(robot.pose_names)}")
     m = robot.model
     d = m.createData()

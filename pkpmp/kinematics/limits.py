@@ -1,4 +1,5 @@
-"""Stroke and workspace checks, and a conditioning measure of ``J_inv``.
+"""Stroke and workspace checks, and a conditioning measure of ``J_inv``
+(:func:`~pkpmp.mechanism.linalg.inverse_condition_number`, re-exported here).
 
 Checks come in two forms: ``*_violations`` return every violation (for reports and
 for kernels that must not raise), ``check_*`` raise :class:`~pkpmp.errors.LimitError`
@@ -12,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pkpmp.errors import LimitError
+from pkpmp.mechanism.coordinates import coordinate_unit
+from pkpmp.mechanism.linalg import inverse_condition_number
 from pkpmp.robot.description import Robot
 
 __all__ = [
@@ -33,6 +36,7 @@ class LimitViolation:
         name: actuator joint or pose coordinate name.
         value, lower, upper: the value and its valid range [m or rad].
         excess: distance outside the range [m or rad] (``inf`` for non-finite values).
+        unit: ``"m"`` or ``"rad"``.
     """
 
     sample: tuple[int, ...]
@@ -41,9 +45,10 @@ class LimitViolation:
     lower: float
     upper: float
     excess: float
+    unit: str = "m"
 
     def describe(self) -> str:
-        scale, unit = (1e3, "mm") if self.name in ("x", "y", "z") or self.unit == "m" else (180 / np.pi, "deg")
+        scale, unit = (1e3, "mm") if self.unit == "m" else (180 / np.pi, "deg")
         where = f"sample {self.sample}: " if self.sample else ""
         if not np.isfinite(self.value):
             return f"{where}{self.name} = {self.value} is not finite"
@@ -52,8 +57,6 @@ class LimitViolation:
             f"[{self.lower * scale:.4f}, {self.upper * scale:.4f}] {unit} by "
             f"{self.excess * scale:.4f} {unit}"
         )
-
-    unit: str = "m"
 
 
 def _violations(values, names, lower, upper, units) -> list[LimitViolation]:
@@ -90,7 +93,7 @@ def stroke_violations(robot: Robot, q_a: np.ndarray) -> list[LimitViolation]:
 
 def workspace_violations(robot: Robot, pose: np.ndarray, margin: np.ndarray | float = 0.0) -> list[LimitViolation]:
     """Pose coordinates ``(..., n_pose)`` outside the workspace box widened by ``margin``."""
-    units = ["m" if n in ("x", "y", "z") else "rad" for n in robot.pose_names]
+    units = [coordinate_unit(n) for n in robot.pose_names]
     return _violations(
         pose, list(robot.pose_names), robot.workspace_lower - margin, robot.workspace_upper + margin, units
     )
@@ -118,31 +121,3 @@ def check_workspace(robot: Robot, pose: np.ndarray) -> None:
         workspace_violations(robot, pose),
         "Valid: the workspace box of the robot description.",
     )
-
-
-def inverse_condition_number(
-    J_inv: np.ndarray, characteristic_length: float, angular: np.ndarray | None = None
-) -> np.ndarray:
-    """Singularity proximity of ``J_inv``: ``sigma_min / sigma_max`` in ``[0, 1]``, 0 = singular.
-
-    Rotation columns [m/rad] are divided by ``characteristic_length`` [m] (e.g. the platform
-    radius, :attr:`Robot.characteristic_length`) so that all columns have units of m/m. A
-    non-finite ``J_inv`` gives NaN, an all-zero one 0.
-
-    Args:
-        J_inv: ``(..., n_act, n_pose)``.
-        characteristic_length: length scale of rotations [m].
-        angular: ``(n_pose,)`` bool, the rotation columns (:attr:`Robot.angular_coordinates`); default: the
-            last three of a 6-column ``J_inv``, none otherwise.
-    """
-    J = np.array(J_inv, dtype=float, copy=True)
-    if angular is None:
-        angular = np.arange(J.shape[-1]) >= 3 if J.shape[-1] == 6 else np.zeros(J.shape[-1], dtype=bool)
-    J[..., np.asarray(angular, dtype=bool)] /= characteristic_length
-    finite = np.isfinite(J).all(axis=(-1, -2))
-    out = np.full(J.shape[:-2], np.nan)  # NaN where J_inv is not finite: LAPACK's SVD fails on it
-    if finite.any():
-        s = np.linalg.svd(J[finite], compute_uv=False)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[finite] = np.where(s[..., 0] > 0, s[..., -1] / s[..., 0], 0.0)
-    return out

@@ -1,6 +1,6 @@
 """Ground-truth kinematics of any closed-loop mechanism through Pinocchio 4, and a body schema.
 
-:class:`PinocchioKinematics` solves the mechanism's equations (:class:`pkpmp.robot.assembly.Mechanism`:
+:class:`PinocchioKinematics` solves the mechanism's equations (:class:`pkpmp.mechanism.Mechanism`:
 3-D and 6-D closures, the task, held joints):
 
 - :meth:`PinocchioKinematics.assemble` -- inverse kinematics: Newton on the closures *and the task*
@@ -17,7 +17,7 @@
 A pose that cannot be assembled (outside the reachable set, or a Newton that does not converge) gives
 NaN ``q_a`` and ``J_inv``: kernels do not branch on values, the PMP guard stops such a sample.
 
-Facts of Pinocchio 4.1 relied on are listed in :mod:`pkpmp.robot.assembly`; ``LOCAL_WORLD_ALIGNED``
+Facts of Pinocchio 4.1 relied on are listed in :mod:`pkpmp.mechanism.mechanism`; ``LOCAL_WORLD_ALIGNED``
 frame Jacobians have the world velocity of the frame origin as linear rows (``J_inv_frames``).
 """
 
@@ -208,7 +208,7 @@ class PinocchioKinematics:
 
         return kernel
 
-    # --- platform robots: a second, independent Jacobian and the anchors --------------------------------------
+    # --- platform robots: a second, independent Jacobian --------------------------------------
     def J_inv_frames(self, q: np.ndarray) -> np.ndarray:
         """``dq_a/dT`` from anchor-frame (and elbow) Jacobians in ``LOCAL_WORLD_ALIGNED`` (platform robots).
 
@@ -242,15 +242,3 @@ class PinocchioKinematics:
                     motor_v = m.joints[leg.joint_ids[0]].idx_v
                     out[k, i] = (w @ J_anchor) / (w @ J_elbow[:, motor_v])
         return out.reshape(*q.shape[:-1], self.robot.n_act, self.robot.n_pose)
-
-    def anchors_world(self, pose: np.ndarray) -> np.ndarray:
-        """Platform anchor positions ``(..., n_legs, 3)`` [m] from Pinocchio's frames (platform robots)."""
-        pose = np.asarray(pose, dtype=float)
-        flat = pose.reshape(-1, pose.shape[-1])
-        out = np.empty((len(flat), len(self.robot.legs), 3))
-        for k, T in enumerate(flat):
-            q = self.robot.neutral_configuration(T)
-            pin.framesForwardKinematics(self.model, self.data, q)
-            for i, leg in enumerate(self.robot.legs):
-                out[k, i] = self.data.oMf[leg.anchor_frame_id].translation
-        return out.reshape(*pose.shape[:-1], len(self.robot.legs), 3)

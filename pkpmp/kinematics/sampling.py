@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pkpmp.errors import ConfigError
+from pkpmp.mechanism.sampling import sample_box
 from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, integer, vector
 
@@ -28,9 +29,8 @@ def sample_workspace(robot: Robot, n: int, seed: int = 0, margin: np.ndarray | f
     seed = integer("seed", seed, lo=0)
     check_memory(16 * n * robot.n_pose, f"{n} sampled poses", "sample fewer poses")
     margin = vector("margin", margin, robot.n_pose)
-    rng = np.random.default_rng(seed)
     lo = robot.workspace_lower - margin
     hi = robot.workspace_upper + margin
     if not (hi >= lo).all():
         raise ConfigError(f"margin {margin.tolist()} empties the workspace box (it shrinks a side below zero)")
-    return lo + (hi - lo) * rng.random((n, robot.n_pose))
+    return sample_box(lo, hi, n, np.random.default_rng(seed))

@@ -29,7 +29,8 @@ from torch import nn
 
 from pkpmp.errors import ConfigError, PkpmpError
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
-from pkpmp.learn.transform import TransformLayer
+from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.learn.transform import TransformLayer, output_points
 from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, integer
 
@@ -262,7 +263,7 @@ class PINNSchema(_AnchorSchema):
 
     @classmethod
     def network_io(cls, robot: Robot) -> tuple[int, int]:
-        return 3 * len(robot.output_points()[0]), robot.n_act
+        return 3 * len(output_points(robot)[0]), robot.n_act
 
     def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
         """``q_a`` from the global anchors ``P_g (..., n, 3)``: the learned part of the PINN."""
@@ -370,9 +371,8 @@ class LegwiseSchema(_AnchorSchema):
 
 
 def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:
-    rng = np.random.default_rng(12345)
-    lo, hi = robot.workspace_lower, robot.workspace_upper
-    return lo + (hi - lo) * rng.random((n, robot.n_pose))
+    """The fixed poses the normalisation statistics are computed on (seed 12345, not the training seed)."""
+    return sample_workspace(robot, n, seed=12345)
 
 
 MODELS = {"ann": ANNSchema, "pinn": PINNSchema, "legwise": LegwiseSchema}

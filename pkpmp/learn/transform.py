@@ -5,7 +5,7 @@
 URDF, reduced to the pose chain and the platform anchor frames (legs and the ``pkpmp``
 block removed, so the chain is exactly ``base -> pose joints -> platform -> anchors``).
 A mechanism without a virtual pose chain gets a convention chain (x, y, z, yaw, pitch, roll)
-carrying its output body's points (:meth:`~pkpmp.robot.description.Robot.output_points`: the
+carrying its output body's points (:func:`output_points`: the
 closure points rigid with the output frame); its task coordinates drive that chain with the
 other coordinates held at their home values -- exact when the task is the output's full pose, a
 physics-shaped feature map otherwise (a planar task whose output also turns).
@@ -30,19 +30,79 @@ pytorch-kinematics keeps URDF offsets in float32 even after ``.to(float64)``
 
 from __future__ import annotations
 
+import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 import pytorch_kinematics as pk
 import torch
 
-from pkpmp.errors import KinematicsError
+from pkpmp.errors import ConfigError, KinematicsError
 from pkpmp.kinematics.pose import anchor_kernel
+from pkpmp.mechanism.coordinates import TASK_COORDINATES
 from pkpmp.robot.description import Robot
 
-__all__ = ["TransformLayer", "pose_chain_urdf"]
+__all__ = ["TransformLayer", "output_points", "pose_chain_urdf"]
+
+_OUTPUT_POINTS: weakref.WeakKeyDictionary[Robot, tuple[tuple[str, ...], np.ndarray]] = weakref.WeakKeyDictionary()
+
+
+def output_points(robot: Robot) -> tuple[tuple[str, ...], np.ndarray]:
+    """Points rigid with the output frame that describe where the mechanism closes on it, in the
+    output frame [m]: ``(names, (n, 3))`` (the PINN's transform layer places them from the task pose).
+
+    A platform robot's are its anchors. Otherwise: every closure frame origin, then every joint origin
+    (where a spherical joint written as revolutes meets the output body), that keeps its place in the
+    output frame as the mechanism moves (found at home and at assembled poses around it); and, if that
+    leaves fewer than three, the output origin and points along its x and y axes (at the characteristic
+    length), so that the points fix the output body's pose. Cached per robot (a robot never changes).
+    """
+    if robot in _OUTPUT_POINTS:
+        return _OUTPUT_POINTS[robot]
+    if robot.legs:
+        names = tuple(leg.closure.anchor for leg in robot.legs)
+        pts = np.array([robot.model.frames[leg.anchor_frame_id].placement.translation for leg in robot.legs])
+        _OUTPUT_POINTS[robot] = (names, pts)
+        return names, pts
+    mech = robot.build_mechanism()
+    rng = np.random.default_rng(0)
+    half = 0.25 * (robot.workspace_upper - robot.workspace_lower)
+    configs = [robot.home_q]
+    for _ in range(3):
+        sol = mech.solve(robot.home_q, task=robot.home_pose + half * rng.uniform(-1, 1, robot.n_pose), max_iter=30)
+        if sol.residual < 1e-9:
+            configs.append(sol.q)
+    out_id = robot.frame_id(robot.task.frame)
+    m, d = robot.model, mech.data
+    candidates: dict[str, list[np.ndarray]] = {f: [] for c in robot.closures for f in (c.frame_a, c.frame_b)}
+    joints: dict[str, list[np.ndarray]] = {f"joint {m.names[j]}": [] for j in range(1, m.njoints)}
+    for q in configs:
+        pin.framesForwardKinematics(m, d, q)
+        oMout = d.oMf[out_id]
+        for f in candidates:
+            candidates[f].append(oMout.actInv(d.oMf[robot.frame_id(f)].translation))
+        for j in range(1, m.njoints):  # the joint's origin before its own motion: fixed in its parent
+            joints[f"joint {m.names[j]}"].append(oMout.actInv((d.oMi[m.parents[j]] * m.jointPlacements[j]).translation))
+    candidates.update(joints)
+    found: list[str] = []
+    points: list[np.ndarray] = []
+    for f, seen in candidates.items():
+        xs = np.array(seen)
+        if np.abs(xs - xs[0]).max() < 1e-9 and not any(np.linalg.norm(xs[0] - p) < 1e-9 for p in points):
+            found.append(f)
+            points.append(xs[0])
+    if len(points) < 3:
+        L = robot.characteristic_length
+        for name, p in (("output_origin", np.zeros(3)), ("output_x", np.array([L, 0, 0])),
+                        ("output_y", np.array([0, L, 0]))):  # fmt: skip
+            if not any(np.linalg.norm(p - x) < 1e-9 for x in points):
+                found.append(name)
+                points.append(p)
+    _OUTPUT_POINTS[robot] = (tuple(found), np.array(points))
+    return _OUTPUT_POINTS[robot]
 
 
 _CHAIN = (("pose_x", "prismatic", "1 0 0", 0), ("pose_y", "prismatic", "0 1 0", 1), ("pose_z", "prismatic", "0 0 1", 2),
@@ -53,8 +113,8 @@ _FULL_POSE_JOINTS = ("pose_x", "pose_y", "pose_z", "pose_roll", "pose_pitch", "p
 
 def _task_chain_urdf(robot: Robot) -> str:
     """A convention pose chain (x, y, z, yaw, pitch, roll) carrying the output body's points
-    (:meth:`Robot.output_points`), for a mechanism without a virtual pose chain of its own."""
-    names, pts = robot.output_points()
+    (:func:`output_points`), for a mechanism without a virtual pose chain of its own."""
+    names, pts = output_points(robot)
     parts = ['<robot name="pkpmp_task_chain">', '<link name="base"/>']
     parent = "base"
     for name, kind, axis, _ in _CHAIN:
@@ -106,7 +166,7 @@ class TransformLayer(torch.nn.Module):
     def __init__(self, robot: Robot, evaluator: Literal["direct", "pk"] = "direct"):
         super().__init__()
         if evaluator not in ("direct", "pk"):
-            raise KinematicsError(f"evaluator must be 'direct' or 'pk', got {evaluator!r}")
+            raise ConfigError(f"evaluator must be 'direct' or 'pk', got {evaluator!r}")
         self.robot = robot
         self.evaluator = evaluator
         self.chain = pk.build_chain_from_urdf(pose_chain_urdf(robot).encode())
@@ -117,11 +177,9 @@ class TransformLayer(torch.nn.Module):
             self.anchor_names = [leg.closure.anchor for leg in robot.legs]
             self._task_index = None
         else:  # any mechanism: the task coordinates, the others held at home, drive a convention chain
-            from pkpmp.robot.assembly import TASK_COORDINATES
-
             pose_joint_names = list(_FULL_POSE_JOINTS)
             self.platform_link = "platform"
-            self.anchor_names = [f"pkpmp_point{k}" for k in range(len(robot.output_points()[0]))]
+            self.anchor_names = [f"pkpmp_point{k}" for k in range(len(output_points(robot)[0]))]
             self._task_index = torch.tensor([TASK_COORDINATES.index(c) for c in robot.pose_names])
             self.register_buffer("_full_home", torch.as_tensor(robot.output_home_pose, dtype=torch.float64))
         # pytorch-kinematics orders joints in tree order; the pose vector has its own order.

@@ -24,7 +24,8 @@ from pathlib import Path
 import yaml
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
-from pkpmp.robot.importing import ImportSource
+from pkpmp.robot.source import ImportSource
+from pkpmp.robot.xmltree import parse_xml
 
 __all__ = ["find_closures_yaml", "read_urdf_yaml"]
 
@@ -118,7 +119,7 @@ def read_urdf_yaml(urdf_path: Path, text: str, yaml_path: Path) -> ImportSource:
             f"closure file {yaml_path}: {len(retype_names)} joint_name entries for {len(retype_types)} joint_type "
             "entries; give one type per joint"
         )
-    root = ET.fromstring(text)
+    root = parse_xml(text, str(urdf_path), "robot", "a URDF file")
     sphericals = []
     for jn, jt in zip(retype_names, retype_types):
         group = _retype(root, jn, jt.upper(), yaml_path)

@@ -6,36 +6,45 @@ reference frame that PMP moves: a subset of ``[x, y, z, roll, pitch, yaw]``), th
 (3-D points or 6-D frames between any two frames), the actuators, the joints held outside the
 loops, the assembled home configuration and the workspace box, with the index maps that the
 kinematics backends need. Platform robots written with a virtual pose chain also have ``legs``
-(the closed form needs them). Everything here is in SI units.
+(the closed form needs them); their pose chain is a task like any other, whose coordinates are the
+values of the chain's joints (:attr:`Task.joints`). Everything here is in SI units.
+
+A :class:`Robot` is built once, complete (the loader computes its home, mobility, inferred values and
+workspace first) and never changed; what other layers derive from it they cache themselves, keyed by it.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
 import pinocchio as pin
 
-from pkpmp.robot.spherical import spherical_candidates
+from pkpmp.mechanism.closures import ClosureSpec
+from pkpmp.mechanism.coordinates import TASK_COORDINATES, angular_mask, is_angular, pose_vector
+from pkpmp.mechanism.joints import frame_id
+from pkpmp.mechanism.mechanism import Mechanism, Mobility
+from pkpmp.mechanism.spherical import spherical_candidates
 
-__all__ = ["HASH_RESOLUTION", "Actuator", "Closure", "HeldJoint", "Leg", "Robot", "Task", "frame_id"]
+__all__ = [
+    "HASH_RESOLUTION",
+    "Actuator",
+    "Closure",
+    "HeldJoint",
+    "Inferred",
+    "Leg",
+    "Robot",
+    "Task",
+    "build_mechanism",
+]
 
 #: resolution of :attr:`Robot.geometry_hash` [m, rad, unit-axis components]
 HASH_RESOLUTION = 1e-12
 _HASH_DECIMALS = 12
-
-
-_FRAME_PREFERENCE = (pin.FrameType.BODY, pin.FrameType.JOINT, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)
-
-
-def frame_id(model: pin.Model, name: str) -> int:
-    """Id of the frame called ``name``: a link first, then a joint, then a fixed frame; -1 if none."""
-    for kind in _FRAME_PREFERENCE:
-        if model.existFrame(name, kind):
-            return model.getFrameId(name, kind)
-    return -1
 
 
 @dataclass(frozen=True)
@@ -64,11 +73,40 @@ class Closure:
 @dataclass(frozen=True)
 class Task:
     """What PMP moves: ``coordinates`` (a subset of ``x y z roll pitch yaw``, in that order) of the
-    ``frame`` expressed in the ``reference`` frame, ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    ``frame`` expressed in the ``reference`` frame, ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    ``joints``: for a platform on a virtual pose chain, the Pinocchio ids of the chain's joints in task
+    order, whose values *are* the task coordinates; empty for a task read off the frames.
+    """
 
     frame: str
     reference: str
     coordinates: tuple[str, ...]
+    joints: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Inferred(Mapping[str, str]):
+    """What a description did not state and pkpmp inferred: ``what -> source`` in the order found (printed
+    by ``pkpmp check``), e.g. ``"home" -> "the mechanism assembled with every actuator at mid-stroke"``."""
+
+    notes: tuple[tuple[str, str], ...] = ()
+
+    @classmethod
+    def of(cls, notes: Mapping[str, str]) -> Inferred:
+        return cls(tuple((str(k), str(v)) for k, v in notes.items()))
+
+    def __getitem__(self, what: str) -> str:
+        for k, v in self.notes:
+            if k == what:
+                return v
+        raise KeyError(what)
+
+    def __iter__(self) -> Iterator[str]:
+        return (k for k, _ in self.notes)
+
+    def __len__(self) -> int:
+        return len(self.notes)
 
 
 @dataclass(frozen=True)
@@ -129,18 +167,17 @@ class Robot:
         source: where it was loaded from (a path, or ``bundled:<name>``).
         urdf_xml: the URDF text (tree + ``pkpmp`` block).
         model: the Pinocchio model of the open tree.
-        pose_names: pose coordinate names in pose-vector order.
-        pose_joint_ids: Pinocchio joint id of each pose coordinate, pose-vector order.
-        platform: name of the platform link (the frame whose pose is ``T``).
-        closures, actuators, legs: the closed-loop description (legs in actuator order).
-        workspace_lower, workspace_upper: ``(n_pose,)`` workspace box [m, rad].
-        home_pose: ``(n_pose,)`` home pose [m, rad].
-        task: what PMP moves (for a pose-chain robot: the platform in the base, its pose coordinates).
+        task: what PMP moves (for a pose-chain robot: the platform in the base, its pose coordinates, the
+            chain's joints).
+        closures, actuators, legs: the closed-loop description (legs in actuator order; only platform robots
+            on a pose chain have legs).
         held: joints outside the loops held at a value.
         home_q: ``(nq,)`` the assembled configuration at home.
-        inferred: what the description did not state and was inferred, ``name -> source``
+        home_pose: ``(n_pose,)`` home pose [m, rad].
+        workspace_lower, workspace_upper: ``(n_pose,)`` workspace box [m, rad].
+        mobility: degree-of-freedom counts at home (:meth:`pkpmp.mechanism.Mechanism.mobility`).
+        inferred: what the description did not state and was inferred, ``what -> source``
             (printed by ``pkpmp check``).
-        mobility: degree-of-freedom counts at home (:meth:`pkpmp.robot.assembly.Mechanism.mobility`).
         sphericals: the revolute triples merged into spherical joints (``<spherical>``), URDF names.
     """
 
@@ -148,22 +185,34 @@ class Robot:
     source: str
     urdf_xml: str
     model: pin.Model
-    pose_names: tuple[str, ...]
-    pose_joint_ids: tuple[int, ...]
-    platform: str
+    task: Task
     closures: tuple[Closure, ...]
     actuators: tuple[Actuator, ...]
     legs: tuple[Leg, ...]
+    held: tuple[HeldJoint, ...]
+    home_q: np.ndarray
+    home_pose: np.ndarray
     workspace_lower: np.ndarray
     workspace_upper: np.ndarray
-    home_pose: np.ndarray
-    task: Task | None = None
-    held: tuple[HeldJoint, ...] = ()
-    home_q: np.ndarray | None = None
-    inferred: dict = field(default_factory=dict, repr=False, compare=False)
-    mobility: dict = field(default_factory=dict, repr=False, compare=False)
+    mobility: Mobility
+    inferred: Inferred = Inferred()
     sphericals: tuple[tuple[str, str, str], ...] = ()
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # --- the task ------------------------------------------------------------------------------
+    @property
+    def pose_names(self) -> tuple[str, ...]:
+        """Task coordinate names in task-vector order (``task.coordinates``)."""
+        return self.task.coordinates
+
+    @property
+    def pose_joint_ids(self) -> tuple[int, ...]:
+        """Pinocchio joint id of each pose coordinate of a virtual pose chain, task order; empty otherwise."""
+        return self.task.joints
+
+    @property
+    def platform(self) -> str:
+        """The output frame (the frame whose pose is ``T``): ``task.frame``."""
+        return self.task.frame
 
     # --- sizes and index maps -------------------------------------------------------------
     @property
@@ -181,7 +230,7 @@ class Robot:
     @property
     def angular_coordinates(self) -> np.ndarray:
         """``(n_pose,)`` bool: which task coordinates are angles (roll, pitch, yaw) [rad], the others lengths [m]."""
-        return np.array([c in ("roll", "pitch", "yaw") for c in self.pose_names], dtype=bool)
+        return angular_mask(self.pose_names)
 
     @property
     def actuator_kind(self) -> str:
@@ -254,100 +303,31 @@ class Robot:
         """Pinocchio frame id of a link, joint or fixed frame (a link first when names collide)."""
         return frame_id(self.model, name)
 
-    def build_mechanism(self, model=None, offsets: np.ndarray | None = None):
-        """A new :class:`pkpmp.robot.assembly.Mechanism` (closure equations and task map) with its own
-        ``pin.Data``: one per user, as ``pin.Data`` is not shareable between threads or solvers.
+    def build_mechanism(self, model: pin.Model | None = None, offsets: np.ndarray | None = None) -> Mechanism:
+        """A new :class:`~pkpmp.mechanism.Mechanism` (closure equations and task map) with its own ``pin.Data``:
+        one per user, as ``pin.Data`` is not shareable between threads or solvers.
 
         ``model`` and ``offsets`` replace the robot's Pinocchio model (same joints and frames, other
         placements: a calibration's trial geometry) and actuator offsets."""
-        from pkpmp.robot.assembly import TASK_COORDINATES, ClosureSpec, Mechanism
-
-        closures = tuple(ClosureSpec(self.frame_id(c.frame_a), self.frame_id(c.frame_b), c.kind) for c in self.closures)
-        return Mechanism(
+        return build_mechanism(
             self.model if model is None else model,
-            closures,
-            self.actuator_joint_ids,
+            self.task,
+            self.closures,
+            self.actuators,
+            self.held,
             self.actuator_offsets if offsets is None else offsets,
-            held_joints=self.held_joint_ids,
-            task_frame=self.frame_id(self.task.frame),
-            reference_frame=self.frame_id(self.task.reference),
-            task_coordinates=tuple(TASK_COORDINATES.index(c) for c in self.task.coordinates),
-            task_joints=self.pose_joint_ids,
         )
 
-    @property
-    def mechanism(self):
-        """The loader's :meth:`build_mechanism` (cached; the backends build their own)."""
-        if "mechanism" not in self._cache:
-            self._cache["mechanism"] = self.build_mechanism()
-        return self._cache["mechanism"]
-
-    def output_points(self) -> tuple[tuple[str, ...], np.ndarray]:
-        """Points rigid with the output frame that describe where the mechanism closes on it, in the
-        output frame [m]: ``(names, (n, 3))`` (the PINN's transform layer places them from the task pose).
-
-        A platform robot's are its anchors. Otherwise: every closure frame origin, then every joint origin
-        (where a spherical joint written as revolutes meets the output body), that keeps its place in the
-        output frame as the mechanism moves (found at home and at assembled poses around it); and, if that
-        leaves fewer than three, the output origin and points along its x and y axes (at the characteristic
-        length), so that the points fix the output body's pose.
-        """
-        if "points" in self._cache:
-            return self._cache["points"]
-        if self.legs:
-            names = tuple(leg.closure.anchor for leg in self.legs)
-            pts = np.array([self.model.frames[leg.anchor_frame_id].placement.translation for leg in self.legs])
-            self._cache["points"] = (names, pts)
-            return self._cache["points"]
-        mech = self.build_mechanism()
-        rng = np.random.default_rng(0)
-        half = 0.25 * (self.workspace_upper - self.workspace_lower)
-        configs = [self.home_q]
-        for _ in range(3):
-            sol = mech.solve(self.home_q, task=self.home_pose + half * rng.uniform(-1, 1, self.n_pose), max_iter=30)
-            if sol.residual < 1e-9:
-                configs.append(sol.q)
-        out_id = self.frame_id(self.task.frame)
-        m, d = self.model, mech.data
-        candidates = {f: [] for c in self.closures for f in (c.frame_a, c.frame_b)}
-        joints = {f"joint {m.names[j]}": [] for j in range(1, m.njoints)}
-        for q in configs:
-            pin.framesForwardKinematics(m, d, q)
-            oMout = d.oMf[out_id]
-            for f in candidates:
-                candidates[f].append(oMout.actInv(d.oMf[self.frame_id(f)].translation))
-            for j in range(1, m.njoints):  # the joint's origin before its own motion: fixed in its parent
-                joints[f"joint {m.names[j]}"].append(
-                    oMout.actInv((d.oMi[m.parents[j]] * m.jointPlacements[j]).translation)
-                )
-        candidates.update(joints)
-        names, pts = [], []
-        for f, xs in candidates.items():
-            xs = np.array(xs)
-            if np.abs(xs - xs[0]).max() < 1e-9 and not any(np.linalg.norm(xs[0] - p) < 1e-9 for p in pts):
-                names.append(f)
-                pts.append(xs[0])
-        if len(pts) < 3:
-            L = self.characteristic_length
-            for name, p in (("output_origin", np.zeros(3)), ("output_x", np.array([L, 0, 0])),
-                            ("output_y", np.array([0, L, 0]))):  # fmt: skip
-                if not any(np.linalg.norm(p - x) < 1e-9 for x in pts):
-                    names.append(name)
-                    pts.append(p)
-        self._cache["points"] = (tuple(names), np.array(pts))
-        return self._cache["points"]
-
-    @property
+    @cached_property
     def output_home_pose(self) -> np.ndarray:
         """``(6,)`` the output frame's full pose ``[x y z roll pitch yaw]`` in the reference frame at home."""
-        from pkpmp.robot.assembly import TASK_COORDINATES
-
         if self.pose_joint_ids and self.n_pose == 6:
             return np.array(self.home_pose, dtype=float)
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, self.home_q)
-        refMout = data.oMf[self.frame_id(self.task.reference)].inverse() * data.oMf[self.frame_id(self.task.frame)]
-        full = np.concatenate([refMout.translation, pin.rpy.matrixToRpy(refMout.rotation)])
+        full = pose_vector(
+            data.oMf[self.frame_id(self.task.reference)].inverse() * data.oMf[self.frame_id(self.task.frame)]
+        )
         if self.pose_joint_ids:  # a translation-only platform: its own coordinates, orientation fixed
             full[[TASK_COORDINATES.index(c) for c in self.pose_names]] = self.home_pose
         return full
@@ -357,19 +337,17 @@ class Robot:
         """``(n_act,)`` actuator coordinates at home [m or rad]."""
         return self.home_q[self.actuator_idx_q] + self.actuator_offsets
 
-    @property
+    @cached_property
     def characteristic_length(self) -> float:
         """Mean distance of the closure points from the output frame at home [m]: scales rotation
         columns for conditioning (the platform-anchor radius of a Stewart platform)."""
-        if "length" not in self._cache:
-            data = self.model.createData()
-            pin.framesForwardKinematics(self.model, data, self.home_q)
-            out = data.oMf[self.frame_id(self.task.frame)].translation
-            r = [np.linalg.norm(data.oMf[self.frame_id(c.frame_b)].translation - out) for c in self.closures]
-            self._cache["length"] = float(max(np.mean(r) if r else 0.0, 1e-3))
-        return self._cache["length"]
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, self.home_q)
+        out = data.oMf[self.frame_id(self.task.frame)].translation
+        r = [np.linalg.norm(data.oMf[self.frame_id(c.frame_b)].translation - out) for c in self.closures]
+        return float(max(np.mean(r) if r else 0.0, 1e-3))
 
-    @property
+    @cached_property
     def geometry_hash(self) -> str:
         """SHA-256 (16 hex digits) of the whole kinematic description, at a resolution of 1e-12.
 
@@ -381,40 +359,36 @@ class Robot:
         Numbers are rounded to :data:`HASH_RESOLUTION` (m, rad, unit-axis components), so the hash is
         stable under URDF formatting and separates geometries that differ by more than that.
         """
-        if "hash" not in self._cache:
-            h = hashlib.sha256()
+        h = hashlib.sha256()
 
-            def num(x) -> None:
-                # + 0.0 turns -0.0 into 0.0, so a rounded-away sign does not change the bytes
-                h.update((np.round(np.asarray(x, dtype=float), _HASH_DECIMALS) + 0.0).tobytes())
+        def num(x: object) -> None:
+            # + 0.0 turns -0.0 into 0.0, so a rounded-away sign does not change the bytes
+            h.update((np.round(np.asarray(x, dtype=float), _HASH_DECIMALS) + 0.0).tobytes())
 
-            data = self.model.createData()
-            pin.forwardKinematics(self.model, data, pin.neutral(self.model))
-            for j in range(1, self.model.njoints):
-                h.update(
-                    f"joint:{self.model.names[j]}:{self.model.joints[j].shortname()}:{self.model.parents[j]}".encode()
-                )
-                num(self.model.jointPlacements[j].homogeneous)
-                num(data.joints[j].S)
-            for f in self.model.frames:
-                h.update(f"frame:{f.name}:{f.parentJoint}".encode())
-                num(f.placement.homogeneous)
-            h.update(f"pose:{','.join(self.pose_names)}:{self.platform}:{self.pose_joint_ids}".encode())
-            for a in self.actuators:
-                h.update(f"actuator:{a.joint}:{a.kind}".encode())
-                num([a.offset, a.lower, a.upper] + ([a.zero] if a.zero else []))
-            for c in self.closures:  # a 3-D closure hashes as before the general model (checkpoints stay valid)
-                h.update(f"closure:{c.name}:{c.tip}:{c.anchor}{'' if c.kind == '3d' else ':' + c.kind}".encode())
-            if self.task is not None and not self.pose_joint_ids:
-                h.update(f"task:{self.task.frame}:{self.task.reference}:{','.join(self.task.coordinates)}".encode())
-            for held in self.held:
-                h.update(f"held:{held.joint}".encode())
-                num(held.value)
-            num(self.workspace_lower)
-            num(self.workspace_upper)
-            num(self.home_pose)
-            self._cache["hash"] = h.hexdigest()[:16]
-        return self._cache["hash"]
+        data = self.model.createData()
+        pin.forwardKinematics(self.model, data, pin.neutral(self.model))
+        for j in range(1, self.model.njoints):
+            h.update(f"joint:{self.model.names[j]}:{self.model.joints[j].shortname()}:{self.model.parents[j]}".encode())
+            num(self.model.jointPlacements[j].homogeneous)
+            num(data.joints[j].S)
+        for f in self.model.frames:
+            h.update(f"frame:{f.name}:{f.parentJoint}".encode())
+            num(f.placement.homogeneous)
+        h.update(f"pose:{','.join(self.pose_names)}:{self.platform}:{self.pose_joint_ids}".encode())
+        for a in self.actuators:
+            h.update(f"actuator:{a.joint}:{a.kind}".encode())
+            num([a.offset, a.lower, a.upper] + ([a.zero] if a.zero else []))
+        for c in self.closures:  # a 3-D closure hashes as before the general model (checkpoints stay valid)
+            h.update(f"closure:{c.name}:{c.tip}:{c.anchor}{'' if c.kind == '3d' else ':' + c.kind}".encode())
+        if not self.pose_joint_ids:
+            h.update(f"task:{self.task.frame}:{self.task.reference}:{','.join(self.task.coordinates)}".encode())
+        for held in self.held:
+            h.update(f"held:{held.joint}".encode())
+            num(held.value)
+        num(self.workspace_lower)
+        num(self.workspace_upper)
+        num(self.home_pose)
+        return h.hexdigest()[:16]
 
     def neutral_configuration(self, pose: np.ndarray | None = None) -> np.ndarray:
         """Full Pinocchio configuration with all leg joints at zero and the pose chain at ``pose``."""
@@ -439,23 +413,22 @@ class Robot:
             s, u = scale[a.kind], unit[a.kind]
             lines.append(f"  {a.joint:<16s} stroke {a.lower * s:9.3f} .. {a.upper * s:9.3f} {u}")
         mob = self.mobility
-        if mob:
-            lines.append(
-                f"mobility   {mob['mobility']} DoF with the closures: {mob['actuated']} actuated, {mob['task']} task "
-                f"coordinates, {mob['idle']} idle (closure rank {mob['closure_rank']} of {mob['closure_rows']} rows)"
-            )
+        lines.append(
+            f"mobility   {mob.mobility} DoF with the closures: {mob.actuated} actuated, {mob.task} task "
+            f"coordinates, {mob.idle} idle (closure rank {mob.closure_rank} of {mob.closure_rows} rows)"
+        )
         for h in self.held:
             lines.append(f"held       {h.joint} at {h.value:g}")
         if self.sphericals:
             lines.append(f"spherical  {len(self.sphericals)} revolute triples merged into spherical joints")
-        if self.task is not None and not self.pose_joint_ids and (found := spherical_candidates(self.model)):
+        if not self.pose_joint_ids and (found := spherical_candidates(self.model)):
             lines.append(
                 f"note       {len(found)} chains of three revolutes meet in a point (first: {' '.join(found[0])}); "
                 'declaring them <spherical joints="a b c"/> removes their gimbal singularities'
             )
 
-        def value(n, v):
-            return f"{v * 1e3:.1f} mm" if n in ("x", "y", "z") else f"{np.degrees(v):.1f} deg"
+        def value(n: str, v: float) -> str:
+            return f"{np.degrees(v):.1f} deg" if is_angular(n) else f"{v * 1e3:.1f} mm"
 
         ws = [f"{n} {value(n, lo)}..{value(n, hi)}" for n, lo, hi in zip(self.pose_names, self.workspace_lower,
                                                                            self.workspace_upper)]  # fmt: skip
@@ -464,3 +437,27 @@ class Robot:
         for what, source in self.inferred.items():
             lines.append(f"inferred   {what}: {source}")
         return "\n".join(lines)
+
+
+def build_mechanism(
+    model: pin.Model,
+    task: Task,
+    closures: tuple[Closure, ...],
+    actuators: tuple[Actuator, ...],
+    held: tuple[HeldJoint, ...],
+    offsets: np.ndarray,
+) -> Mechanism:
+    """The :class:`~pkpmp.mechanism.Mechanism` of a description's parts (the loader's, before the
+    :class:`Robot` exists, and :meth:`Robot.build_mechanism`)."""
+    specs = tuple(ClosureSpec(frame_id(model, c.frame_a), frame_id(model, c.frame_b), c.kind) for c in closures)
+    return Mechanism(
+        model,
+        specs,
+        tuple(model.getJointId(a.joint) for a in actuators),
+        offsets,
+        held_joints=tuple(model.getJointId(h.joint) for h in held),
+        task_frame=frame_id(model, task.frame),
+        reference_frame=frame_id(model, task.reference),
+        task_coordinates=tuple(TASK_COORDINATES.index(c) for c in task.coordinates),
+        task_joints=task.joints,
+    )

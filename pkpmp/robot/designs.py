@@ -28,6 +28,10 @@ import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
+from pkpmp.mechanism.coordinates import TASK_COORDINATES, TRANSLATIONS, place_points
+from pkpmp.mechanism.legs import rotary_angle
+from pkpmp.mechanism.sampling import box_corners, sample_box
+from pkpmp.outputs import atomic_write
 
 __all__ = [
     "LinearLegDesign",
@@ -39,8 +43,6 @@ __all__ = [
     "generate_urdf",
 ]
 
-_POSE6 = ("x", "y", "z", "roll", "pitch", "yaw")
-_POSE3 = ("x", "y", "z")
 # Tree order of the virtual pose chain: translations, then yaw, pitch, roll, so the
 # platform rotation is Rz(yaw) Ry(pitch) Rx(roll).
 _CHAIN_ORDER6 = ("x", "y", "z", "yaw", "pitch", "roll")
@@ -116,12 +118,12 @@ class _Urdf:
 
 def _pose_chain(u: _Urdf, names: tuple[str, ...]) -> None:
     """Virtual pose chain base -> platform; joint values equal the pose coordinates."""
-    order = _CHAIN_ORDER6 if len(names) == 6 else _POSE3
+    order = _CHAIN_ORDER6 if len(names) == 6 else TRANSLATIONS
     parent = "base"
     for i, c in enumerate(order):
         child = "platform" if i == len(order) - 1 else f"pose_{c}_link"
         u.link(child)
-        kind = "prismatic" if c in ("x", "y", "z") else "revolute"
+        kind = "prismatic" if c in TRANSLATIONS else "revolute"
         lim = (-10.0, 10.0) if kind == "prismatic" else (-math.pi, math.pi)
         u.joint(f"pose_{c}", kind, parent, child, axis=_AXIS[c], limit=lim)
         parent = child
@@ -140,14 +142,11 @@ def _pkpmp_block(names, workspace, home, closures, actuators) -> str:
     return "\n".join(lines)
 
 
-def _workspace_samples(workspace, n: int, seed: int) -> np.ndarray:
+def _workspace_samples(workspace: tuple[tuple[float, float], ...], n: int, seed: int) -> np.ndarray:
     """Corners of the workspace box plus seeded uniform samples, ``(m, n_pose)``."""
     lo = np.array([w[0] for w in workspace])
     hi = np.array([w[1] for w in workspace])
-    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij"))
-    corners = corners.reshape(len(lo), -1).T
-    rng = np.random.default_rng(seed)
-    return np.concatenate([corners, lo + (hi - lo) * rng.random((n, len(lo)))])
+    return np.concatenate([box_corners(lo, hi), sample_box(lo, hi, n, np.random.default_rng(seed))])
 
 
 @dataclass(frozen=True)
@@ -184,7 +183,7 @@ class LinearLegDesign:
 
     @property
     def pose_names(self) -> tuple[str, ...]:
-        return _POSE6 if len(self.home) == 6 else _POSE3
+        return TASK_COORDINATES if len(self.home) == 6 else TRANSLATIONS
 
     def base_pivots(self) -> np.ndarray:
         """``(n_legs, 3)`` base pivot positions in the base frame [m]."""
@@ -200,12 +199,7 @@ class LinearLegDesign:
 
     def leg_vectors(self, poses: np.ndarray) -> np.ndarray:
         """``(m, n_legs, 3)`` vectors pivot -> anchor for poses ``(m, n_pose)``."""
-        poses = np.atleast_2d(poses)
-        out = []
-        for T in poses:
-            R = pin.rpy.rpyToMatrix(np.asarray(T[3:], dtype=float)) if len(T) == 6 else np.eye(3)
-            out.append(self.platform_anchors() @ R.T + T[:3] - self.base_pivots())
-        return np.array(out)
+        return place_points(np.atleast_2d(poses), self.platform_anchors()) - self.base_pivots()
 
     def resolved_stroke(self) -> tuple[float, float]:
         if self.stroke is not None:
@@ -294,20 +288,21 @@ class RotaryDeltaDesign:
     stroke_margin: float = 0.05
 
     def motor_angles(self, positions: np.ndarray) -> np.ndarray:
-        """Arm angles below the horizontal [rad], elbow-out branch, ``(m, 3)``."""
+        """Arm angles below the horizontal [rad], elbow-out branch, ``(m, 3)``.
+
+        Raises:
+            RobotDescriptionError: a position the arms cannot reach.
+        """
         positions = np.atleast_2d(positions)
         out = np.empty((len(positions), len(self.angles_deg)))
+        ez = np.array([0.0, 0.0, 1.0])
         for j, phi in enumerate(np.deg2rad(self.angles_deg)):
             er = np.array([math.cos(phi), math.sin(phi), 0.0])
-            d = positions + (self.platform_radius - self.base_radius) * er  # P - C
-            # |d - la (cos a er - sin a ez)|^2 = lb^2  ->  A cos a + B sin a = C
-            A = 2 * self.arm_length * (d @ er)
-            Bc = -2 * self.arm_length * d[:, 2]
-            C = (d * d).sum(1) + self.arm_length**2 - self.forearm_length**2
-            rho = np.hypot(A, Bc)
-            if np.any(np.abs(C) > rho):
-                raise RobotDescriptionError(f"{self.name}: workspace contains unreachable positions")
-            out[:, j] = np.arctan2(Bc, A) - np.arccos(C / rho)
+            # the arm turns about n = ez x er from r0 = la er: n x r0 = -la ez, so th is the angle below horizontal
+            v = positions + (self.platform_radius - self.base_radius) * er  # anchor - motor centre
+            out[:, j] = rotary_angle(v, self.arm_length * er, -self.arm_length * ez, self.forearm_length, -1.0)
+        if not np.isfinite(out).all():
+            raise RobotDescriptionError(f"{self.name}: workspace contains unreachable positions")
         return out
 
     def urdf(self) -> str:
@@ -319,7 +314,7 @@ class RotaryDeltaDesign:
         hi = math.ceil((samples.max() + self.stroke_margin) * 1000.0) / 1000.0
         u = _Urdf(self.name, self.comment)
         u.link("base")
-        _pose_chain(u, _POSE3)
+        _pose_chain(u, TRANSLATIONS)
         closures, actuators = [], []
         for j, phi in enumerate(np.deg2rad(self.angles_deg)):
             k = j + 1
@@ -364,7 +359,7 @@ class RotaryDeltaDesign:
             u.joint(f"forearm{k}_tip_fixed", "fixed", names[2], names[3], xyz=(0, 0, lb))
             closures.append((f"leg{k}", names[3], anchor))
             actuators.append((f"motor{k}", a, lo, hi))
-        u.raw(_pkpmp_block(_POSE3, self.workspace, self.home, closures, actuators))
+        u.raw(_pkpmp_block(TRANSLATIONS, self.workspace, self.home, closures, actuators))
         return u.text()
 
 
@@ -471,8 +466,6 @@ def write_bundled(folder: str | Path, force: bool = False) -> list[Path]:
     Raises:
         OutputError: a file exists that pkpmp did not write (without ``force``).
     """
-    from pkpmp.outputs import atomic_write
-
     paths = []
     for name in BUNDLED:
         p = Path(folder) / f"{name}.urdf"

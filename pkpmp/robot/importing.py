@@ -1,11 +1,11 @@
 """From a description written for another tool to a pkpmp robot: what the source says, what is inferred.
 
 An importer (:mod:`pkpmp.robot.closure_yaml` for URDF + closure YAML, :mod:`pkpmp.robot.mjcf` for MJCF)
-reads its source into an :class:`ImportSource`: a URDF tree, the loop closures, the actuated joints and the
-ball joints. :func:`build_pkpmp_text` completes it into a pkpmp-format URDF -- the tree unchanged, a
-``<pkpmp>`` block with every inferred value, each with an XML comment saying where it came from -- which
-the ordinary loader then reads. Loading a source and loading the file ``pkpmp import`` writes from it are
-therefore the same computation on the same text.
+reads its source into an :class:`~pkpmp.robot.source.ImportSource`: a URDF tree, the loop closures, the
+actuated joints and the ball joints. :func:`build_pkpmp_text` completes it into a pkpmp-format URDF -- the
+tree unchanged, a ``<pkpmp>`` block with every inferred value, each with an XML comment saying where it
+came from -- which the ordinary loader then reads. Loading a source and loading the file ``pkpmp import``
+writes from it are therefore the same computation on the same text.
 
 What the source does not say, and the rule for it (each reported by ``pkpmp check``):
 
@@ -33,22 +33,30 @@ from __future__ import annotations
 
 import itertools
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
-from pkpmp.kinematics.limits import inverse_condition_number
-from pkpmp.robot.assembly import TASK_COORDINATES, ClosureSpec, Mechanism, _independent
-from pkpmp.robot.description import frame_id
-from pkpmp.robot.inference import ASSEMBLY_TOL, _worst_closure, closure_null_space, continuation, independent_actuators
-from pkpmp.robot.joints import ONE_DOF, joint_kind
-from pkpmp.robot.loader import _check_tree, _frame, _root_link, _urdf_limits, build_urdf_model, loop_joints
-from pkpmp.robot.spherical import merge_sphericals, spherical_candidates
+from pkpmp.mechanism.analysis import (
+    ASSEMBLY_TOL,
+    closure_null_space,
+    continuation,
+    independent_actuators,
+    loop_joints,
+    moving_joints,
+)
+from pkpmp.mechanism.closures import ClosureSpec
+from pkpmp.mechanism.coordinates import ANGULAR, TASK_COORDINATES, angular_mask
+from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind
+from pkpmp.mechanism.linalg import independent_rows, inverse_condition_number
+from pkpmp.mechanism.mechanism import Mechanism
+from pkpmp.mechanism.spherical import merge_sphericals, spherical_candidates
+from pkpmp.robot.inference import worst_closure
+from pkpmp.robot.source import ImportSource, parse_strokes, parse_task
+from pkpmp.robot.xmltree import build_urdf_model, check_tree, find_frame, parse_xml, root_link, urdf_limits
 
-__all__ = ["MASSLESS_KG", "STROKE_HALF", "ImportSource", "build_pkpmp_text", "parse_strokes", "parse_task"]
+__all__ = ["MASSLESS_KG", "STROKE_HALF", "build_pkpmp_text", "xml_comment"]
 
 #: a link lighter than this joins the revolutes of a ball joint (CAD exports write 1e-9 kg) [kg]
 MASSLESS_KG = 1e-6
@@ -57,62 +65,6 @@ STROKE_HALF = {"revolute": 0.25, "prismatic": 0.02}
 #: step and largest move of the centre of a default stroke from the assembled value [rad, m]
 CENTRE_STEP = {"revolute": 0.1, "prismatic": 0.005}
 CENTRE_SHIFT = {"revolute": 1.0, "prismatic": 0.025}
-
-
-@dataclass
-class ImportSource:
-    """What an importer read: the URDF tree text (pkpmp may have rewritten joints, see ``inferred``), the
-    closures ``(frame_a, frame_b, "3d" | "6d")``, the actuated joints, revolute triples to merge into
-    ball joints, and notes ``what -> source`` for ``pkpmp check``."""
-
-    name: str
-    source: str
-    urdf_text: str
-    closures: list[tuple[str, str, str]]
-    motors: list[str]
-    sphericals: list[tuple[str, str, str]] = field(default_factory=list)
-    inferred: dict = field(default_factory=dict)
-    header: str = ""
-
-
-def parse_task(spec: str | None) -> tuple[str, tuple[str, ...]] | None:
-    """``"FRAME:COORDS"`` (coordinates separated by commas or spaces, e.g. ``foot:x,y,z``) -> (frame, coords)."""
-    if spec is None:
-        return None
-    if not isinstance(spec, str) or ":" not in spec:
-        raise RobotDescriptionError(f"task {spec!r}: give FRAME:COORDS, e.g. effector:y,z or foot:x,y,z,roll,pitch")
-    frame, _, coords = spec.rpartition(":")
-    names = tuple(c for c in coords.replace(",", " ").split() if c)
-    bad = [c for c in names if c not in TASK_COORDINATES]
-    if not frame or not names or bad or len(set(names)) != len(names):
-        raise RobotDescriptionError(
-            f"task {spec!r}: give FRAME:COORDS with distinct coordinates from {' '.join(TASK_COORDINATES)}"
-        )
-    return frame, tuple(c for c in TASK_COORDINATES if c in names)
-
-
-def parse_strokes(specs) -> dict[str, tuple[float, float]]:
-    """Strokes given by the user: a mapping ``joint -> (min, max)`` or strings ``"JOINT=MIN:MAX"`` [m or rad]."""
-    if specs is None:
-        return {}
-    items = specs.items() if isinstance(specs, dict) else []
-    if not isinstance(specs, dict):
-        for s in specs:
-            name, sep, rng = str(s).partition("=")
-            lo, sep2, hi = rng.partition(":")
-            if not (name and sep and sep2):
-                raise RobotDescriptionError(f"stroke {s!r}: give JOINT=MIN:MAX in m or rad, e.g. mot1=-0.5:0.5")
-            items = [*items, (name, (lo, hi))]
-    out = {}
-    for name, pair in items:
-        try:
-            lo, hi = (float(v) for v in pair)
-        except (TypeError, ValueError) as e:
-            raise RobotDescriptionError(f"stroke of {name!r}: {pair!r} is not two numbers (min, max)") from e
-        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
-            raise RobotDescriptionError(f"stroke of {name!r}: [{lo}, {hi}] must be finite with max > min")
-        out[str(name)] = (lo, hi)
-    return out
 
 
 def _auto_sphericals(model: pin.Model, src: ImportSource, used_frames: set[str]) -> list[tuple[str, str, str]]:
@@ -178,7 +130,7 @@ def _task_frame_rule(model, root: ET.Element, src: ImportSource, moving: set[int
 def _greedy_coordinates(mech: Mechanism, q: np.ndarray, n: int) -> tuple[str, ...]:
     _, Jx = mech.jacobians(q)
     rows = Jx @ closure_null_space(mech, q)
-    chosen = _independent(rows, 1e-6)  # greedy in row order, tolerance relative to the largest row
+    chosen = independent_rows(rows, 1e-6)  # greedy in row order, tolerance relative to the largest row
     return tuple(TASK_COORDINATES[i] for i in chosen[:n])
 
 
@@ -254,15 +206,10 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
             the pair), a task that cannot be inferred.
     """
     given_task, given_strokes = parse_task(task), parse_strokes(strokes)
-    try:
-        root = ET.fromstring(src.urdf_text)
-    except ET.ParseError as e:
-        raise RobotDescriptionError(f"{src.source} is not a URDF file: XML parse error ({e})") from e
-    if root.tag != "robot":
-        raise RobotDescriptionError(f"{src.source} is not a URDF file: root element is <{root.tag}>")
+    root = parse_xml(src.urdf_text, src.source, "robot", "a URDF file")
     if root.find("pkpmp") is not None:
         raise RobotDescriptionError(f"{src.source} already has a <pkpmp> block; load it without a closure file")
-    _, joints = _check_tree(root)
+    _, joints = check_tree(root)
     inferred = dict(src.inferred)
     model = build_urdf_model(src.urdf_text, src.source)
     _check_names(model, src, joints, given_strokes)
@@ -288,16 +235,16 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
     if not sol.residual < ASSEMBLY_TOL:
         pairs = [f"[{a}, {b}] ({k})" for a, b, k in src.closures]
         raise RobotDescriptionError(
-            f"cannot assemble {src.source}: {_worst_closure(plain, sol.q, pairs)} after Newton from the zero "
+            f"cannot assemble {src.source}: {worst_closure(plain, sol.q, pairs)} after Newton from the zero "
             "configuration; check the closure pairs and their types"
         )
     q0 = sol.q
     if given_task:
         frame, coords = given_task
-        _frame(model, frame, "task frame")
+        find_frame(model, frame, "task frame")
         rule = "given"
     else:
-        frame, rule = _task_frame_rule(model, root, src, _moving_joints(plain, q0))
+        frame, rule = _task_frame_rule(model, root, src, moving_joints(plain, q0))
         coords = None
     n_free = len(independent_actuators(plain, q0))
 
@@ -305,10 +252,10 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
         return Mechanism(model, specs, motor_ids, zeros, held_joints=held, task_frame=frame_id(model, frame),
                          reference_frame=ref_frame, task_coordinates=coordinates)  # fmt: skip
 
-    ref = _root_link(root)
+    ref = root_link(root)
     pick = coords or _greedy_coordinates(task_mechanism(frame_id(model, ref), tuple(range(6))), q0, n_free)
     extra, axes_note = "", None
-    if any(c in ("roll", "pitch", "yaw") for c in pick):
+    if any(c in ANGULAR for c in pick):
         # rpy of a CAD frame is often near pitch = +-90 deg (the rpy singularity) or roll = 180 deg (the wrap):
         # express the task in the base's axes turned by the quarter turns nearest the output frame at home
         plain.update(q0)
@@ -336,7 +283,7 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
         inferred["task reference"] = axes_note
 
     kinds = [joint_kind(model, j) for j in motor_ids]
-    limits = {m: given_strokes.get(m) or _urdf_limits(joints, m) for m in src.motors}
+    limits = {m: given_strokes.get(m) or urdf_limits(joints, m) for m in src.motors}
     centre, conditioning = q0, (0.0, 0.0)
     if any(v is None for v in limits.values()):
         mech = task_mechanism(frame_id(model, ref), tuple(TASK_COORDINATES.index(c) for c in coords))
@@ -344,7 +291,7 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
         out = mech.data.oMf[frame_id(model, frame)].translation
         length = max(float(np.mean([np.linalg.norm(mech.data.oMf[c.frame_b].translation - out) for c in specs])),
                      1e-3)  # fmt: skip
-        angular = np.array([c in ("roll", "pitch", "yaw") for c in coords])
+        angular = angular_mask(coords)
         movable = [i for i, m in enumerate(src.motors) if limits[m] is None]
         centre, *conditioning = _better_centre(mech, q0, movable, kinds, angular, length)
     a0, a = plain.actuator_value(q0), plain.actuator_value(centre)
@@ -366,8 +313,8 @@ def _check_names(model: pin.Model, src: ImportSource, joints: dict, given_stroke
     if not src.closures:
         raise RobotDescriptionError(f"{src.source} declares no loop closure: pkpmp loads closed-loop mechanisms")
     for a, b, _ in src.closures:
-        _frame(model, a, f"closure [{a}, {b}]")
-        _frame(model, b, f"closure [{a}, {b}]")
+        find_frame(model, a, f"closure [{a}, {b}]")
+        find_frame(model, b, f"closure [{a}, {b}]")
     if not src.motors:
         raise RobotDescriptionError(f"{src.source} names no actuated joint")
     for m in src.motors:
@@ -405,33 +352,19 @@ def _unused_name(root: ET.Element, name: str) -> str:
     return out
 
 
-def _moving_joints(mech: Mechanism, q: np.ndarray) -> set[int]:
-    """Joints whose subtree moves when the actuators move (at an assembled ``q``)."""
-    N = closure_null_space(mech, q)
-    v = np.zeros(mech.model.nv)
-    v[mech.free_v] = np.abs(N).sum(axis=1)
-    m = mech.model
-    active = {
-        j
-        for j in range(1, m.njoints)
-        if m.joints[j].nv and v[m.joints[j].idx_v : m.joints[j].idx_v + m.joints[j].nv].max() > 1e-9
-    }
-    return {j for j in range(1, m.njoints) if active.intersection(m.supports[j])}
-
-
 def _block_xml(src, frame, ref, coords, strokes, groups, inferred, workspace=None) -> str:
     """The ``<pkpmp>`` block, each value preceded by a comment saying where it came from."""
     ind = "    "
-    lines = ['  <pkpmp version="2">', f"{ind}<!-- task: {_comment(inferred['task'])} -->"]
+    lines = ['  <pkpmp version="2">', f"{ind}<!-- task: {xml_comment(inferred['task'])} -->"]
     if "task reference" in inferred:
-        lines.append(f"{ind}<!-- task reference: {_comment(inferred['task reference'])} -->")
+        lines.append(f"{ind}<!-- task reference: {xml_comment(inferred['task reference'])} -->")
     task = f'{ind}<task frame="{frame}" reference="{ref}" coordinates="{" ".join(coords)}"'
     if workspace is None:
         lines.append(task + "/>")
     else:
         lo, hi, home, notes = workspace
         for what in ("workspace", "home"):
-            lines.append(f"{ind}<!-- {what}: {_comment(notes.get(what, 'given'))} -->")
+            lines.append(f"{ind}<!-- {what}: {xml_comment(notes.get(what, 'given'))} -->")
         lines.append(task + ">")
         for c, a, b, h in zip(coords, lo, hi, home):
             lines.append(f'{ind}  <coordinate name="{c}" min="{float(a)!r}" max="{float(b)!r}" home="{float(h)!r}"/>')
@@ -439,17 +372,17 @@ def _block_xml(src, frame, ref, coords, strokes, groups, inferred, workspace=Non
     for k, (a, b, kind) in enumerate(src.closures):
         lines.append(f'{ind}<closure name="loop{k + 1}" frame_a="{a}" frame_b="{b}" type="{kind}"/>')
     for m, lo, hi, how in strokes:
-        lines.append(f"{ind}<!-- stroke of {m}: {_comment(how)} -->")
+        lines.append(f"{ind}<!-- stroke of {m}: {xml_comment(how)} -->")
         lines.append(f'{ind}<actuator joint="{m}" min="{float(lo)!r}" max="{float(hi)!r}"/>')
     for g in groups:
         what = inferred.get(f"spherical {g[-1]}", "a ball joint of the source")
-        lines.append(f"{ind}<!-- {_comment(what)} -->")
+        lines.append(f"{ind}<!-- {xml_comment(what)} -->")
         lines.append(f'{ind}<spherical joints="{" ".join(g)}"/>')
     lines.append("  </pkpmp>")
     return "\n".join(lines)
 
 
-def _comment(text: str) -> str:
+def xml_comment(text: str) -> str:
     """Text safe inside an XML comment (which may not contain ``--``)."""
     while "--" in text:
         text = text.replace("--", "- -")
@@ -460,76 +393,3 @@ def _with_block(src: ImportSource, block: str) -> str:
     text = src.urdf_text.rstrip()
     end = text.rfind("</robot>")
     return text[:end].rstrip() + "\n" + block + "\n</robot>\n"
-
-
-def import_description(
-    path, out, closures=None, task: str | None = None, strokes=None, force: bool = False
-) -> tuple[Path, float]:
-    """``pkpmp import``: write a description written for another tool as an editable pkpmp-format URDF.
-
-    The file holds the source's tree (as pkpmp read it) and a ``<pkpmp>`` block with every inferred value,
-    each after a comment saying where it came from; the workspace and home found by loading are written
-    out too. Loading the file gives the same robot as loading the source (checked before writing).
-
-    Returns:
-        The path written, and the largest difference of ``q_a`` and ``J_inv`` between the source and the
-        written file over seeded workspace poses (``0.0`` when they agree exactly).
-
-    Raises:
-        RobotDescriptionError: the source cannot be imported (nothing is written).
-        OutputError: ``out`` exists and pkpmp did not write it (unless ``force``).
-    """
-    from pkpmp.outputs import atomic_write, check_writable
-    from pkpmp.robot.loader import _format_of, _read_text, import_source, parse_robot
-
-    path, out = Path(path), Path(out)
-    check_writable([out], force=force)
-    if not path.is_file():
-        raise RobotDescriptionError(f"no description file {path}")
-    text = _read_text(path, "robot description")
-    src = import_source(path, text, _format_of(path, text), closures)
-    first, inferred = build_pkpmp_text(src, task=task, strokes=strokes)
-    robot = parse_robot(first, source=src.source)
-    notes = {k: robot.inferred.get(k, "given") for k in ("workspace", "home")}
-    ws = (robot.workspace_lower, robot.workspace_upper, robot.home_pose, notes)
-    final = build_pkpmp_text(src, task=task, strokes=strokes, workspace=ws)[0]
-    header = _comment(
-        f"{src.header or 'imported by pkpmp'} (pkpmp import); every value pkpmp inferred is in the <pkpmp> block at "
-        "the end, after a comment saying where it came from: edit them there"
-    )
-    final = _after_declaration(final, f"<!-- {header} -->\n")
-    written = parse_robot(final, source=str(out))
-    gap = same_robot_gap(robot, written)
-    if not gap <= 1e-9:
-        raise RobotDescriptionError(f"the written file would differ from the source by {gap:.3g} in q_a or J_inv: "
-                                    "this is a bug in pkpmp import")  # fmt: skip
-    with atomic_write(out, force=force) as f:
-        f.write(final)
-    return out, gap
-
-
-def same_robot_gap(a, b, n: int = 20, seed: int = 0) -> float:
-    """Largest difference of ``q_a`` [m or rad] and ``J_inv`` between robots ``a`` and ``b`` at ``n`` seeded
-    workspace poses of ``a`` (assembled by Pinocchio in each)."""
-    from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
-    from pkpmp.kinematics.sampling import sample_workspace
-
-    T = sample_workspace(a, n, seed=seed)
-    out = 0.0
-    results = []
-    for r in (a, b):
-        pk = PinocchioKinematics(r)
-        asm = pk.assemble(T)
-        if not asm.converged.all():
-            return float("inf")
-        results.append((asm.q_a, pk.J_inv_constraints(asm.q)))
-    for x, y in zip(results[0], results[1]):
-        out = max(out, float(np.abs(x - y).max()))
-    return out
-
-
-def _after_declaration(text: str, comment: str) -> str:
-    if text.lstrip().startswith("<?xml"):
-        end = text.index("?>") + 2
-        return text[:end] + "\n" + comment + text[end:].lstrip("\n")
-    return comment + text

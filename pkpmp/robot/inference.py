@@ -1,7 +1,7 @@
 """What a description does not state, worked out by assembling the mechanism, and its mobility check.
 
 - **home**: the mechanism assembled with the actuators at mid-stroke (or at the task home the file
-  gives, reached from there), by :meth:`pkpmp.robot.assembly.Mechanism.solve`;
+  gives, reached from there), by :meth:`pkpmp.mechanism.Mechanism.solve`;
 - **mobility**: at home, the actuators must determine the task (no task direction left free with every
   actuator held), the task must determine the actuators (no actuator that moves without moving the
   task), and every task coordinate must be able to move; idle DoFs (a rod spinning about its own axis)
@@ -16,41 +16,34 @@ coordinate concerned and what would be valid.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Literal
+
 import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.robot.assembly import TASK_COORDINATES, Mechanism, _independent
+from pkpmp.mechanism.analysis import ASSEMBLY_TOL, closure_gaps, continuation, independent_actuators
+from pkpmp.mechanism.coordinates import TASK_COORDINATES
+from pkpmp.mechanism.linalg import null_space
+from pkpmp.mechanism.mechanism import Mechanism, Mobility
+from pkpmp.mechanism.sampling import box_corners, sample_box
 
-__all__ = [
-    "ASSEMBLY_TOL",
-    "assemble_home",
-    "check_mobility",
-    "closure_null_space",
-    "continuation",
-    "independent_actuators",
-    "infer_workspace",
-]
-
-#: largest closure residual of an assembled configuration [m, rad]
-ASSEMBLY_TOL = 1e-9
+__all__ = ["assemble_home", "check_mobility", "infer_workspace", "worst_closure"]
 
 
-def _worst_closure(mech: Mechanism, q: np.ndarray, names: list[str]) -> str:
-    mech.update(q)
-    r, _ = mech.closure_residual(jacobian=False)
-    start, worst = 0, (0.0, "")
-    for c, name in zip(mech.closures, names):
-        gap = float(np.max(np.abs(r[start : start + c.rows])))
-        if gap > worst[0]:
-            worst = (gap, name)
-        start += c.rows
-    return f"closure {worst[1]!r} stays {worst[0]:.3g} (m or rad) apart"
+def worst_closure(mech: Mechanism, q: np.ndarray, names: Sequence[str]) -> str:
+    """``closure 'NAME' stays GAP (m or rad) apart``: the closure left most open at ``q``, for an error."""
+    gaps = closure_gaps(mech, q)
+    k = int(np.argmax(gaps)) if len(gaps) else 0
+    return (
+        f"closure {names[k] if len(names) else ''!r} stays {float(gaps[k]) if len(gaps) else 0.0:.3g} (m or rad) apart"
+    )
 
 
 def assemble_home(
     mech: Mechanism,
-    closure_names: list[str],
+    closure_names: Sequence[str],
     stroke_mid: np.ndarray,
     task_home: np.ndarray | None,
     q0: np.ndarray | None = None,
@@ -71,10 +64,11 @@ def assemble_home(
     sol = mech.solve(q0, max_iter=200)
     if not sol.residual < ASSEMBLY_TOL:
         raise RobotDescriptionError(
-            "cannot assemble the mechanism: " + _worst_closure(mech, sol.q, closure_names)
+            "cannot assemble the mechanism: " + worst_closure(mech, sol.q, closure_names)
             + "; check the closure frames (and that the zero configuration is near an assembled one)"
         )  # fmt: skip
     q = sol.q
+    key: Literal["actuators", "task"]
     if task_home is None:
         # Redundant actuation: only an independent set of actuators can be placed at mid-stroke; the
         # others follow (and must stay inside their strokes: the caller checks).
@@ -86,52 +80,14 @@ def assemble_home(
     else:
         mech.update(q)
         start, goal, key = mech.task_value(q), task_home, "task"
-    q, sol = continuation(mech, q, start, goal, key, substeps)
-    if sol is not None:
+    q, failed = continuation(mech, q, start, goal, key, substeps)
+    if failed is not None:
         what = "the actuators to mid-stroke" if task_home is None else f"the task to home {np.round(goal, 6).tolist()}"
         raise RobotDescriptionError(
-            f"cannot move {what} from the assembled configuration ({_worst_closure(mech, sol.q, closure_names)}, "
-            f"residual {sol.residual:.3g}); give strokes (or a home) around the configuration the file is drawn in"
+            f"cannot move {what} from the assembled configuration ({worst_closure(mech, failed.q, closure_names)}, "
+            f"residual {failed.residual:.3g}); give strokes (or a home) around the configuration the file is drawn in"
         )
     return q
-
-
-def continuation(mech: Mechanism, q: np.ndarray, start: np.ndarray, goal: np.ndarray, key: str, substeps: int = 10):
-    """Move the actuators (``key="actuators"``, NaN entries free) or the task (``"task"``) from ``start`` to
-    ``goal`` along the straight line, from the assembled ``q`` at ``start``: sub-steps of ``1/substeps``, halved
-    where Newton does not converge (a tight passage of the mechanism) down to 1/64 of one, grown back after
-    each success.
-
-    Returns ``(q, None)`` at ``goal``, or ``(q, failed_solution)`` where it got stuck."""
-    done, h = 0.0, 1.0 / substeps
-    while done < 1.0:
-        t = min(1.0, done + h)
-        sol = mech.solve(q, **{key: start + (goal - start) * t}, max_iter=50)
-        if sol.residual < ASSEMBLY_TOL:
-            q, done, h = sol.q, t, min(1.0 / substeps, 2 * h)
-        elif h > 1.0 / (64 * substeps):
-            h /= 2
-        else:
-            return q, sol
-    return q, None
-
-
-def closure_null_space(mech: Mechanism, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """``(n_free, k)`` orthonormal basis of the joint motions the closures allow at an assembled ``q``
-    (singular values of the closure Jacobian below ``tol`` times the largest count as zero)."""
-    Jc, _ = mech.jacobians(q)
-    if not len(Jc):
-        return np.eye(len(mech.free_v))
-    _, s, Vt = np.linalg.svd(Jc)
-    return Vt[int(np.sum(s > tol * s[0])) :].T
-
-
-def independent_actuators(mech: Mechanism, q: np.ndarray) -> list[int]:
-    """Indices of a largest set of actuators that can be set independently at an assembled ``q`` (all of
-    them unless the actuation is redundant)."""
-    N = closure_null_space(mech, q)
-    cols = [int(np.flatnonzero(mech.free_v == v)[0]) for v in mech.act_v]
-    return _independent(N[cols], 1e-7)
 
 
 def _joint_names(mech: Mechanism, direction: np.ndarray, k: int = 3) -> str:
@@ -147,8 +103,8 @@ def _joint_names(mech: Mechanism, direction: np.ndarray, k: int = 3) -> str:
 
 
 def check_mobility(
-    mech: Mechanism, q_home: np.ndarray, actuator_names: list[str], coordinates: tuple[str, ...]
-) -> dict:
+    mech: Mechanism, q_home: np.ndarray, actuator_names: Sequence[str], coordinates: tuple[str, ...]
+) -> Mobility:
     """Degree-of-freedom counts at home, after refusing a mechanism PMP cannot drive.
 
     Raises:
@@ -157,9 +113,7 @@ def check_mobility(
     """
     info = mech.mobility(q_home)
     Jc, Jx = mech.jacobians(q_home)
-    _, s, Vt = np.linalg.svd(Jc) if len(Jc) else (None, np.zeros(0), np.eye(len(mech.free_v)))
-    rank = int(np.sum(s > 1e-7 * (s[0] if len(s) and s[0] > 0 else 1.0)))
-    N = Vt[rank:].T
+    N = null_space(Jc, 1e-7, len(mech.free_v))
     JxN = Jx @ N
     row = np.linalg.norm(JxN, axis=1)
     frozen = [c for c, r in zip(coordinates, row) if r < 1e-7 * max(1.0, row.max(initial=0.0))]
@@ -174,20 +128,20 @@ def check_mobility(
         raise RobotDescriptionError(
             f"the task coordinates {list(coordinates)} are not independent for this mechanism: choose fewer"
         )
-    if len(info["task_free"]):
+    if len(info.task_free):
         raise RobotDescriptionError(
             f"the actuators do not determine the task: with every actuator held the mechanism can still move "
-            f"{len(info['task_free'])} DoF, along joints {_joint_names(mech, info['task_free'][0])}; actuate one "
+            f"{len(info.task_free)} DoF, along joints {_joint_names(mech, info.task_free[0])}; actuate one "
             "of them, add a closure, or hold it (<hold joint=... value=...>)"
         )
-    if len(info["actuators_free"]):
-        d = info["actuators_free"][0]
+    if len(info.actuators_free):
+        d = info.actuators_free[0]
         moving = [n for n, v in zip(actuator_names, d[mech.act_v]) if abs(v) > 1e-6 * np.abs(d[mech.act_v]).max()]
         raise RobotDescriptionError(
             f"actuator(s) {moving} can move while the task stays: they drive no task coordinate (only idle "
             "motion); remove them from the actuators"
         )
-    return {k: v for k, v in info.items() if not isinstance(v, np.ndarray)}
+    return info
 
 
 def infer_workspace(
@@ -211,7 +165,7 @@ def infer_workspace(
     mech.update(q_home)
     x_home = mech.task_value(q_home)
     span = stroke_upper - stroke_lower
-    samples = stroke_lower + 0.1 * span + 0.8 * span * rng.random((n_samples, len(span)))
+    samples = stroke_lower + 0.1 * span + 0.8 * span * rng.random((n_samples, len(span)))  # the 10-90 % of each
     redundant = np.setdiff1d(np.arange(len(span)), independent_actuators(mech, q_home))
     samples[:, redundant] = np.nan  # redundant actuators follow the independent ones
     reached = []
@@ -260,9 +214,17 @@ def infer_workspace(
     raise RobotDescriptionError("no workspace box around home assembles inside the strokes; give the workspace")
 
 
-def _box_reachable(mech, q_home, lo, hi, s_lo, s_hi, rng, n: int = 60) -> bool:
-    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij")).reshape(len(lo), -1).T
-    points = np.vstack([corners[:64], lo + (hi - lo) * rng.random((n, len(lo)))])
+def _box_reachable(
+    mech: Mechanism,
+    q_home: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    s_lo: np.ndarray,
+    s_hi: np.ndarray,
+    rng: np.random.Generator,
+    n: int = 60,
+) -> bool:
+    points = np.vstack([box_corners(lo, hi)[:64], sample_box(lo, hi, n, rng)])
     for x in points:
         sol = mech.solve(q_home, task=x, max_iter=30)
         if not sol.residual < ASSEMBLY_TOL:

@@ -30,8 +30,9 @@ from pathlib import Path
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.robot.importing import ImportSource
-from pkpmp.robot.joints import joint_axis_local, joint_kind
+from pkpmp.mechanism.joints import joint_axis_local, joint_kind
+from pkpmp.robot.source import ImportSource
+from pkpmp.robot.xmltree import parse_xml
 
 __all__ = ["read_mjcf", "resolve_mjcf"]
 
@@ -116,12 +117,7 @@ def resolve_mjcf(path: Path, text: str) -> tuple[ET.Element, str]:
     Raises:
         RobotDescriptionError: not XML, not ``<mujoco>``, a missing include, an undefined class.
     """
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as e:
-        raise RobotDescriptionError(f"{path} is not an MJCF file: XML parse error ({e})") from e
-    if root.tag != "mujoco":
-        raise RobotDescriptionError(f"{path} is not an MJCF file: root element <{root.tag}>, expected <mujoco>")
+    root = parse_xml(text, str(path), "mujoco", "an MJCF file")
     _inline_includes(root, path.parent)
     defaults = _defaults(root)
     defaults.setdefault("main", {})

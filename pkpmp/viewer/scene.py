@@ -36,8 +36,8 @@ with warnings.catch_warnings():  # meshcat's server module uses a pyzmq API pyzm
     import umsgpack
 
 from pkpmp.errors import PkpmpWarning
+from pkpmp.mechanism.joints import joint_axis_local, joint_kind
 from pkpmp.robot.description import Robot
-from pkpmp.robot.joints import joint_axis_local, joint_kind
 
 __all__ = ["animate", "robot_scene"]
 

@@ -2,6 +2,7 @@
 
 The loader uses it to assemble a mechanism (home configuration, workspace, mobility) and the
 Pinocchio backend (:mod:`pkpmp.kinematics.pinocchio_backend`) to compute ``q_a(T)`` and ``J_inv(T)``.
+It knows Pinocchio models and frame ids, nothing of description files or of :class:`pkpmp.robot.Robot`.
 
 Unknowns are the velocity coordinates ``v`` of every joint that is not *held* (serial joints outside
 the loops are held at a value); configurations are updated with ``pin.integrate``, so spherical
@@ -39,32 +40,22 @@ pin.WORLD)`` maps an angular velocity in the reference frame to ``rpy`` rates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["TASK_COORDINATES", "ClosureSpec", "Mechanism", "Solution", "frame_closure_residual"]
+from pkpmp.mechanism.closures import ClosureSpec, constraint_models, frame_closure_residual
+from pkpmp.mechanism.coordinates import TASK_COORDINATES, angular_mask, pose_vector
+from pkpmp.mechanism.linalg import independent_rows, null_space
 
-#: the task coordinates a mechanism may use, in this order: ``[x, y, z, roll, pitch, yaw]``
-TASK_COORDINATES = ("x", "y", "z", "roll", "pitch", "yaw")
+__all__ = ["Mechanism", "Mobility", "Solution", "SolvePattern"]
 
 _LOCAL = pin.ReferenceFrame.LOCAL
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
-
-@dataclass(frozen=True)
-class ClosureSpec:
-    """A closure between Pinocchio frames ``frame_a`` and ``frame_b``: ``"3d"`` (origins coincide)
-    or ``"6d"`` (frames coincide)."""
-
-    frame_a: int
-    frame_b: int
-    kind: str
-
-    @property
-    def rows(self) -> int:
-        return 3 if self.kind == "3d" else 6
+#: which linear systems :meth:`Mechanism.set_pattern` reduces: closures + task, closures + actuators
+SystemKind = Literal["task", "actuators"]
 
 
 @dataclass(frozen=True)
@@ -77,17 +68,39 @@ class Solution:
     iterations: int
 
 
-def _constraint_models(model: pin.Model, closures: tuple[ClosureSpec, ...]):
-    """Pinocchio constraint models of the closures (between the frames' parent joints, at the frames'
-    placements), their data, and the typed views of that data the residuals are read from."""
-    models, datas = pin.StdVec_ConstraintModel(), pin.StdVec_ConstraintData()
-    for c in closures:
-        fa, fb = model.frames[c.frame_a], model.frames[c.frame_b]
-        kind = pin.PointAnchorConstraintModel if c.kind == "3d" else pin.FrameAnchorConstraintModel
-        models.append(pin.ConstraintModel(kind(model, fa.parentJoint, fa.placement, fb.parentJoint, fb.placement)))
-    for cm in models:
-        datas.append(cm.createData())
-    return models, datas, [cd.extract() for cd in datas]
+@dataclass(frozen=True)
+class SolvePattern:
+    """Independent rows and columns of a stacked system (:meth:`Mechanism.set_pattern`): the square part
+    solved by LU instead of an SVD least-squares step. ``square`` is ``None`` when the whole system is square
+    and regular (no reduction), else the ``np.ix_`` index of the square part."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    square: tuple[np.ndarray, np.ndarray] | None
+
+
+@dataclass(frozen=True)
+class Mobility:
+    """Degree-of-freedom counts of a mechanism at an assembled configuration (:meth:`Mechanism.mobility`).
+
+    Attributes:
+        mobility: free joint DoF left by the closures.
+        task: task coordinates; ``actuated``: actuators.
+        idle: DoF that move neither the task nor an actuator (a rod spinning about its own axis).
+        closure_rank, closure_rows: rank and row count of the closure Jacobian.
+        task_free: ``(k, nv)`` task directions the actuators leave free (joint-velocity vectors).
+        actuators_free: ``(k, nv)`` actuator directions the task leaves free (actuators fighting each other
+            or moving nothing).
+    """
+
+    mobility: int
+    task: int
+    actuated: int
+    idle: int
+    closure_rank: int
+    closure_rows: int
+    task_free: np.ndarray = field(repr=False, compare=False)
+    actuators_free: np.ndarray = field(repr=False, compare=False)
 
 
 class Mechanism:
@@ -141,14 +154,14 @@ class Mechanism:
         self.task_v = np.array([model.joints[j].idx_v for j in task_joints], dtype=int)
         self.n_task = len(task_joints) if task_joints else len(task_coordinates)
         self.n_closure_rows = sum(c.rows for c in self.closures)
-        self._angular = np.array([i >= 3 for i in self.task_coordinates], dtype=bool)
+        self._angular = angular_mask(TASK_COORDINATES[i] for i in self.task_coordinates)
         self.last_jacobian: np.ndarray | None = None
-        self._patterns: dict[str, tuple] = {}
+        self._patterns: dict[SystemKind, SolvePattern] = {}
         # Pinocchio 4.1's constraint algorithms refuse mimic joints ("does not support Joint Mimic type")
         mimic = any(model.joints[j].shortname() == "JointModelMimic" for j in range(1, model.njoints))
         self._calc = None
         if not mimic:
-            self._constraints, self._constraint_data, self._errors = _constraint_models(model, self.closures)
+            self._constraints, self._constraint_data, self._errors = constraint_models(model, self.closures)
             # the vectors' elements, listed once: iterating a bound std::vector makes a proxy per element
             self._calc = [(cm.calc, cd) for cm, cd in zip(self._constraints, self._constraint_data)]
         self._weld_rows = [(k, sum(c.rows for c in self.closures[:k])) for k, c in enumerate(self.closures)
@@ -191,9 +204,7 @@ class Mechanism:
         if self.task_joints:
             return q[self.task_q].copy()
         d = self.data
-        refMout = d.oMf[self.reference_frame].inverse() * d.oMf[self.task_frame]
-        full = np.concatenate([refMout.translation, pin.rpy.matrixToRpy(refMout.rotation)])
-        return full[list(self.task_coordinates)]
+        return pose_vector(d.oMf[self.reference_frame].inverse() * d.oMf[self.task_frame])[list(self.task_coordinates)]
 
     def task_jacobian(self, x_full_rpy: np.ndarray | None = None) -> np.ndarray:
         """``(n_task, nv)`` derivative of the task coordinates at the updated ``q``."""
@@ -306,16 +317,22 @@ class Mechanism:
         Ja = Ja[:, self.free_v]
         act_cols = [int(np.flatnonzero(self.free_v == v)[0]) for v in self.act_v]
         for kind, A in (("task", np.vstack([Jc, Jx])), ("actuators", np.vstack([Jc, Ja]))):
-            rows = _independent(A, tol, first=range(len(Jc), len(A)))
-            cols = _independent(A[rows].T, tol, first=act_cols)
+            rows = independent_rows(A, tol, first=range(len(Jc), len(A)))
+            cols = independent_rows(A[rows].T, tol, first=act_cols)
             if len(rows) == len(cols):
                 full = len(rows) == A.shape[0] == A.shape[1]  # square and regular: no reduction at all
-                self._patterns[kind] = (np.array(rows), np.array(cols), None if full else np.ix_(rows, cols))
+                self._patterns[kind] = SolvePattern(
+                    np.array(rows), np.array(cols), None if full else np.ix_(rows, cols)
+                )
+
+    def pattern(self, kind: SystemKind) -> SolvePattern | None:
+        """The reduced square system :meth:`set_pattern` found for ``kind``, or ``None``."""
+        return self._patterns.get(kind)
 
     def _step(self, A: np.ndarray, b: np.ndarray, kind: str | None) -> np.ndarray:
         """A solution of ``A x = b`` (least squares, minimum norm; or the reduced square solve)."""
         if kind is not None:
-            rows, cols, square = self._patterns[kind]
+            rows, cols, square = (p := self._patterns[kind]).rows, p.cols, p.square
             try:
                 if square is None:
                     return np.linalg.solve(A, b)
@@ -341,7 +358,7 @@ class Mechanism:
         dv = self._step(A, rhs, "task" if pattern else None)
         # A reduced solve leaves the dependent rows to the rank structure: check them (a singularity nearby
         # changes the structure); a full square solve is exact.
-        if pattern is not None and pattern[2] is not None and not np.abs(A @ dv - rhs).max() < 1e-9:
+        if pattern is not None and pattern.square is not None and not np.abs(A @ dv - rhs).max() < 1e-9:
             dv = np.linalg.lstsq(A, rhs, rcond=None)[0]
         full = np.zeros((self.model.nv, self.n_task))
         full[self.free_v] = dv
@@ -364,101 +381,37 @@ class Mechanism:
         Jc, Jx = self.jacobians(q)
         return self.J_inv_from(np.vstack([Jc, Jx]))
 
-    def mobility(self, q: np.ndarray, tol: float = 1e-7) -> dict:
-        """Degrees of freedom at an assembled ``q`` (singular values relative to the largest, below ``tol``).
-
-        Returns counts -- ``mobility`` (free joint DoF left by the closures), ``task`` and ``actuated`` --
-        ``idle`` (DoF that move neither the task nor an actuator, e.g. a rod spinning about its own axis),
-        and the unresolved directions: ``task_free`` (task directions the actuators leave free) and
-        ``actuators_free`` (actuator directions the task leaves free, i.e. actuators fighting each other
-        or moving nothing), as joint-velocity vectors ``(k, nv)``.
-        """
+    def mobility(self, q: np.ndarray, tol: float = 1e-7) -> Mobility:
+        """Degrees of freedom at an assembled ``q`` (singular values relative to the largest, below ``tol``):
+        see :class:`Mobility`."""
         Jc, Jx = self.jacobians(q)
         Ja = np.zeros((len(self.act_v), self.model.nv))
         Ja[np.arange(len(self.act_v)), self.act_v] = 1.0
         Ja = Ja[:, self.free_v]
         n = len(self.free_v)
+        N = null_space(Jc, tol, n)  # motions the closures allow
+        with_act = null_space(np.vstack([Jc, Ja]), tol, n)  # motions left with the actuators held
+        with_task = null_space(np.vstack([Jc, Jx]), tol, n)  # motions left with the task held
+        idle = null_space(np.vstack([Jc, Ja, Jx]), tol, n).shape[1]
 
-        def null(A):
-            if A.shape[0] == 0:
-                return np.eye(n)
-            _, s, Vt = np.linalg.svd(A)
-            scale = s[0] if len(s) and s[0] > 0 else 1.0
-            rank = int(np.sum(s > tol * scale))
-            return Vt[rank:].T
-
-        N = null(Jc)  # motions the closures allow
-        mob = N.shape[1]
-        with_act = null(np.vstack([Jc, Ja]))  # motions left with the actuators held
-        with_task = null(np.vstack([Jc, Jx]))  # motions left with the task held
-        idle = null(np.vstack([Jc, Ja, Jx])).shape[1]
-
-        def leftover(K, J):
+        def leftover(K: np.ndarray, J: np.ndarray) -> np.ndarray:
             """Columns of K (a null-space basis) along which J changes: directions J leaves free."""
             if K.shape[1] == 0 or J.shape[0] == 0:
                 return np.zeros((0, self.model.nv))
-            JK = J @ K
-            u, s, vt = np.linalg.svd(JK, full_matrices=False)
+            _, s, vt = np.linalg.svd(J @ K, full_matrices=False)
             big = s > tol * max(1.0, np.abs(J).max())
             dirs = (K @ vt[big].T).T
             full = np.zeros((len(dirs), self.model.nv))
             full[:, self.free_v] = dirs
             return full
 
-        return {
-            "mobility": mob,
-            "task": self.n_task,
-            "actuated": len(self.act_v),
-            "idle": idle,
-            "task_free": leftover(with_act, Jx),
-            "actuators_free": leftover(with_task, Ja),
-            "closure_rank": n - mob,
-            "closure_rows": len(Jc),
-        }
-
-
-def frame_closure_residual(
-    model: pin.Model, data: pin.Data, closures, jacobian: bool = False
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """The closure residuals (and Jacobian) of :class:`Mechanism` from the frame placements in ``data`` (after
-    ``forwardKinematics`` and ``updateFramePlacements``; ``computeJointJacobians`` for the Jacobian): reads
-    the model's current frame placements, so it serves calibration's changed geometries too."""
-    m, d = model, data
-    res, jac = [], []
-    for c in closures:
-        oMa, oMb = d.oMf[c.frame_a], d.oMf[c.frame_b]
-        if c.kind == "3d":  # R_a^T (p_b - p_a); d/dq = R_a^T (v_b - v_a + (p_b - p_a) x w_a)
-            gap = oMb.translation - oMa.translation
-            res.append(oMa.rotation.T @ gap)
-            if jacobian:
-                Ja = pin.getFrameJacobian(m, d, c.frame_a, _LWA)
-                Jb = pin.getFrameJacobian(m, d, c.frame_b, _LWA)
-                jac.append(oMa.rotation.T @ (Jb[:3] - Ja[:3] + pin.skew(gap) @ Ja[3:]))
-        else:
-            aMb = oMa.inverse() * oMb
-            res.append(pin.log6(aMb).vector)
-            if jacobian:
-                Ja = pin.getFrameJacobian(m, d, c.frame_a, _LOCAL)
-                Jb = pin.getFrameJacobian(m, d, c.frame_b, _LOCAL)
-                jac.append(pin.Jlog6(aMb) @ (Jb - aMb.inverse().action @ Ja))
-    return np.concatenate(res), (np.concatenate(jac) if jacobian else None)
-
-
-def _independent(A: np.ndarray, tol: float, first=()) -> list[int]:
-    """Indices of a maximal set of linearly independent rows of ``A``, preferring ``first`` (greedy
-    Gram-Schmidt, relative tolerance ``tol``)."""
-    order = list(first) + [i for i in range(len(A)) if i not in set(first)]
-    scale = max(float(np.abs(A).max()), 1e-300)
-    basis: list[np.ndarray] = []
-    kept = []
-    for i in order:
-        v = A[i] / scale
-        for b in basis:
-            v = v - (v @ b) * b
-        for b in basis:  # twice is enough (Kahan)
-            v = v - (v @ b) * b
-        n = np.linalg.norm(v)
-        if n > tol * max(1.0, np.linalg.norm(A[i]) / scale):
-            basis.append(v / n)
-            kept.append(i)
-    return sorted(kept)
+        return Mobility(
+            mobility=N.shape[1],
+            task=self.n_task,
+            actuated=len(self.act_v),
+            idle=idle,
+            closure_rank=n - N.shape[1],
+            closure_rows=len(Jc),
+            task_free=leftover(with_act, Jx),
+            actuators_free=leftover(with_task, Ja),
+        )

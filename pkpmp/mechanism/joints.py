@@ -1,5 +1,5 @@
-"""What a Pinocchio joint is, and where joint axes meet: one implementation for the loader, the closed-form
-detection, spherical merging and CasADi FK.
+"""What a Pinocchio joint is, where joint axes meet, and which frame a name means: one implementation for the
+loader, the closed-form detection, spherical merging and CasADi FK.
 
 Facts of Pinocchio 4.1 relied on (``JointModel.shortname()``): URDF ``revolute`` joints load as
 ``JointModelR{X,Y,Z}`` or ``JointModelRevoluteUnaligned`` (``nq = nv = 1``); ``continuous`` ones as
@@ -17,7 +17,7 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 
-__all__ = ["ONE_DOF", "axes_meet", "joint_axis_local", "joint_kind", "set_joint_value"]
+__all__ = ["ONE_DOF", "axes_meet", "frame_id", "joint_axis_local", "joint_kind", "set_joint_value"]
 
 _AXIS = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 _KINDS = {
@@ -76,3 +76,14 @@ def set_joint_value(model: pin.Model, q: np.ndarray, jid: int, value: float) -> 
         q[iq : iq + 2] = np.cos(value), np.sin(value)
     else:
         q[iq] = value
+
+
+_FRAME_PREFERENCE = (pin.FrameType.BODY, pin.FrameType.JOINT, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)
+
+
+def frame_id(model: pin.Model, name: str) -> int:
+    """Id of the frame called ``name``: a link first, then a joint, then a fixed frame; -1 if none."""
+    for kind in _FRAME_PREFERENCE:
+        if model.existFrame(name, kind):
+            return model.getFrameId(name, kind)
+    return -1

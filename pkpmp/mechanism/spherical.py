@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.robot.joints import axes_meet, joint_axis_local, joint_kind
+from pkpmp.mechanism.joints import axes_meet, joint_axis_local, joint_kind
 
 __all__ = ["SPHERICAL_TOL", "merge_sphericals", "spherical_candidates"]
 
