@@ -24,10 +24,10 @@ __all__ = ["main"]
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    robot = _load(args)
+    print(robot.summary(), flush=True)  # before the cross-check's libraries (torch, CasADi) are imported
     from pkpmp.kinematics.crosscheck import cross_check
 
-    robot = _load(args)
-    print(robot.summary())
     report = cross_check(robot, n_poses=args.poses, seed=args.seed)
     for line in report.lines(robot):
         print(line)

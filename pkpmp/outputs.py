@@ -24,9 +24,12 @@ import os
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from pkpmp.errors import OutputError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["MANIFEST", "atomic_write", "check_writable", "plan_outputs", "save_figure", "written_by_pkpmp"]
 
@@ -157,7 +160,7 @@ def atomic_write(path: str | Path, mode: str = "w", force: bool = False) -> Iter
         raise OutputError(f"cannot write {path}: {e.strerror or e}") from e
 
 
-def save_figure(fig, path: str | Path, dpi: int = 110, force: bool = False) -> Path:
+def save_figure(fig: Figure, path: str | Path, dpi: int = 110, force: bool = False) -> Path:
     """Write a matplotlib figure as PNG through :func:`atomic_write`, then close it."""
     import matplotlib.pyplot as plt
 

@@ -25,7 +25,7 @@ __all__ = ["number", "integer", "vector", "memory_budget", "check_memory", "form
 _DEFAULT_BUDGET_CAP = 8 * 1024**3
 
 
-def _range_text(lo, hi, lo_open, hi_open) -> str:
+def _range_text(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
     left = "(" if lo_open else "["
     right = ")" if hi_open else "]"
     return f"{left}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}{right}"
@@ -33,7 +33,7 @@ def _range_text(lo, hi, lo_open, hi_open) -> str:
 
 def number(
     name: str,
-    value,
+    value: object,
     *,
     lo: float | None = None,
     hi: float | None = None,
@@ -65,7 +65,7 @@ def number(
     return v
 
 
-def integer(name: str, value, *, lo: int | None = None, hi: int | None = None) -> int:
+def integer(name: str, value: object, *, lo: int | None = None, hi: int | None = None) -> int:
     """``value`` as an int inside ``[lo, hi]``, or :class:`ConfigError` (floats must be integral)."""
     valid = f"an integer in {_range_text(lo, hi, False, False)}"
     if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.generic)):
@@ -84,7 +84,7 @@ def integer(name: str, value, *, lo: int | None = None, hi: int | None = None) -
 
 def vector(
     name: str,
-    value,
+    value: object,
     n: int,
     *,
     lo: float | None = None,

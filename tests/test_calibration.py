@@ -14,7 +14,7 @@ import torch
 
 import pkpmp
 from pkpmp.calibration import CalibrationError, identify
-from pkpmp.calibration.identify import _assemble, identification_jacobian
+from pkpmp.calibration.identify import assemble_at_poses, identification_jacobian
 from pkpmp.calibration.parameters import apply_parameters, candidate_parameters
 from pkpmp.calibration.plan import plan_poses
 from pkpmp.calibration.residual import HybridSchema, fit_residual, load_residual
@@ -50,7 +50,7 @@ def test_the_identification_jacobian_is_the_derivative_of_the_assembled_model():
     T = pkpmp.sample_workspace(robot, 4, seed=2)
     zero = np.zeros(len(params))
     mech = robot.build_mechanism(*apply_parameters(robot, params, zero))
-    qs, stacks, _ = _assemble(mech, T, np.broadcast_to(robot.home_q, (len(T), robot.model.nq)))
+    qs, stacks, _ = assemble_at_poses(mech, T, np.broadcast_to(robot.home_q, (len(T), robot.model.nq)))
     J = identification_jacobian(robot, params, zero, qs, stacks)
     for k in picks:
         h = 1e-6
@@ -59,7 +59,7 @@ def test_the_identification_jacobian_is_the_derivative_of_the_assembled_model():
             v = zero.copy()
             v[k] = sign * h
             m = robot.build_mechanism(*apply_parameters(robot, params, v))
-            qa.append(_assemble(m, T, qs)[2])
+            qa.append(assemble_at_poses(m, T, qs)[2])
         fd = ((qa[0] - qa[1]) / (2 * h)).ravel()
         np.testing.assert_allclose(J[:, k], fd, atol=1e-7, rtol=0, err_msg=params[k].name)
 

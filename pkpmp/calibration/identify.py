@@ -36,7 +36,16 @@ from pkpmp.mechanism.linalg import independent_rows
 from pkpmp.mechanism.mechanism import Mechanism
 from pkpmp.robot.description import Robot
 
-__all__ = ["Calibration", "CalibrationError", "identification_jacobian", "identify", "select_identifiable"]
+__all__ = [
+    "Calibration",
+    "CalibrationError",
+    "assemble_at_poses",
+    "generic_identifiable",
+    "identification_jacobian",
+    "identify",
+    "length_scales",
+    "select_identifiable",
+]
 
 #: a parameter whose Jacobian column keeps less than this fraction of its norm after removing the kept ones
 #: is not identifiable at the poses
@@ -49,7 +58,9 @@ class CalibrationError(KinematicsError):
     """A calibration that cannot be carried out: too few or degenerate poses, a fit that does not converge."""
 
 
-def _assemble(mech: Mechanism, poses: np.ndarray, seeds: np.ndarray) -> tuple[np.ndarray, list, np.ndarray]:
+def assemble_at_poses(
+    mech: Mechanism, poses: np.ndarray, seeds: np.ndarray
+) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     """Configurations ``(N, nq)``, stacked Jacobians and ``q_a (N, n_act)`` at the poses."""
     qs, stacks, qa = [], [], []
     for T, q0 in zip(poses, seeds):
@@ -94,7 +105,7 @@ def identification_jacobian(
     return J.reshape(N * n_act, len(params))
 
 
-def _scale(params: list[Parameter], length: float) -> np.ndarray:
+def length_scales(params: list[Parameter], length: float) -> np.ndarray:
     """Column scales making every parameter a length: rotations times the robot's characteristic length."""
     return np.array([length if p.unit == "rad" and p.kind != "offset" else 1.0 for p in params])
 
@@ -103,7 +114,7 @@ def select_identifiable(J: np.ndarray, params: list[Parameter], length: float) -
     """Indices of the identifiable parameters (preference order kept) and of the others: each parameter whose
     column (scaled to a length) keeps more than :data:`RANK_TOL` of its norm after removing the ones kept
     before (:func:`~pkpmp.mechanism.linalg.independent_rows`); columns of negligible norm are not identifiable."""
-    A = J * _scale(params, length)
+    A = J * length_scales(params, length)
     norms = np.linalg.norm(A, axis=0)
     big = norms.max(initial=0.0)
     visible = [k for k in range(len(params)) if norms[k] > 1e-9 * big]
@@ -214,10 +225,10 @@ def identify(
     zeros = np.zeros(len(candidates))
     mech = robot.build_mechanism(*apply_parameters(robot, candidates, zeros))
     seeds = np.broadcast_to(robot.home_q, (len(poses), robot.model.nq))
-    qs, stacks, qa0 = _assemble(mech, poses, seeds)
+    qs, stacks, qa0 = assemble_at_poses(mech, poses, seeds)
     J_all = identification_jacobian(robot, candidates, zeros, qs[fit], [stacks[i] for i in fit])
     kept, dropped = select_identifiable(J_all, candidates, length)
-    generic = _generic_identifiable(robot, candidates, length)
+    generic = generic_identifiable(robot, candidates, length)
     n_meas = len(fit) * robot.n_act
     if n_meas <= len(generic):
         need = len(generic) // robot.n_act + 1
@@ -241,7 +252,7 @@ def identify(
     cost = float(np.sum(w * r**2))
     rms_before = float(np.sqrt(np.mean(r**2)))
     lam, iterations, converged = 1e-3, 0, False
-    scale = _scale(params, length)
+    scale = length_scales(params, length)
     for iterations in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
         Js = J * scale
         H = Js.T @ (w[:, None] * Js)
@@ -251,7 +262,7 @@ def identify(
             step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-30), g) * scale
             try:
                 mech = robot.build_mechanism(*apply_parameters(robot, params, x + step))
-                q_try, st_try, qa_try = _assemble(mech, [poses[i] for i in fit], q_fit)
+                q_try, st_try, qa_try = assemble_at_poses(mech, [poses[i] for i in fit], q_fit)
             except CalibrationError:
                 lam *= 10
                 continue
@@ -285,7 +296,7 @@ def identify(
     if len(out):
         heldout_before = float(np.sqrt(np.mean((qa0[out] - q_meas[out]) ** 2)))
         mech = robot.build_mechanism(*apply_parameters(robot, params, x))
-        _, _, qa_out = _assemble(mech, poses[out], qs[out])
+        _, _, qa_out = assemble_at_poses(mech, poses[out], qs[out])
         heldout_after = float(np.sqrt(np.mean((qa_out - q_meas[out]) ** 2)))
     return Calibration(
         robot=robot, parameters=params, values=x, sigma=sigma, singular_values=s, observability=o1,
@@ -314,12 +325,12 @@ def _weakest(Js: np.ndarray, params: list[Parameter], k: int = 3) -> list[str]:
     return out
 
 
-def _generic_identifiable(robot: Robot, candidates: list[Parameter], length: float) -> list[int]:
+def generic_identifiable(robot: Robot, candidates: list[Parameter], length: float) -> list[int]:
     """The parameters poses spread over the workspace identify (what a good pose set must see)."""
     from pkpmp.kinematics.sampling import sample_workspace
 
     T = sample_workspace(robot, 40, seed=12345)
     zeros = np.zeros(len(candidates))
     mech = robot.build_mechanism(*apply_parameters(robot, candidates, zeros))
-    qs, stacks, _ = _assemble(mech, T, np.broadcast_to(robot.home_q, (len(T), robot.model.nq)))
+    qs, stacks, _ = assemble_at_poses(mech, T, np.broadcast_to(robot.home_q, (len(T), robot.model.nq)))
     return select_identifiable(identification_jacobian(robot, candidates, zeros, qs, stacks), candidates, length)[0]

@@ -34,6 +34,7 @@ import pinocchio as pin
 
 from pkpmp.mechanism.joints import ONE_DOF, joint_kind
 from pkpmp.robot.description import Robot
+from pkpmp.robot.xmltree import joint_link
 
 __all__ = ["Parameter", "apply_parameters", "calibrated_urdf", "candidate_parameters"]
 
@@ -86,7 +87,7 @@ def candidate_parameters(robot: Robot) -> list[Parameter]:
     m = robot.model
     out = [Parameter(f"{a.joint}.zero", "offset", i, 0, a.unit) for i, a in enumerate(robot.actuators)]
     root = ET.fromstring(robot.urdf_xml)
-    fixed_links = {j.find("child").get("link") for j in root.findall("joint") if j.get("type") == "fixed"}
+    fixed_links = {joint_link(j, "child") for j in root.findall("joint") if j.get("type") == "fixed"}
     for c in robot.closures:
         for name in (c.frame_a, c.frame_b):
             fid = robot.frame_id(name)
@@ -151,7 +152,7 @@ def calibrated_urdf(robot: Robot, params: list[Parameter], values: np.ndarray, n
     """
     model, offsets = apply_parameters(robot, params, values)
     root = ET.fromstring(robot.urdf_xml)
-    by_child = {j.find("child").get("link"): j for j in root.findall("joint")}
+    by_child = {joint_link(j, "child"): j for j in root.findall("joint")}
     by_name = {j.get("name"): j for j in root.findall("joint")}
     changed_joints = {p.index for p in params if p.kind == "joint"}
     for j in changed_joints:

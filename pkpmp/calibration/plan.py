@@ -16,10 +16,10 @@ import numpy as np
 
 from pkpmp.calibration.identify import (
     CalibrationError,
-    _assemble,
-    _generic_identifiable,
-    _scale,
+    assemble_at_poses,
+    generic_identifiable,
     identification_jacobian,
+    length_scales,
 )
 from pkpmp.calibration.parameters import apply_parameters, candidate_parameters
 from pkpmp.robot.description import Robot
@@ -60,19 +60,19 @@ def plan_poses(robot: Robot, n: int = 60, candidates: int = 1500, seed: int = 0)
     n = integer("number of poses", n, lo=1, hi=10_000)
     candidates = integer("number of candidate poses", candidates, lo=n, hi=200_000)
     params = candidate_parameters(robot)
-    kept = _generic_identifiable(robot, params, robot.characteristic_length)
+    kept = generic_identifiable(robot, params, robot.characteristic_length)
     sub = [params[k] for k in kept]
     zero = np.zeros(len(sub))
     T = sample_workspace(robot, candidates, seed=seed)
     mech = robot.build_mechanism(*apply_parameters(robot, sub, zero))
-    qs, stacks, _ = _assemble(mech, T, np.broadcast_to(robot.home_q, (len(T), robot.model.nq)))
+    qs, stacks, _ = assemble_at_poses(mech, T, np.broadcast_to(robot.home_q, (len(T), robot.model.nq)))
     J = identification_jacobian(robot, sub, zero, qs, stacks)
     if n * robot.n_act <= len(kept):
         raise CalibrationError(
             f"{n} poses give {n * robot.n_act} measurements for {len(kept)} identifiable parameters: plan at least "
             f"{len(kept) // robot.n_act + 1} poses"
         )
-    A = (J * _scale(sub, robot.characteristic_length)).reshape(candidates, robot.n_act, len(kept))
+    A = (J * length_scales(sub, robot.characteristic_length)).reshape(candidates, robot.n_act, len(kept))
     M = 1e-9 * np.trace(np.einsum("kij,kil->jl", A, A)) / len(kept) * np.eye(len(kept))
     chosen: list[int] = []
     free = np.ones(candidates, dtype=bool)

@@ -184,12 +184,12 @@ def fit_residual(
 
 def _geometry_jacobian(calibration, T: np.ndarray) -> np.ndarray:
     """``d q_a / d p`` of the calibration's parameters at its values, at poses ``T``: ``(N, n_act, n_params)``."""
-    from pkpmp.calibration.identify import _assemble, identification_jacobian
+    from pkpmp.calibration.identify import assemble_at_poses, identification_jacobian
     from pkpmp.calibration.parameters import apply_parameters
 
     r, params, values = calibration.robot, calibration.parameters, calibration.values
     mech = r.build_mechanism(*apply_parameters(r, params, values))
-    qs, stacks, _ = _assemble(mech, T, np.broadcast_to(r.home_q, (len(T), r.model.nq)))
+    qs, stacks, _ = assemble_at_poses(mech, T, np.broadcast_to(r.home_q, (len(T), r.model.nq)))
     return identification_jacobian(r, params, values, qs, stacks).reshape(len(T), r.n_act, len(params))
 
 

@@ -118,12 +118,12 @@ def simulated_truth(
     robot: Robot, seed: int = 0, centres: float = 0.002, zeros: float = 0.001, tilts: float = 0.002
 ) -> SimulatedTruth:
     """A true robot drawn from ``robot`` (see the module docstring); each change uniform in ``[-a, a]``."""
-    from pkpmp.calibration.identify import CalibrationError, _generic_identifiable
+    from pkpmp.calibration.identify import CalibrationError, generic_identifiable
     from pkpmp.robot.loader import parse_robot
 
     rng = np.random.default_rng(seed)
     candidates = candidate_parameters(robot)
-    kept = _generic_identifiable(robot, candidates, robot.characteristic_length)
+    kept = generic_identifiable(robot, candidates, robot.characteristic_length)
     draws = rng.uniform(-1.0, 1.0, len(candidates))
     size = np.array([zeros if p.kind == "offset" else (centres if p.unit == "m" else tilts) for p in candidates])
     tilted = np.array([k in kept or (p.kind == "joint" and p.component >= 3) for k, p in enumerate(candidates)])

@@ -37,7 +37,7 @@ def save_schema(
     Raises:
         OutputError: ``path`` exists and pkpmp did not write it (without ``force``), or cannot be written.
     """
-    from pkpmp import __version__
+    from pkpmp.version import __version__
 
     model = result.model if isinstance(result, TrainResult) else result
     meta = {

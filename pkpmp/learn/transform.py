@@ -44,6 +44,7 @@ from pkpmp.errors import ConfigError, KinematicsError
 from pkpmp.kinematics.pose import anchor_kernel
 from pkpmp.mechanism.coordinates import TASK_COORDINATES
 from pkpmp.robot.description import Robot
+from pkpmp.robot.xmltree import joint_link
 
 __all__ = ["TransformLayer", "output_points", "pose_chain_urdf"]
 
@@ -139,12 +140,12 @@ def pose_chain_urdf(robot: Robot) -> str:
     keep_joints = {robot.model.names[j] for j in robot.pose_joint_ids}
     anchors = {c.anchor for c in robot.closures}
     for j in root.findall("joint"):
-        if j.find("child").get("link") in anchors:
+        if joint_link(j, "child") in anchors:
             keep_joints.add(j.get("name"))
     keep_links = {"base", robot.platform} | anchors
     for j in root.findall("joint"):
         if j.get("name") in keep_joints:
-            keep_links |= {j.find("parent").get("link"), j.find("child").get("link")}
+            keep_links |= {joint_link(j, "parent"), joint_link(j, "child")}
     for el in list(root):
         if el.tag == "joint" and el.get("name") not in keep_joints:
             root.remove(el)

@@ -13,8 +13,9 @@ mimic joints; calibration's trial geometries). ``tests/test_mechanisms.py`` chec
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, overload
 
 import numpy as np
 import pinocchio as pin
@@ -54,8 +55,26 @@ def constraint_models(
     return models, datas, [cd.extract() for cd in datas]
 
 
+@overload
 def frame_closure_residual(
-    model: pin.Model, data: pin.Data, closures, jacobian: bool = False
+    model: pin.Model, data: pin.Data, closures: Sequence[ClosureSpec], jacobian: Literal[False] = ...
+) -> tuple[np.ndarray, None]: ...
+
+
+@overload
+def frame_closure_residual(
+    model: pin.Model, data: pin.Data, closures: Sequence[ClosureSpec], jacobian: Literal[True]
+) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@overload
+def frame_closure_residual(
+    model: pin.Model, data: pin.Data, closures: Sequence[ClosureSpec], jacobian: bool
+) -> tuple[np.ndarray, np.ndarray | None]: ...
+
+
+def frame_closure_residual(
+    model: pin.Model, data: pin.Data, closures: Sequence[ClosureSpec], jacobian: bool = False
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The closure residuals (and Jacobian) of :class:`Mechanism` from the frame placements in ``data`` (after
     ``forwardKinematics`` and ``updateFramePlacements``; ``computeJointJacobians`` for the Jacobian): reads

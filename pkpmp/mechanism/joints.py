@@ -17,10 +17,13 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 
-__all__ = ["ONE_DOF", "axes_meet", "frame_id", "joint_axis_local", "joint_kind", "set_joint_value"]
+__all__ = ["ONE_DOF", "JointKind", "axes_meet", "frame_id", "joint_axis_local", "joint_kind", "set_joint_value"]
+
+#: what a joint is to pkpmp (:func:`joint_kind`)
+JointKind = Literal["revolute", "continuous", "prismatic", "spherical", "mimic", "other"]
 
 _AXIS = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
-_KINDS = {
+_KINDS: dict[str, JointKind] = {
     "JointModelR": "revolute",
     "JointModelRevoluteUnaligned": "revolute",
     "JointModelRUB": "continuous",
@@ -41,8 +44,7 @@ def _stem(short: str) -> str:
     return short[:-1] if short[-1] in _AXIS and short[:-1] in _KINDS else short
 
 
-def joint_kind(model: pin.Model, jid: int) -> Literal["revolute", "continuous", "prismatic", "spherical", "mimic",
-                                                      "other"]:  # fmt: skip
+def joint_kind(model: pin.Model, jid: int) -> JointKind:
     """The kind of joint ``jid``: ``"other"`` for anything pkpmp does not build on (free flyer, planar...)."""
     return _KINDS.get(_stem(model.joints[jid].shortname()), "other")
 

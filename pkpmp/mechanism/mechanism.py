@@ -41,7 +41,7 @@ pin.WORLD)`` maps an angular velocity in the reference frame to ``rpy`` rates.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, overload
 
 import numpy as np
 import pinocchio as pin
@@ -76,7 +76,7 @@ class SolvePattern:
 
     rows: np.ndarray
     cols: np.ndarray
-    square: tuple[np.ndarray, np.ndarray] | None
+    square: tuple[np.ndarray, ...] | None
 
 
 @dataclass(frozen=True)
@@ -176,6 +176,15 @@ class Mechanism:
             pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
 
+    @overload
+    def closure_residual(self, jacobian: Literal[True] = ...) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @overload
+    def closure_residual(self, jacobian: Literal[False]) -> tuple[np.ndarray, None]: ...
+
+    @overload
+    def closure_residual(self, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]: ...
+
     def closure_residual(self, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """``(n_closure_rows,)`` residual and its ``(n_closure_rows, nv)`` Jacobian at the updated ``q``."""
         m, d = self.model, self.data
@@ -230,10 +239,21 @@ class Mechanism:
         return q[self.act_q] + self.offsets
 
     # --- the stacked system ---------------------------------------------------------------------------
-    def _system(self, q, task, actuators, jacobian=True):
+    def _system(
+        self, q: np.ndarray, task: np.ndarray | None, actuators: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The stacked residual and its Jacobian (columns: the free velocity coordinates) at ``q``."""
+        r, J = self._stacked(q, task, actuators, jacobian=True)
+        assert J is not None
+        return r, J
+
+    def _stacked(
+        self, q: np.ndarray, task: np.ndarray | None, actuators: np.ndarray | None, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         self.update(q, jacobians=jacobian)
         r, J = self.closure_residual(jacobian)
-        rs, Js = [r], [J]
+        rs: list[np.ndarray] = [r]
+        Js: list[np.ndarray] = [] if J is None else [J]
         if task is not None:
             e = self.task_value(q) - task
             if not self.task_joints:
@@ -248,7 +268,7 @@ class Mechanism:
                 Ja = np.zeros((int(held.sum()), self.model.nv))
                 Ja[np.arange(int(held.sum())), self.act_v[held]] = 1.0
                 Js.append(Ja)
-        return np.concatenate(rs), (np.concatenate(Js)[:, self.free_v] if jacobian else None)
+        return np.concatenate(rs), (np.concatenate(Js)[:, self.free_v] if J is not None else None)
 
     def solve(
         self,
@@ -270,12 +290,14 @@ class Mechanism:
         the residual there is tiny, so the Jacobian's own small error does not matter), which saves
         evaluating the Jacobian at ``q0``.
         """
-        kind = "task" if task is not None and actuators is None else "actuators" if task is None else None
+        kind: SystemKind | None = (
+            "task" if task is not None and actuators is None else "actuators" if task is None else None
+        )
         if actuators is not None and not np.isfinite(actuators).all():
             kind = None  # the reduced pattern holds every actuator
         q = np.array(q0, dtype=float)
         if jacobian_hint is not None:
-            r, J = self._system(q, task, actuators, jacobian=False)[0], jacobian_hint
+            r, J = self._stacked(q, task, actuators, jacobian=False)[0], jacobian_hint
         else:
             r, J = self._system(q, task, actuators)
         norm = float(np.max(np.abs(r))) if len(r) else 0.0
@@ -316,7 +338,11 @@ class Mechanism:
         Ja[np.arange(len(self.act_v)), self.act_v] = 1.0
         Ja = Ja[:, self.free_v]
         act_cols = [int(np.flatnonzero(self.free_v == v)[0]) for v in self.act_v]
-        for kind, A in (("task", np.vstack([Jc, Jx])), ("actuators", np.vstack([Jc, Ja]))):
+        systems: tuple[tuple[SystemKind, np.ndarray], ...] = (
+            ("task", np.vstack([Jc, Jx])),
+            ("actuators", np.vstack([Jc, Ja])),
+        )
+        for kind, A in systems:
             rows = independent_rows(A, tol, first=range(len(Jc), len(A)))
             cols = independent_rows(A[rows].T, tol, first=act_cols)
             if len(rows) == len(cols):
@@ -329,7 +355,7 @@ class Mechanism:
         """The reduced square system :meth:`set_pattern` found for ``kind``, or ``None``."""
         return self._patterns.get(kind)
 
-    def _step(self, A: np.ndarray, b: np.ndarray, kind: str | None) -> np.ndarray:
+    def _step(self, A: np.ndarray, b: np.ndarray, kind: SystemKind | None) -> np.ndarray:
         """A solution of ``A x = b`` (least squares, minimum norm; or the reduced square solve)."""
         if kind is not None:
             rows, cols, square = (p := self._patterns[kind]).rows, p.cols, p.square

@@ -144,7 +144,7 @@ def read_block(text: str, source: str) -> Parts:
     task_el = block.find("task")
     if block.find("pose_chain") is None and task_el is not None:
         groups: list[tuple[str, str, str]] = []
-        named = {el.get("joint") for el in (*block.findall("actuator"), *block.findall("hold"))}
+        named = {el.get("joint", "") for el in (*block.findall("actuator"), *block.findall("hold"))}
         for el in block.findall("spherical"):
             group = tuple(el.get("joints", "").split())
             if clash := named.intersection(group):
@@ -438,10 +438,9 @@ def _build_legs(
 
 
 def _parse_task(
-    block: ET.Element, model: pin.Model, root_link: str
+    el: ET.Element, model: pin.Model, root_link: str
 ) -> tuple[Task, np.ndarray, np.ndarray, np.ndarray | None]:
-    el = block.find("task")
-    frame = el.get("frame")
+    frame = el.get("frame", "")
     find_frame(model, frame, "task frame")
     reference = el.get("reference") or root_link
     find_frame(model, reference, "task reference")
@@ -482,8 +481,8 @@ def _parse_general_closures(block: ET.Element, model: pin.Model) -> tuple[Closur
         name = el.get("name") or f"closure{k + 1}"
         if any(c.name == name for c in out):
             raise RobotDescriptionError(f"duplicate closure name {name!r}")
-        a = el.get("frame_a") or el.get("tip")
-        b = el.get("frame_b") or el.get("anchor")
+        a = el.get("frame_a") or el.get("tip") or ""
+        b = el.get("frame_b") or el.get("anchor") or ""
         kind = el.get("type", "3d" if el.get("tip") else None)
         if kind not in ("3d", "6d"):
             raise RobotDescriptionError(
@@ -494,14 +493,15 @@ def _parse_general_closures(block: ET.Element, model: pin.Model) -> tuple[Closur
             find_frame(model, fr, f"closure {name!r} {role}")
         if a == b:
             raise RobotDescriptionError(f"closure {name!r} joins frame {a!r} to itself")
-        out.append(Closure(name, a, b, kind))
+        out.append(Closure(name, a, b, "3d" if kind == "3d" else "6d"))
     return tuple(out)
 
 
 def _parse_general_actuators(
     block: ET.Element, model: pin.Model, joints: dict[str, ET.Element]
 ) -> tuple[tuple[Actuator, ...], dict[str, str]]:
-    out, inferred = [], {}
+    out: list[Actuator] = []
+    inferred: dict[str, str] = {}
     for el in block.findall("actuator"):
         jn = el.get("joint", "")
         if jn not in joints or not model.existJointName(jn):
@@ -595,7 +595,9 @@ def _mechanism_parts(
     sphericals: tuple[tuple[str, str, str], ...] = (),
 ) -> Parts:
     """The general model: an output frame and its task coordinates, closures between any two frames."""
-    task, ws_lo, ws_hi, task_home = _parse_task(block, model, root_link(root))
+    task_el = block.find("task")
+    assert task_el is not None  # read_block chose this form because there is one
+    task, ws_lo, ws_hi, task_home = _parse_task(task_el, model, root_link(root))
     closures = _parse_general_closures(block, model)
     actuators, inferred = _parse_general_actuators(block, model, joints)
     if len(actuators) < len(task.coordinates):

@@ -24,8 +24,8 @@ from pathlib import Path
 import yaml
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
-from pkpmp.robot.source import ImportSource
-from pkpmp.robot.xmltree import parse_xml
+from pkpmp.robot.source import ClosurePair, ImportSource
+from pkpmp.robot.xmltree import joint_link, parse_xml
 
 __all__ = ["find_closures_yaml", "read_urdf_yaml"]
 
@@ -127,7 +127,7 @@ def read_urdf_yaml(urdf_path: Path, text: str, yaml_path: Path) -> ImportSource:
             sphericals.append(group)
         inferred[f"joint {jn}"] = f"re-typed {jt.upper()} by the YAML (written as revolutes joined by massless links)"
     urdf_text = ET.tostring(root, encoding="unicode") if retype_names else text
-    closures = [(a, b, k) for (a, b), k in zip(pairs, kinds)]
+    closures: list[ClosurePair] = [(a, b, "3d" if k == "3d" else "6d") for (a, b), k in zip(pairs, kinds)]
     return ImportSource(
         name=root.get("name") or urdf_path.stem,
         source=f"{urdf_path} + {yaml_path.name}",
@@ -150,7 +150,7 @@ def _massless_link(name: str) -> ET.Element:
 
 def _retype(root: ET.Element, name: str, kind: str, yaml_path: Path) -> tuple[str, str, str] | None:
     """Rewrite joint ``name`` as the chain of revolutes of ``kind`` (in place); the spherical group, if any."""
-    joints = {j.get("name"): j for j in root.findall("joint")}
+    joints = {j.get("name", ""): j for j in root.findall("joint")}
     if name not in joints:
         raise RobotDescriptionError(f"closure file {yaml_path}: joint_name " + did_you_mean("joint", name, joints))
     j = joints[name]
@@ -171,7 +171,7 @@ def _retype(root: ET.Element, name: str, kind: str, yaml_path: Path) -> tuple[st
     links = [f"{name}_link{k + 1}" for k in range(len(chain))]
     if clash := next((n for n in chain + links if n in existing), None):
         raise RobotDescriptionError(f"re-typing joint {name!r} needs the name {clash!r}, which the URDF already uses")
-    parent = j.find("parent").get("link")
+    parent = joint_link(j, "parent")
     origin = j.find("origin")
     index = list(root).index(j)
     for k, (jn, ax) in enumerate(zip(chain, axes)):
@@ -186,10 +186,12 @@ def _retype(root: ET.Element, name: str, kind: str, yaml_path: Path) -> tuple[st
         index += 2
     # the joint itself becomes the last revolute of the chain, at the identity of the previous link
     j.set("type", "continuous")
-    j.find("parent").set("link", links[-1])
+    parent_el = j.find("parent")
+    if parent_el is not None:  # the tree was checked: every joint has one
+        parent_el.set("link", links[-1])
     if origin is not None:
         j.remove(origin)
     for el in j.findall("axis") + j.findall("limit"):
         j.remove(el)
     ET.SubElement(j, "axis", xyz=_AXES[axes[-1]])
-    return (*chain, name) if kind == "SPHERICAL" else None
+    return (chain[0], chain[1], name) if kind == "SPHERICAL" else None

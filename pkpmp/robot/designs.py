@@ -21,6 +21,7 @@ them into ``urdf/`` and a test proves the committed files equal the generator ou
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,7 +60,7 @@ def _f(v: float) -> str:
     return repr(v)
 
 
-def _vec(v) -> str:
+def _vec(v: Iterable[float]) -> str:
     return " ".join(_f(c) for c in v)
 
 
@@ -94,9 +95,9 @@ class _Urdf:
         kind: str,
         parent: str,
         child: str,
-        xyz=(0, 0, 0),
-        rpy=(0, 0, 0),
-        axis=None,
+        xyz: Iterable[float] = (0, 0, 0),
+        rpy: Iterable[float] = (0, 0, 0),
+        axis: Iterable[float] | None = None,
         limit: tuple[float, float] | None = None,
     ) -> None:
         self.lines.append(f'  <joint name="{name}" type="{kind}">')
@@ -129,7 +130,13 @@ def _pose_chain(u: _Urdf, names: tuple[str, ...]) -> None:
         parent = child
 
 
-def _pkpmp_block(names, workspace, home, closures, actuators) -> str:
+def _pkpmp_block(
+    names: tuple[str, ...],
+    workspace: tuple[tuple[float, float], ...],
+    home: tuple[float, ...],
+    closures: list[tuple[str, str, str]],
+    actuators: list[tuple[str, float, float, float]],
+) -> str:
     lines = ['  <pkpmp version="1">', '    <pose_chain platform="platform">']
     for c, (lo, hi), h in zip(names, workspace, home):
         lines.append(f'      <coordinate name="{c}" joint="pose_{c}" min="{_f(lo)}" max="{_f(hi)}" home="{_f(h)}"/>')
@@ -428,7 +435,7 @@ def _delta_rotary() -> RotaryDeltaDesign:
     )
 
 
-BUNDLED = {
+BUNDLED: dict[str, Callable[[], LinearLegDesign | RotaryDeltaDesign]] = {
     "stewart_sim": _stewart_sim,
     "sps6_prototype": _sps6_prototype,
     "delta_kr3_legs": _delta_kr3_legs,

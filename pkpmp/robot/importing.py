@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import itertools
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -53,8 +54,16 @@ from pkpmp.mechanism.linalg import independent_rows, inverse_condition_number
 from pkpmp.mechanism.mechanism import Mechanism
 from pkpmp.mechanism.spherical import merge_sphericals, spherical_candidates
 from pkpmp.robot.inference import worst_closure
-from pkpmp.robot.source import ImportSource, parse_strokes, parse_task
-from pkpmp.robot.xmltree import build_urdf_model, check_tree, find_frame, parse_xml, root_link, urdf_limits
+from pkpmp.robot.source import ImportSource, StrokeSpecs, parse_strokes, parse_task
+from pkpmp.robot.xmltree import (
+    build_urdf_model,
+    check_tree,
+    find_frame,
+    joint_link,
+    parse_xml,
+    root_link,
+    urdf_limits,
+)
 
 __all__ = ["MASSLESS_KG", "STROKE_HALF", "build_pkpmp_text", "xml_comment"]
 
@@ -89,14 +98,14 @@ def _auto_sphericals(model: pin.Model, src: ImportSource, used_frames: set[str])
     return groups
 
 
-def _task_frame_rule(model, root: ET.Element, src: ImportSource, moving: set[int]) -> tuple[str, str]:
+def _task_frame_rule(model: pin.Model, root: ET.Element, src: ImportSource, moving: set[int]) -> tuple[str, str]:
     """The output frame by the module's rule, and the rule's statement for the report."""
-    parents = {j.find("child").get("link"): j for j in root.findall("joint")}
-    has_child = {j.find("parent").get("link") for j in root.findall("joint")}
+    parents = {joint_link(j, "child"): j for j in root.findall("joint")}
+    has_child = {joint_link(j, "parent") for j in root.findall("joint")}
     closure_frames = {f for c in src.closures for f in c[:2]}
-    best = None
+    best: tuple[int, str] | None = None
     for el in root.findall("link"):
-        name = el.get("name")
+        name = el.get("name", "")
         j = parents.get(name)
         if name in has_child or name in closure_frames or j is None or j.get("type") != "fixed":
             continue
@@ -117,11 +126,11 @@ def _task_frame_rule(model, root: ET.Element, src: ImportSource, moving: set[int
     if joint is None:
         raise RobotDescriptionError("no task frame can be inferred: no link moves with the actuators; give --task")
     # of the links rigid with that joint, the one the closure frames hang from (a platform, not a ball's link)
-    hangs = {}
+    hangs: dict[str, int] = {}
     for f in closure_frames:
         j = parents.get(f)
         if j is not None and j.get("type") == "fixed":
-            hangs[j.find("parent").get("link")] = hangs.get(j.find("parent").get("link"), 0) + 1
+            hangs[joint_link(j, "parent")] = hangs.get(joint_link(j, "parent"), 0) + 1
     bodies = [f.name for f in model.frames if f.parentJoint == joint and f.type == pin.FrameType.BODY]
     body = max(bodies, key=lambda b: hangs.get(b, 0))
     return body, f"the link on which the most closures end ({counts[joint]})"
@@ -146,7 +155,7 @@ def _default_stroke(a: float, a0: float, kind: str, conditioning: tuple[float, f
     return a - half, a + half, how
 
 
-def _better_centre(mech: Mechanism, q0: np.ndarray, movable: list[int], kinds: list[str], angular: list[int],
+def _better_centre(mech: Mechanism, q0: np.ndarray, movable: list[int], kinds: Sequence[str], angular: np.ndarray,
                    length: float) -> tuple[np.ndarray, float, float]:  # fmt: skip
     """Where the default strokes are centred: CAD files are often drawn at a singular or nearly singular
     configuration (a straight knee, aligned hip axes). Coordinate search from ``q0``: move one actuator of
@@ -190,7 +199,16 @@ def _better_centre(mech: Mechanism, q0: np.ndarray, movable: list[int], kinds: l
     return q, before, best
 
 
-def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, workspace=None) -> tuple[str, dict]:
+#: the workspace and home ``pkpmp import`` writes: ``(lower, upper, home, notes what -> source)``
+WorkspaceNotes = tuple[np.ndarray, np.ndarray, np.ndarray, Mapping[str, str]]
+
+
+def build_pkpmp_text(
+    src: ImportSource,
+    task: str | None = None,
+    strokes: StrokeSpecs | None = None,
+    workspace: WorkspaceNotes | None = None,
+) -> tuple[str, dict[str, str]]:
     """The pkpmp-format URDF text of an import source, and what was inferred (``what -> source``).
 
     Args:
@@ -248,7 +266,7 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
         coords = None
     n_free = len(independent_actuators(plain, q0))
 
-    def task_mechanism(ref_frame: int, coordinates) -> Mechanism:
+    def task_mechanism(ref_frame: int, coordinates: tuple[int, ...]) -> Mechanism:
         return Mechanism(model, specs, motor_ids, zeros, held_joints=held, task_frame=frame_id(model, frame),
                          reference_frame=ref_frame, task_coordinates=coordinates)  # fmt: skip
 
@@ -293,23 +311,27 @@ def build_pkpmp_text(src: ImportSource, task: str | None = None, strokes=None, w
                      1e-3)  # fmt: skip
         angular = angular_mask(coords)
         movable = [i for i, m in enumerate(src.motors) if limits[m] is None]
-        centre, *conditioning = _better_centre(mech, q0, movable, kinds, angular, length)
+        centre, before, after = _better_centre(mech, q0, movable, kinds, angular, length)
+        conditioning = (before, after)
     a0, a = plain.actuator_value(q0), plain.actuator_value(centre)
     stroke_lines = []
     for i, m in enumerate(src.motors):
+        limit = limits[m]
         if m in given_strokes:
             (lo, hi), how = given_strokes[m], "given"
-        elif limits[m] is not None:
-            (lo, hi), how = limits[m], "the URDF joint limits"
+        elif limit is not None:
+            (lo, hi), how = limit, "the URDF joint limits"
         else:
-            lo, hi, how = _default_stroke(float(a[i]), float(a0[i]), kinds[i], tuple(conditioning))
+            lo, hi, how = _default_stroke(float(a[i]), float(a0[i]), kinds[i], conditioning)
         inferred[f"stroke {m}"] = how
         stroke_lines.append((m, lo, hi, how))
     block = _block_xml(src, frame, ref, coords, stroke_lines, groups, inferred, workspace)
     return _with_block(src, extra + block), inferred
 
 
-def _check_names(model: pin.Model, src: ImportSource, joints: dict, given_strokes: dict) -> None:
+def _check_names(
+    model: pin.Model, src: ImportSource, joints: dict[str, ET.Element], given_strokes: dict[str, tuple[float, float]]
+) -> None:
     if not src.closures:
         raise RobotDescriptionError(f"{src.source} declares no loop closure: pkpmp loads closed-loop mechanisms")
     for a, b, _ in src.closures:
@@ -352,7 +374,16 @@ def _unused_name(root: ET.Element, name: str) -> str:
     return out
 
 
-def _block_xml(src, frame, ref, coords, strokes, groups, inferred, workspace=None) -> str:
+def _block_xml(
+    src: ImportSource,
+    frame: str,
+    ref: str,
+    coords: tuple[str, ...],
+    strokes: list[tuple[str, float, float, str]],
+    groups: list[tuple[str, str, str]],
+    inferred: Mapping[str, str],
+    workspace: WorkspaceNotes | None = None,
+) -> str:
     """The ``<pkpmp>`` block, each value preceded by a comment saying where it came from."""
     ind = "    "
     lines = ['  <pkpmp version="2">', f"{ind}<!-- task: {xml_comment(inferred['task'])} -->"]
@@ -362,11 +393,11 @@ def _block_xml(src, frame, ref, coords, strokes, groups, inferred, workspace=Non
     if workspace is None:
         lines.append(task + "/>")
     else:
-        lo, hi, home, notes = workspace
+        ws_lo, ws_hi, home, notes = workspace
         for what in ("workspace", "home"):
             lines.append(f"{ind}<!-- {what}: {xml_comment(notes.get(what, 'given'))} -->")
         lines.append(task + ">")
-        for c, a, b, h in zip(coords, lo, hi, home):
+        for c, a, b, h in zip(coords, ws_lo, ws_hi, home):
             lines.append(f'{ind}  <coordinate name="{c}" min="{float(a)!r}" max="{float(b)!r}" home="{float(h)!r}"/>')
         lines.append(f"{ind}</task>")
     for k, (a, b, kind) in enumerate(src.closures):

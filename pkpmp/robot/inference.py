@@ -93,12 +93,12 @@ def assemble_home(
 def _joint_names(mech: Mechanism, direction: np.ndarray, k: int = 3) -> str:
     """The joints with the largest components of a joint-velocity direction."""
     m = mech.model
-    weights = {}
+    weights: dict[str, float] = {}
     for j in range(1, m.njoints):
         jm = m.joints[j]
         if jm.nv:
             weights[m.names[j]] = float(np.linalg.norm(direction[jm.idx_v : jm.idx_v + jm.nv]))
-    top = sorted(weights, key=weights.get, reverse=True)[:k]
+    top = sorted(weights, key=lambda n: weights[n], reverse=True)[:k]
     return ", ".join(n for n in top if weights[n] > 1e-6 * max(weights.values()))
 
 

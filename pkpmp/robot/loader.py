@@ -87,7 +87,7 @@ def load_robot(
         text = importlib.resources.files("pkpmp.urdf").joinpath(f"{name}.urdf").read_text()
         return parse_robot(text, source=f"bundled:{name}")
     if name in example_names():
-        text = importlib.resources.files("pkpmp.urdf").joinpath("examples", f"{name}.urdf").read_text()
+        text = importlib.resources.files("pkpmp.urdf").joinpath("examples").joinpath(f"{name}.urdf").read_text()
         return parse_robot(text, source=f"example:{name}")
     raise RobotDescriptionError(
         f"no robot file {str(p)!r}; give a path to a .urdf or MJCF .xml file, a bundled robot ("

@@ -26,12 +26,13 @@ import math
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any, Literal
 
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 from pkpmp.mechanism.joints import joint_axis_local, joint_kind
-from pkpmp.robot.source import ImportSource
+from pkpmp.robot.source import ClosurePair, ImportSource
 from pkpmp.robot.xmltree import parse_xml
 
 __all__ = ["read_mjcf", "resolve_mjcf"]
@@ -144,7 +145,7 @@ def _joint_ranges(root: ET.Element) -> dict[str, tuple[float, float]]:
         if kind not in ("hinge", "slide") or j.get("range") is None or limited == "false":
             continue
         try:
-            lo, hi = (float(v) for v in j.get("range").split())
+            lo, hi = (float(v) for v in j.get("range", "").split())
         except ValueError as e:
             raise RobotDescriptionError(
                 f"MJCF joint {j.get('name')!r}: range {j.get('range')!r} is not two numbers"
@@ -175,7 +176,7 @@ def _check_supported(root: ET.Element) -> list[str]:
         if el.tag not in ("connect", "weld"):
             raise RobotDescriptionError(f"MJCF <equality><{el.tag}> is not supported: pkpmp reads loop closures as "
                                         "<connect> (3-D) and <weld> (6-D)")  # fmt: skip
-    motors = []
+    motors: list[str] = []
     act = root.find("actuator")
     for el in act if act is not None else []:
         if el.tag not in _ACTUATORS:
@@ -184,7 +185,7 @@ def _check_supported(root: ET.Element) -> list[str]:
             what = next((k for k in ("tendon", "site", "body", "jointinparent") if el.get(k)), "no joint")
             raise RobotDescriptionError(f"MJCF actuator {el.get('name', el.tag)!r} drives a {what}: pkpmp reads "
                                         "actuators on joints")  # fmt: skip
-        motors.append(el.get("joint"))
+        motors.append(el.get("joint", ""))
     if not motors:
         raise RobotDescriptionError("the MJCF file has no <actuator> on a joint: pkpmp needs the actuated joints")
     return motors
@@ -206,11 +207,16 @@ def _inertial(inertia: pin.Inertia) -> str:
     return f'<inertial><origin xyz="{c}"/><mass value="{float(inertia.mass)!r}"/><inertia {terms}/></inertial>'
 
 
-def _urdf_of(model: pin.Model, constraints, ranges: dict, name: str) -> tuple[str, list, list]:
+def _urdf_of(
+    model: pin.Model,
+    constraints: list[tuple[Any, Literal["3d", "6d"]]],
+    ranges: dict[str, tuple[float, float]],
+    name: str,
+) -> tuple[str, list[ClosurePair], list[tuple[str, str, str]]]:
     """URDF text of a Pinocchio model, the closures ``(a, b, kind)`` and the spherical groups."""
     links: list[str] = []
     joints: list[str] = []
-    groups = []
+    groups: list[tuple[str, str, str]] = []
     link_of = {0: "world"}
     names = {f.name for f in model.frames} | set(model.names)
 
@@ -256,8 +262,8 @@ def _urdf_of(model: pin.Model, constraints, ranges: dict, name: str) -> tuple[st
         links.append(f'  <link name="{f.name}"/>')
         joints.append(f'  <joint name="{fresh(f.name + "_frame")}" type="fixed">{_origin(f.placement)}'
                       f'<parent link="{link_of[f.parentJoint]}"/><child link="{f.name}"/></joint>')  # fmt: skip
-    closures = []
-    for k, (c, kind) in enumerate(constraints):
+    closures: list[ClosurePair] = []
+    for k, (c, closure_kind) in enumerate(constraints):
         label = c.name or f"equality{k + 1}"
         ends = []
         for side, jid, M in (("a", c.joint1_id, c.joint1_placement), ("b", c.joint2_id, c.joint2_placement)):
@@ -266,7 +272,7 @@ def _urdf_of(model: pin.Model, constraints, ranges: dict, name: str) -> tuple[st
             joints.append(f'  <joint name="{fresh(ln + "_frame")}" type="fixed">{_origin(M)}<parent '
                           f'link="{link_of[jid]}"/><child link="{ln}"/></joint>')  # fmt: skip
             ends.append(ln)
-        closures.append((ends[0], ends[1], kind))
+        closures.append((ends[0], ends[1], closure_kind))
     text = f'<robot name="{name}">\n' + "\n".join(links + joints) + "\n</robot>\n"
     return text, closures, groups
 
@@ -290,7 +296,7 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
             raise RobotDescriptionError(
                 f"Pinocchio could not read the MJCF file {path}: {type(e).__name__}: {e}"
             ) from e
-    constraints = [(c, "3d") for c in points] + [(c, "6d") for c in frames]
+    constraints: list[tuple[Any, Literal["3d", "6d"]]] = [(c, "3d") for c in points] + [(c, "6d") for c in frames]
     if not constraints:
         raise RobotDescriptionError(f"{path} has no <equality><connect> or <weld>: pkpmp loads closed-loop mechanisms")
     name = root.get("model") or path.stem

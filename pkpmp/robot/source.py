@@ -67,20 +67,20 @@ def parse_strokes(specs: StrokeSpecs | None) -> dict[str, tuple[float, float]]:
     """
     if specs is None:
         return {}
-    items: list[tuple[object, object]] = []
+    items: list[tuple[str, object]] = []
     if isinstance(specs, Mapping):
-        items = list(specs.items())
+        items = [(str(k), v) for k, v in specs.items()]
     else:
-        for s in specs:
-            name, sep, rng = str(s).partition("=")
-            lo, sep2, hi = rng.partition(":")
+        for spec in specs:
+            name, sep, rng = str(spec).partition("=")
+            low, sep2, high = rng.partition(":")
             if not (name and sep and sep2):
-                raise RobotDescriptionError(f"stroke {s!r}: give JOINT=MIN:MAX in m or rad, e.g. mot1=-0.5:0.5")
-            items.append((name, (lo, hi)))
-    out = {}
+                raise RobotDescriptionError(f"stroke {spec!r}: give JOINT=MIN:MAX in m or rad, e.g. mot1=-0.5:0.5")
+            items.append((name, (low, high)))
+    out: dict[str, tuple[float, float]] = {}
     for name, pair in items:
         try:
-            lo, hi = (float(v) for v in pair)  # type: ignore[attr-defined]
+            lo, hi = (float(v) for v in pair)  # type: ignore[attr-defined]  # not iterable: the TypeError below
         except (TypeError, ValueError) as e:
             raise RobotDescriptionError(f"stroke of {name!r}: {pair!r} is not two numbers (min, max)") from e
         if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):

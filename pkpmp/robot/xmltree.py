@@ -16,6 +16,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pinocchio as pin
@@ -29,6 +30,7 @@ __all__ = [
     "check_tree",
     "find_frame",
     "frame_names",
+    "joint_link",
     "number_attribute",
     "parse_xml",
     "read_text",
@@ -127,6 +129,12 @@ def check_tree(root: ET.Element) -> tuple[set[str], dict[str, ET.Element]]:
     if len(roots) != 1:
         raise RobotDescriptionError(f"the URDF tree needs exactly one root link, found {sorted(roots)}")
     return seen, joints
+
+
+def joint_link(joint: ET.Element, end: Literal["parent", "child"]) -> str:
+    """The link a URDF ``<joint>`` names as its ``<parent>`` or ``<child>`` (present after :func:`check_tree`)."""
+    el = joint.find(end)
+    return "" if el is None else el.get("link", "")
 
 
 def root_link(root: ET.Element) -> str:
