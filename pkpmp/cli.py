@@ -17,8 +17,15 @@ import os
 import signal
 import sys
 import warnings
+from types import FrameType
+from typing import TYPE_CHECKING, TextIO
 
 from pkpmp.errors import ConfigError, PkpmpError
+
+if TYPE_CHECKING:  # annotations only: the commands import what they need when they run
+    from pkpmp.bus.streamer import StreamLog
+    from pkpmp.kinematics.schema import BodySchema
+    from pkpmp.robot.description import Robot
 
 __all__ = ["main"]
 
@@ -81,9 +88,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _schema_from_arg(robot, spec: str):
+def _schema_from_arg(robot: Robot, spec: str) -> BodySchema:
     """``analytic`` or a checkpoint path."""
-    from pkpmp.kinematics.schema import geometric_schema
+    from pkpmp.kinematics.geometric import geometric_schema
     from pkpmp.learn import load_schema
 
     if spec == "analytic":
@@ -104,8 +111,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
     from pkpmp.bus import StreamInterrupted
     from pkpmp.errors import LimitError
     from pkpmp.kinematics.casadi_fk import solve_fk
+    from pkpmp.kinematics.geometric import geometric_schema
     from pkpmp.kinematics.limits import check_stroke, workspace_violations
-    from pkpmp.kinematics.schema import geometric_schema
     from pkpmp.outputs import plan_outputs
     from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
     from pkpmp.pmp.plots import plot_motion
@@ -229,7 +236,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
     for f in faults:
         f.check_nodes(bus["node_ids"] or robot.n_act)
 
-    def write_log(log) -> None:
+    def write_log(log: StreamLog) -> None:
         if args.log:
             log.write_candump(args.log, force=args.force)
             print(f"frames written to {args.log} (candump format; decode with pkpmp/bus/pkpmp.dbc)")
@@ -306,7 +313,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 _FORCE_HELP = "replace existing files even if pkpmp did not write them (default: refuse)"
 
 
-def _load(args: argparse.Namespace):
+def _load(args: argparse.Namespace) -> Robot:
     from pkpmp.robot.loader import load_robot
 
     return load_robot(args.robot, closures=args.closures, task=args.task, strokes=args.stroke)
@@ -379,7 +386,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         check_writable([residual_path], force=args.force)
         held = np.random.default_rng(args.seed).permutation(len(data))[: max(1, len(data) // 5)]
         fit = fit_residual(calibrated, data.pose.numpy(), data.q_a.numpy(), held, calibration=cal)
-        if fit.kept:
+        if fit.kept and fit.schema is not None:
             hybrid = fit.schema
             text = hybrid.robot.urdf_xml  # the geometry refitted with the residual model
             print(
@@ -638,11 +645,18 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+def _one_line_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
     print(f"pkpmp: warning: {str(message).splitlines()[0] if str(message) else category.__name__}", file=sys.stderr)
 
 
-def _sigterm_as_interrupt(signum, frame) -> None:
+def _sigterm_as_interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 

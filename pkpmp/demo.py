@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,9 +25,9 @@ import torch
 from pkpmp.bus import stream_result
 from pkpmp.errors import PkpmpError
 from pkpmp.kinematics.crosscheck import cross_check
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, workspace_violations
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
-from pkpmp.kinematics.schema import geometric_schema
 from pkpmp.learn.cache import cached_schema
 from pkpmp.outputs import atomic_write, plan_outputs, save_figure
 from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
@@ -47,7 +48,7 @@ class DemoRow:
     tracking_mae: float
     settling: float
     fk_disagreement: float
-    bus: dict | None
+    bus: dict[str, int] | None
 
 
 _SCHEMAS = ("PINN", "analytic")
@@ -134,7 +135,7 @@ def run_demo(
     device: str = "cpu",
     retrain: bool = False,
     recipe: str = "demo",
-    print_fn=print,
+    print_fn: Callable[..., None] = print,
     force: bool = False,
 ) -> Path:
     """Run the demo and return the output folder (see the module docstring).
@@ -222,12 +223,12 @@ def run_demo(
     )
     lines = [head, "-" * len(head)]
     for r in rows:
-        bus = f"{r.bus['sent']}/{r.bus['acked']}/{r.bus['lost']}" if r.bus else "-"
+        frames = f"{r.bus['sent']}/{r.bus['acked']}/{r.bus['lost']}" if r.bus else "-"
         settle = f"{r.settling:.2f}s" if np.isfinite(r.settling) else "-"
         status = r.status if r.status in ("ok", "refused") else "stopped"
         lines.append(
             f"{r.schema:9s} {r.target:9s} {status:7s} {r.final_error * s:10.2e} {r.tracking_mae * s:10.4f} "
-            f"{settle:>7s} {r.fk_disagreement * 1e3:9.1e} {bus:>20s}"
+            f"{settle:>7s} {r.fk_disagreement * 1e3:9.1e} {frames:>20s}"
         )
     table = "\n".join(lines)
     print_fn(

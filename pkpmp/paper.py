@@ -15,6 +15,7 @@ analytic geometry (the paper's metric) and every final pose is cross-checked wit
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -130,7 +131,7 @@ def _run(
     return Row(name, K, target_index, res.status[0], m, float(x.position_disagreement[0]), bool(x.same_mode[0]), res)
 
 
-def table1(robot: Robot, schemas: dict[str, BodySchema], Ks=TABLE1_K) -> list[Row]:
+def table1(robot: Robot, schemas: dict[str, BodySchema], Ks: Sequence[float] = TABLE1_K) -> list[Row]:
     """Stiffness sweep to :data:`TABLE1_TARGET` for every schema (stability check on)."""
     analytic = ClosedFormKinematics(robot)
     T = torch.as_tensor(TABLE1_TARGET, dtype=torch.float64)

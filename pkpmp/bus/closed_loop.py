@@ -11,17 +11,22 @@ returns NaN and the engine's guard stops the run.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import torch
 
-from pkpmp.bus.dictionary import DRIVE_EDS, period_frames
+from pkpmp.bus.dictionary import DRIVE_EDS, EdsSpec, period_frames
+from pkpmp.bus.drives import FakeDrives
+from pkpmp.bus.faults import Fault
 from pkpmp.bus.streamer import NOT_SENT, Streamer, StreamInterrupted, StreamLog, account, validate_trajectory
 from pkpmp.bus.timing import check_bus_load
 from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
+from pkpmp.robot.description import Robot
 from pkpmp.validation import integer
 
 __all__ = ["run_pmp_on_bus", "collect_calibration"]
@@ -76,7 +81,7 @@ def run_pmp_on_bus(
         res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start))
     except BaseException as e:  # Ctrl-C or an error mid-run: the drives are stopped before anything else
         k = max(last["k"], 0)
-        streamer._stop_on_interrupt(log, k, len(streamer.frames), interrupted=isinstance(e, KeyboardInterrupt))
+        streamer.stop_after(log, k, len(streamer.frames), interrupted=isinstance(e, KeyboardInterrupt))
         if isinstance(e, KeyboardInterrupt):
             raise StreamInterrupted(log) from None
         raise
@@ -85,7 +90,7 @@ def run_pmp_on_bus(
 
 
 def collect_calibration(
-    streamer: Streamer, drives, q_path: np.ndarray, dt: float, tracker_noise: float = 0.0
+    streamer: Streamer, drives: FakeDrives, q_path: np.ndarray, dt: float, tracker_noise: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Stream a set-point path and record, at every step, the tracker pose and the reported positions.
 
@@ -97,7 +102,7 @@ def collect_calibration(
     """
     poses, qs = [], []
 
-    def record(k, actual):
+    def record(k: int, actual: np.ndarray) -> None:
         if np.all(np.isfinite(actual)):
             poses.append(drives.tracker_pose(noise=tracker_noise))
             qs.append(actual)
@@ -109,17 +114,17 @@ def collect_calibration(
 
 
 def stream_trajectory(
-    robot,
+    robot: Robot,
     q: np.ndarray,
     dt: float,
     interface: str = "virtual",
     channel: str = "pkpmp",
     clock: str = "lockstep",
-    faults=(),
+    faults: Sequence[Fault] = (),
     recover: bool = False,
-    drives=None,
-    eds=None,
-    node_ids=None,
+    drives: FakeDrives | None = None,
+    eds: EdsSpec | None = None,
+    node_ids: Iterable[int] | None = None,
     bitrate: float = 1e6,
 ) -> StreamLog:
     """Stream a set-point trajectory ``(steps, n_act)``; on the virtual bus, to fake drives started here
@@ -128,8 +133,6 @@ def stream_trajectory(
     With a real ``interface`` (e.g. ``socketcan``) no fake drives are created: the real drives answer,
     configured through their ``eds`` (one file for all, or one per node).
     """
-    from pkpmp.bus.drives import FakeDrives
-
     eds = DRIVE_EDS if eds is None else eds
     if faults and drives is None and interface != "virtual":
         raise ConfigError(
@@ -149,7 +152,7 @@ def stream_trajectory(
             robot,
             channel=channel,
             interface=interface,
-            faults=faults,
+            faults=tuple(faults),
             initial_reported=np.asarray(q)[0],
             eds=eds,
             node_ids=node_ids,
@@ -171,11 +174,11 @@ def stream_trajectory(
         return streamer.stream(q, dt, recover=recover)
     finally:
         streamer.shutdown()
-        if own:
+        if own and drives is not None:
             drives.shutdown()
 
 
-def stream_result(robot, result: PMPResult | None = None, sample: int = 0, **kw) -> StreamLog:
+def stream_result(robot: Robot | PMPResult, result: PMPResult | None = None, sample: int = 0, **kw: Any) -> StreamLog:
     """Stream one sample of a PMP result (its actuator states) at the result's time step.
 
     Call as ``stream_result(result)`` (the result knows its robot) or ``stream_result(robot, result)``.
@@ -183,8 +186,11 @@ def stream_result(robot, result: PMPResult | None = None, sample: int = 0, **kw)
     Raises:
         ConfigError: a result of another robot, or a sample it does not have.
     """
+    if isinstance(robot, PMPResult):  # stream_result(result): the result knows its robot
+        result = robot
+        robot = result.schema.robot
     if result is None:
-        robot, result = robot.schema.robot, robot
+        raise ConfigError("stream_result(robot, result): give the PMP result to stream")
     if result.schema.robot.geometry_hash != robot.geometry_hash:
         raise ConfigError(
             f"the result was made for {result.schema.robot.name} (geometry {result.schema.robot.geometry_hash}), "

@@ -28,16 +28,22 @@ import functools
 import logging
 import struct
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import canopen
 from canopen.objectdictionary import datatypes
+from canopen.pdo import PdoBase, PdoMap
 
 from pkpmp.bus import layout as L
 from pkpmp.errors import ConfigError
 
 __all__ = [
+    "EdsPath",
+    "EdsSpec",
+    "eds_per_node",
+    "pdo_maps",
     "DRIVE_EDS",
     "RPDO_OBJECTS",
     "TPDO_OBJECTS",
@@ -52,6 +58,10 @@ __all__ = [
 
 #: the shipped EDS of the fake drives: a generic CiA 402 servo
 DRIVE_EDS = Path(__file__).with_name("cia402_servo.eds")
+#: an EDS file
+EdsPath = str | Path
+#: the EDS of every drive, or one per drive
+EdsSpec = EdsPath | Sequence[EdsPath]
 
 #: what the host maps into RPDO1 and TPDO1 of every drive (index, subindex)
 RPDO_OBJECTS = ((0x6040, 0), (0x607A, 0))
@@ -81,7 +91,15 @@ REQUIRED = {
 }
 
 
-def find_object(od: canopen.ObjectDictionary, index: int, subindex: int = 0):
+def pdo_maps(pdos: PdoBase) -> dict[int, PdoMap]:
+    """A node's RPDO or TPDO maps by number (python-canopen types ``PdoBase.map`` as optional; its RPDO and
+    TPDO services always set it)."""
+    return {} if pdos.map is None else dict(pdos.map.items())
+
+
+def find_object(
+    od: canopen.ObjectDictionary, index: int, subindex: int = 0
+) -> canopen.objectdictionary.ODVariable | None:
     """The variable at (index, subindex) of ``od``, or ``None``."""
     obj = od.get(index) if hasattr(od, "get") else None
     if obj is None:
@@ -91,7 +109,7 @@ def find_object(od: canopen.ObjectDictionary, index: int, subindex: int = 0):
     return obj.get(subindex) if hasattr(obj, "get") else None
 
 
-def load_eds(path, node_id: int) -> canopen.ObjectDictionary:
+def load_eds(path: EdsPath, node_id: int) -> canopen.ObjectDictionary:
     """The object dictionary of node ``node_id`` described by the EDS at ``path``.
 
     Raises:
@@ -173,14 +191,21 @@ class PdoLayout:
         )
 
     @classmethod
-    def from_pdo_map(cls, name: str, pdo_map) -> PdoLayout:
+    def from_pdo_map(cls, name: str, pdo_map: PdoMap) -> PdoLayout:
         """From a python-canopen ``PdoMap`` (as read from a drive with ``PdoMap.read()``)."""
+        if pdo_map.cob_id is None:
+            raise ConfigError(f"{name}: the PDO has no COB-ID (it was not read from the node)")
         return cls(
             name,
             int(pdo_map.cob_id),
             tuple(
                 MappedObject(
-                    v.index, v.subindex, v.name, int(v.offset), int(v.length), v.od.data_type in datatypes.SIGNED_TYPES
+                    v.index,
+                    v.subindex,
+                    v.name,
+                    int(v.offset or 0),
+                    int(v.length or 0),
+                    v.od.data_type in datatypes.SIGNED_TYPES,
                 )
                 for v in pdo_map.map
                 if v.length
@@ -188,11 +213,15 @@ class PdoLayout:
         )
 
     @classmethod
-    def from_od(cls, name: str, od: canopen.ObjectDictionary, cob_id: int, objects) -> PdoLayout:
+    def from_od(
+        cls, name: str, od: canopen.ObjectDictionary, cob_id: int, objects: Sequence[tuple[int, int]]
+    ) -> PdoLayout:
         """The layout of ``objects`` ((index, subindex), ...) mapped in order, sizes from ``od``."""
         out, offset = [], 0
         for index, sub in objects:
             obj = find_object(od, index, sub)
+            if obj is None:
+                raise ConfigError(f"{name}: the object dictionary has no object 0x{index:04X}:{sub}")
             out.append(MappedObject(index, sub, obj.name, offset, len(obj), obj.data_type in datatypes.SIGNED_TYPES))
             offset += len(obj)
         return cls(name, cob_id, tuple(out))
@@ -224,10 +253,22 @@ def _period_frames(path: str) -> tuple[int, int, int]:
     return 0, rpdo.n_bytes, tpdo.n_bytes
 
 
-def period_frames(eds=DRIVE_EDS) -> tuple[int, int, int]:
+def eds_per_node(eds: EdsSpec, n: int) -> list[EdsPath]:
+    """The EDS of each of ``n`` nodes: one for all, or one per node.
+
+    Raises:
+        ConfigError: a list of EDS files that is not one per node.
+    """
+    paths = list(eds) if isinstance(eds, (list, tuple)) else [eds] * n
+    if len(paths) != n:
+        raise ConfigError(f"give one EDS for every node ({n}), or one for all; got {len(paths)}")
+    return paths  # type: ignore[return-value]  # a str or Path each, else load_eds says which is not
+
+
+def period_frames(eds: EdsSpec = DRIVE_EDS) -> tuple[int, int, int]:
     """Data bytes of the frames of one period for drives described by ``eds`` (one path, or one per node):
     the SYNC (0), and the largest RPDO1 and TPDO1 as pkpmp maps them."""
-    paths = eds if isinstance(eds, (list, tuple)) else [eds]
+    paths: list[EdsPath] = list(eds) if isinstance(eds, (list, tuple)) else [eds]  # type: ignore[list-item]
     sizes = [_period_frames(str(Path(p).resolve())) for p in paths]
     return 0, max(s[1] for s in sizes), max(s[2] for s in sizes)
 
@@ -237,7 +278,9 @@ def _identifier(name: str) -> str:
     return "_".join(p for p in word.split("_") if p)
 
 
-def _dbc_message(frame_id: int, name: str, dlc: int, sender: str, signals) -> list[str]:
+def _dbc_message(
+    frame_id: int, name: str, dlc: int, sender: str, signals: Sequence[tuple[str, int, int, bool, str]]
+) -> list[str]:
     """``signals``: (name, start bit, bits, signed, unit)."""
     out = [f"BO_ {frame_id} {name}: {dlc} {sender}"]
     for sname, start, bits, signed, unit in signals:
@@ -248,7 +291,7 @@ def _dbc_message(frame_id: int, name: str, dlc: int, sender: str, signals) -> li
     return out + [""]
 
 
-def dbc_text(n_nodes: int = 6, eds=DRIVE_EDS, unit: str = "um") -> str:
+def dbc_text(n_nodes: int = 6, eds: EdsSpec = DRIVE_EDS, unit: str = "um") -> str:
     """The drive bus of ``n_nodes`` drives described by ``eds`` as DBC text: RPDO1/TPDO1 as pkpmp maps
     them (signals named after the EDS objects; positions in ``unit``), SYNC, EMCY, heartbeat, NMT."""
     if not 1 <= n_nodes <= L.MAX_NODES:
@@ -258,7 +301,7 @@ def dbc_text(n_nodes: int = 6, eds=DRIVE_EDS, unit: str = "um") -> str:
     lines += _dbc_message(L.NMT_ID, "NMT", 2, "HOST", [("NmtCommand", 0, 8, False, ""), ("NmtNode", 8, 8, False, "")])
     lines += _dbc_message(L.SYNC_ID, "SYNC", 0, "HOST", [])
     for n in range(1, n_nodes + 1):
-        od = load_eds(eds, n)
+        od = load_eds(eds_per_node(eds, n_nodes)[n - 1], n)
         for pdo, sender in zip(configured_layouts(od, n), ("HOST", f"DRIVE{n}")):
             signals = [
                 (f"{_identifier(o.name)}_{n}", o.offset, o.bits, o.signed, unit if o.index in (0x607A, 0x6064) else "")

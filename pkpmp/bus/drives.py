@@ -28,8 +28,9 @@ Facts relied on (python-canopen 2.4.1 source, ``canopen/node/local.py``, ``nmt.p
 ``LocalNode.set_data`` runs the write callbacks before storing, and an ``SdoAbortedError`` raised
 there goes back to the client as an SDO abort with its code; ``LocalNode`` registers its
 ``NmtSlave`` for 0x1017 writes, which starts a timer thread (``send_periodic``) for heartbeats, and
-its NMT handler never sends a boot-up on reset, so the drives replace both; ``PdoMap.read()`` on a
-local node reads the mapping from the node's own dictionary.
+its NMT handler never sends a boot-up on reset, so the drives replace both (their network's
+``send_periodic`` sends nothing, and they unsubscribe the NMT handler); ``PdoMap.read()`` on a local node
+reads the mapping from the node's own dictionary.
 """
 
 from __future__ import annotations
@@ -37,35 +38,26 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Any
 
 import can
 import canopen
 import numpy as np
+from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
 from pkpmp.bus import layout as L
-from pkpmp.bus.dictionary import DRIVE_EDS, find_object, load_eds
-from pkpmp.errors import ConfigError, PkpmpError
+from pkpmp.bus.adapter import node_id_list, open_bus
+from pkpmp.bus.cia402 import FAULT_RESET, transition
+from pkpmp.bus.dictionary import DRIVE_EDS, EdsSpec, eds_per_node, find_object, load_eds, pdo_maps
+from pkpmp.bus.faults import FAULT_KINDS, Fault, FaultKind
+from pkpmp.errors import PkpmpError
 from pkpmp.robot.description import Robot
 from pkpmp.validation import integer, number, vector
 
-__all__ = ["DriveParams", "Fault", "FakeDriveError", "FakeDrives", "FAULT_KINDS", "open_bus"]
-
-FaultKind = Literal[
-    "drop_setpoint",
-    "drop_reply",
-    "delay_reply",
-    "drive_fault",
-    "heartbeat_loss",
-    "frozen_feedback",
-    "sdo_abort",
-    "reboot",
-    "never_boots",
-    "bus_off",
-]
-FAULT_KINDS = get_args(FaultKind)
+__all__ = ["DriveParams", "Fault", "FakeDriveError", "FakeDrives", "FAULT_KINDS"]
 
 # SDO abort codes (CiA 301) the fake drives answer with
 ABORT_NOT_IN_OD = 0x06020000
@@ -74,24 +66,6 @@ ABORT_PDO_TOO_LONG = 0x06040042
 ABORT_INCOMPATIBLE = 0x06040043
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_DEVICE_STATE = 0x08000022
-
-
-def open_bus(interface: str, channel: str, bitrate: float | None = None) -> can.BusABC:
-    """A python-can bus, or :class:`~pkpmp.errors.ConfigError` saying why it cannot be opened.
-
-    ``bitrate`` goes to adapters whose python-can driver sets it (PCAN, Kvaser, ...); SocketCAN's is set
-    with ``ip link set can0 type can bitrate 1000000``, and the virtual bus has none."""
-    if not isinstance(interface, str) or not isinstance(channel, str) or not channel:
-        raise ConfigError(f"a CAN interface and channel are names; got {interface!r}, {channel!r}")
-    options = {} if bitrate is None or interface in ("virtual", "socketcan") else {"bitrate": int(bitrate)}
-    try:
-        return can.Bus(interface=interface, channel=channel, receive_own_messages=False, **options)
-    except (can.CanError, ImportError, OSError, ValueError, NotImplementedError) as e:
-        first = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
-        raise ConfigError(
-            f"cannot open the CAN bus (interface {interface!r}, channel {channel!r}): {first}; the fake drives "
-            "use interface 'virtual', a real adapter e.g. 'socketcan' with channel 'can0'"
-        ) from e
 
 
 @dataclass(frozen=True)
@@ -113,105 +87,47 @@ class DriveParams:
     encoder_noise: float = 0.0
     watchdog_syncs: int = 5
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, hi in (("lag_time", 1e3), ("max_velocity", 1e3), ("encoder_resolution", 1.0)):
             object.__setattr__(self, name, number(name, getattr(self, name), lo=0.0, lo_open=True, hi=hi))
         object.__setattr__(self, "encoder_noise", number("encoder_noise", self.encoder_noise, lo=0.0, hi=1.0))
         object.__setattr__(self, "watchdog_syncs", integer("watchdog_syncs", self.watchdog_syncs, lo=1, hi=1_000_000))
 
 
-@dataclass(frozen=True)
-class Fault:
-    """An injected fault: ``kind`` on ``node`` (1-based; 0 = every node) from SYNC ``frame`` for ``count`` SYNCs.
-
-    Script by frame count directly, or by time with :meth:`at_time` (seconds since power-up).
-
-    Kinds: ``drop_setpoint`` (the drive never receives the RPDO), ``drop_reply`` (no TPDO),
-    ``delay_reply`` (the TPDO goes out one SYNC late), ``drive_fault`` (the drive faults with
-    EMCY 0xFF01 at ``frame``), ``heartbeat_loss`` (no heartbeats), ``frozen_feedback`` (the encoder
-    value stops changing), and the CANopen ones: ``sdo_abort`` (every SDO download is aborted with
-    0x08000022 while active: use frame 0 to fail the start-up configuration), ``reboot`` (the node
-    resets at ``frame``: boot-up message, pre-operational, its SDO configuration lost), ``never_boots``
-    (the node is silent from power-up: no boot-up, no SDO answer), ``bus_off`` (the node's controller
-    goes bus-off at ``frame``: it sends and receives nothing for ``count`` SYNCs).
-    """
-
-    kind: FaultKind
-    node: int
-    frame: int
-    count: int = 1
-
-    def __post_init__(self):
-        if self.kind not in FAULT_KINDS:
-            raise ConfigError(f"unknown fault {self.kind!r}; valid: {', '.join(FAULT_KINDS)}")
-        object.__setattr__(self, "node", integer(f"fault {self.kind}: node", self.node, lo=0, hi=127))
-        object.__setattr__(self, "frame", integer(f"fault {self.kind}: frame", self.frame, lo=0, hi=2**62))
-        object.__setattr__(self, "count", integer(f"fault {self.kind}: count", self.count, lo=1, hi=2**62))
-
-    def check_nodes(self, node_ids) -> None:
-        """Refuse a fault on a node the bus does not have (it would silently do nothing).
-
-        Args:
-            node_ids: the node ids on the bus, or their number (ids 1..n).
-
-        Raises:
-            ConfigError: ``node`` is not 0 (every node) or one of ``node_ids``.
-        """
-        ids = list(range(1, node_ids + 1)) if isinstance(node_ids, int) else list(node_ids)
-        if self.node != 0 and self.node not in ids:
-            nodes = f"1..{ids[-1]}" if ids == list(range(1, len(ids) + 1)) else ", ".join(map(str, ids))
-            raise ConfigError(f"fault {self.kind} on node {self.node}: this bus has nodes {nodes} (0 = every node)")
-
-    @classmethod
-    def at_time(cls, kind: str, node: int, start: float, duration: float, period: float) -> Fault:
-        """A fault scripted by time [s since power-up] and duration [s], for SYNC ``period`` [s]."""
-        start = number(f"fault {kind}: start", start, lo=0.0, hi=1e9, unit="s")
-        duration = number(f"fault {kind}: duration", duration, lo=0.0, hi=1e9, unit="s")
-        period = number(f"fault {kind}: period", period, lo=0.0, lo_open=True, hi=1.0, unit="s")
-        return cls(kind, node, int(round(start / period)), max(1, int(round(duration / period))))
-
-    def active(self, node: int, frame: int) -> bool:
-        return (self.node in (0, node)) and self.frame <= frame < self.frame + self.count
-
-    @classmethod
-    def parse(cls, text: str, period: float = 0.004) -> Fault:
-        """``kind:node:frame[:count]`` (SYNC frames) or ``kind:node:1.2s[:0.1s]`` (seconds).
-
-        Examples: ``drop_reply:2:100:3``, ``drive_fault:4:1.5s``.
-        """
-        parts = text.split(":")
-        try:
-            if len(parts) not in (3, 4):
-                raise ValueError
-            if parts[2].endswith("s"):
-                dur = float(parts[3].rstrip("s")) if len(parts) == 4 else period
-                return cls.at_time(parts[0], int(parts[1]), float(parts[2][:-1]), dur, period)
-            return cls(parts[0], int(parts[1]), int(parts[2]), int(parts[3]) if len(parts) == 4 else 1)
-        except (ValueError, OverflowError) as e:
-            if isinstance(e, ConfigError):
-                raise
-            raise ConfigError(
-                f"fault {text!r}: write kind:node:frame[:count] (SYNC frames) or "
-                f"kind:node:START s[:DURATION s] with kind in {', '.join(FAULT_KINDS)}"
-            ) from e
-
-
 class FakeDriveError(PkpmpError):
     """The fake drives cannot run as their EDS describes them."""
 
 
+class _NoPeriodicTask:
+    """What the drives' network answers a periodic send with: nothing is sent (see :class:`_DriveNetwork`)."""
+
+    def stop(self) -> None:
+        pass
+
+    def update(self, data: bytes) -> None:
+        pass
+
+
 class _DriveNetwork(canopen.Network):
     """The drives' side of the bus: frames are dispatched by :meth:`FakeDrives.handle` (no notifier
-    thread of its own), and a silent node (``never_boots``, ``bus_off``) sends nothing."""
+    thread of its own), a silent node (``never_boots``, ``bus_off``) sends nothing, and nothing is sent
+    periodically: python-canopen's ``NmtSlave`` starts a heartbeat timer thread (``send_periodic``) when
+    0x1017 is written, while the fake drives send their heartbeats counted in SYNCs, so that lockstep runs
+    stay deterministic."""
 
-    def __init__(self, bus: can.BusABC, silent):
+    def __init__(self, bus: can.BusABC, silent: Callable[[int], bool]):
         super().__init__(bus)
         self._silent = silent
 
-    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+    def send_message(self, can_id: int, data: bytes | list[int], remote: bool = False) -> None:
         if can_id >= 0x80 and self._silent(can_id & 0x7F):
             return
-        super().send_message(can_id, data, remote)
+        super().send_message(can_id, bytes(data), remote)
+
+    def send_periodic(  # type: ignore[override]  # returns a task that sends nothing
+        self, can_id: int, data: bytes, period: float, remote: bool = False
+    ) -> _NoPeriodicTask:
+        return _NoPeriodicTask()
 
 
 @dataclass
@@ -228,7 +144,7 @@ class _Drive:
     last_setpoint_sync: int = 0
     error_register: int = 0
     frozen: float | None = None
-    delayed: list = field(default_factory=list)
+    delayed: list[tuple[int, bytes]] = field(default_factory=list)
     last_cw: int = 0
     settings: tuple | None = None  # (period [s], heartbeat every n SYNCs, following window, mode): see _settings
     objects: dict = field(default_factory=dict)  # (index, subindex) -> its ODVariable or None, looked up once
@@ -261,8 +177,8 @@ class FakeDrives:
         encoder_offsets: np.ndarray | None = None,
         initial_reported: np.ndarray | None = None,
         seed: int = 0,
-        eds=DRIVE_EDS,
-        node_ids=None,
+        eds: EdsSpec = DRIVE_EDS,
+        node_ids: Iterable[int] | None = None,
     ):
         self.robot = robot
         self.real_robot = real_robot or robot
@@ -278,10 +194,7 @@ class FakeDrives:
             np.zeros(n) if encoder_offsets is None else vector("encoder_offsets", encoder_offsets, n, lo=-1.0, hi=1.0)
         )
         self.rng = np.random.default_rng(integer("seed", seed, lo=0))
-        eds_list = list(eds) if isinstance(eds, (list, tuple)) else [eds] * n
-        if len(eds_list) != n:
-            raise ConfigError(f"give one EDS for every drive ({n}), or one for all; got {len(eds_list)}")
-        ods = [load_eds(e, nid) for e, nid in zip(eds_list, self.node_ids)]
+        ods = [load_eds(e, nid) for e, nid in zip(eds_per_node(eds, n), self.node_ids)]
         self.sync_count = 0
         self._now: float | None = None
         self._last_sync_time: float | None = None
@@ -292,7 +205,6 @@ class FakeDrives:
         self.nodes: list[_Drive] = []
         for i, (od, nid, q) in enumerate(zip(ods, self.node_ids, np.asarray(initial_reported, float))):
             local = canopen.LocalNode(nid, od)
-            local._write_callbacks.remove(local.nmt.on_write)  # its heartbeat timer thread; see the module doc
             self.network.add_node(local)
             self.network.unsubscribe(0, local.nmt.on_command)  # never sends a boot-up; see the module doc
             drive = _Drive(i, nid, local, position=float(q - self.offsets[i]))
@@ -348,14 +260,14 @@ class FakeDrives:
         return d is not None and self._silent(d)
 
     # --- the object dictionary --------------------------------------------------------------------
-    def _get(self, d: _Drive, index: int, subindex: int = 0):
+    def _get(self, d: _Drive, index: int, subindex: int = 0) -> Any:
         """A value of the drive's dictionary (``SdoAbortedError`` if it has no such object or no value)."""
         obj = find_object(d.local.object_dictionary, index, subindex)
         if obj is None:
             raise SdoAbortedError(ABORT_NOT_IN_OD)
         return obj.decode_raw(d.local.get_data(index, subindex))
 
-    def _put(self, d: _Drive, index: int, value, subindex: int = 0) -> None:
+    def _put(self, d: _Drive, index: int, value: int, subindex: int = 0) -> None:
         """Store a live value (statusword, position...) without the SDO write checks; a drive whose EDS
         lacks the object (an optional one such as 0x603F) just does not have it."""
         key = (index, subindex)
@@ -392,12 +304,13 @@ class FakeDrives:
             raise SdoAbortedError(ABORT_INCOMPATIBLE)
         return bits
 
-    def _on_write(self, d: _Drive, index: int, subindex: int, od, data: bytes) -> None:
+    def _on_write(self, d: _Drive, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
         """An SDO download: refuse what a CiA 301/402 drive refuses (the abort code goes to the host)."""
         if self._active("sdo_abort", d):
             raise SdoAbortedError(ABORT_DEVICE_STATE)
         d.settings = None  # read again at the next SYNC
-        value = od.decode_raw(data)
+        raw = od.decode_raw(data)
+        value = raw if isinstance(raw, int) else 0  # the objects checked below are all integers
         if 0x1400 <= index < 0x1C00:  # PDO communication and mapping parameters
             if d.nmt == L.NMT.OPERATIONAL:
                 raise SdoAbortedError(ABORT_DEVICE_STATE)
@@ -426,18 +339,18 @@ class FakeDrives:
     # --- NMT --------------------------------------------------------------------------------------
     def _boot(self, d: _Drive) -> None:
         """Power-up or reset: the dictionary back to the EDS values, switch on disabled, boot-up message."""
-        for m in d.local.rpdo.map.values():
+        for m in pdo_maps(d.local.rpdo).values():
             if m.cob_id in self.network.subscribers and m.on_message in self.network.subscribers[m.cob_id]:
                 self.network.unsubscribe(m.cob_id, m.on_message)
             m.enabled = False
-        for m in d.local.tpdo.map.values():
+        for m in pdo_maps(d.local.tpdo).values():
             m.enabled = False
         d.local.data_store, d.settings = {}, None
         d.state, d.latched, d.error_register, d.delayed = L.Statusword.SWITCH_ON_DISABLED, None, 0, []
         d.nmt = L.NMT.PRE_OPERATIONAL
         self.network.send_message(L.HEARTBEAT_BASE + d.node_id, [L.NMT.BOOT_UP])
 
-    def _on_nmt(self, can_id: int, data, timestamp) -> None:
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2:
             return
         command, target = data[0], data[1]
@@ -449,7 +362,7 @@ class FakeDrives:
             elif command == L.NMT.START and d.nmt != L.NMT.OPERATIONAL:
                 d.nmt = L.NMT.OPERATIONAL
                 for maps in (d.local.rpdo, d.local.tpdo):
-                    for m in maps.map.values():
+                    for m in pdo_maps(maps).values():
                         try:
                             m.read()  # the mapping the host wrote, from this drive's own dictionary
                         except SdoAbortedError:  # a PDO whose parameters have no value: it does not exist
@@ -469,38 +382,22 @@ class FakeDrives:
             d.local.emcy.send(code, d.error_register)
 
     def _controlword(self, d: _Drive, cw: int) -> None:
-        """The CiA 402 state machine's transitions on a controlword (bit 0 switch on, 1 enable voltage,
-        2 quick stop (active low), 3 enable operation, 7 fault reset on a rising edge)."""
-        S = L.Statusword
-        rising_reset = (cw & 0x80) and not (d.last_cw & 0x80)
+        """The CiA 402 state machine's transition on a controlword (:mod:`pkpmp.bus.cia402`)."""
+        state, number = transition(d.state, cw, d.last_cw)
         d.last_cw = cw
-        if d.state == S.FAULT:
-            if rising_reset:  # transition 15
-                d.state, d.error_register = S.SWITCH_ON_DISABLED, 0
-                self._put(d, 0x603F, 0)
-                d.local.emcy.reset()
-            return
-        enabled = d.state == S.OPERATION_ENABLED
-        if cw & 0x82 == 0x00:  # disable voltage: transitions 7, 9, 10, 12
-            d.state = S.SWITCH_ON_DISABLED
-        elif cw & 0x86 == 0x02:  # quick stop: 11 from operation enabled, else 7 / 10
-            d.state = S.QUICK_STOP_ACTIVE if enabled or d.state == S.QUICK_STOP_ACTIVE else S.SWITCH_ON_DISABLED
-        elif cw & 0x87 == 0x06:  # shutdown: 2, 6, 8
-            if d.state in (S.SWITCH_ON_DISABLED, S.SWITCHED_ON, S.OPERATION_ENABLED, S.READY_TO_SWITCH_ON):
-                d.state = S.READY_TO_SWITCH_ON
-        elif cw & 0x8F == 0x07:  # switch on (3) / disable operation (5)
-            if d.state in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED):
-                d.state = S.SWITCHED_ON
-        elif cw & 0x8F == 0x0F and d.state in (S.SWITCHED_ON, S.QUICK_STOP_ACTIVE, S.OPERATION_ENABLED):  # 4, 16
-            if not enabled:
-                d.latched = None  # hold the actual position until the first set-point
-                d.last_setpoint_sync = self.sync_count
-            d.state = S.OPERATION_ENABLED
+        if number == FAULT_RESET[1]:
+            d.error_register = 0
+            self._put(d, 0x603F, 0)
+            d.local.emcy.reset()
+        elif state == L.Statusword.OPERATION_ENABLED and d.state != state:  # 4, 16: hold until the first set-point
+            d.latched = None
+            d.last_setpoint_sync = self.sync_count
+        d.state = state
 
     def _apply_rpdo(self, d: _Drive) -> bool:
         """Copy the objects of every RPDO received since the last SYNC into the dictionary."""
         got = False
-        for m in d.local.rpdo.map.values():
+        for m in pdo_maps(d.local.rpdo).values():
             if m.enabled and m.is_received:
                 for var in m.map:
                     if var.length:
@@ -508,61 +405,83 @@ class FakeDrives:
                 m.is_received, got = False, True
         return got
 
-    def _on_sync(self, can_id: int, data, timestamp) -> None:
-        p, S = self.params, L.Statusword
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """One SYNC: every drive that is not silent takes its set-point, moves and answers."""
         k = self.sync_count
         for d in self.nodes:
-            if self._silent(d):
-                continue
-            if any(f.kind == "reboot" and f.frame == k and f.node in (0, d.node_id) for f in self.faults):
-                self._boot(d)
-            period, heartbeat_every, window, mode = self._settings(d)
-            dt = period
-            if self._now is not None and self._last_sync_time is not None:
-                dt = max(1e-6, self._now - self._last_sync_time)
-            if any(f.kind == "drive_fault" and f.frame == k and f.node in (0, d.node_id) for f in self.faults):
-                self._fault(d, 0xFF01)
-            operational = d.nmt == L.NMT.OPERATIONAL
-            if operational and self._apply_rpdo(d):
-                self._controlword(d, self._get(d, 0x6040))
-                if d.state == S.OPERATION_ENABLED:
-                    d.latched = L.counts_to_position(self._get(d, 0x607A))
-                    d.last_setpoint_sync = k
-            elif d.state == S.OPERATION_ENABLED and k - d.last_setpoint_sync > p.watchdog_syncs:
-                self._fault(d, 0x8130)
-            a = self.robot.actuators[d.index]
-            if d.state == S.OPERATION_ENABLED and d.latched is not None and not a.lower <= d.latched <= a.upper:
-                self._fault(d, 0x8612)
-            if d.state == S.OPERATION_ENABLED and d.latched is not None and mode == L.CSP:
-                cmd = d.latched - self.offsets[d.index]
-                step = (cmd - d.position) * (1.0 - math.exp(-dt / p.lag_time))
-                vmax = p.max_velocity * dt
-                d.position += max(-vmax, min(vmax, step))
-            frozen = self._active("frozen_feedback", d, k)
-            if frozen and d.frozen is None:
-                d.frozen = self._reported(d)
-            elif not frozen:
-                d.frozen = None
-            reported = self._reported(d)
-            if d.state == S.OPERATION_ENABLED and d.latched is not None and abs(d.latched - reported) > window:
-                self._fault(d, 0x8611)
-            self._put(d, 0x6041, d.state)
-            self._put(d, 0x6064, L.position_to_counts(reported))
-            self._put(d, 0x6061, mode)
-            self._put(d, 0x1001, d.error_register)
-            if operational:
-                self._send_tpdos(d, k)
-            if heartbeat_every and k % heartbeat_every == 0 and not self._active("heartbeat_loss", d, k):
-                self.network.send_message(L.HEARTBEAT_BASE + d.node_id, [d.nmt])
+            if not self._silent(d):
+                self._sync_drive(d, k)
         self._last_sync_time = self._now
         self.sync_count += 1
 
+    def _sync_drive(self, d: _Drive, k: int) -> None:
+        """One drive's period: scheduled faults, the RPDO and the state machine, the motion, the checks a
+        drive makes (set-point watchdog, stroke, following error), the TPDO and the heartbeat."""
+        if self._scheduled("reboot", d, k):
+            self._boot(d)
+        period, heartbeat_every, window, mode = self._settings(d)
+        dt = period
+        if self._now is not None and self._last_sync_time is not None:
+            dt = max(1e-6, self._now - self._last_sync_time)
+        if self._scheduled("drive_fault", d, k):
+            self._fault(d, 0xFF01)
+        operational = d.nmt == L.NMT.OPERATIONAL
+        self._take_setpoint(d, k, operational)
+        a = self.robot.actuators[d.index]
+        if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and not a.lower <= d.latched <= a.upper:
+            self._fault(d, 0x8612)
+        if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and mode == L.CSP:
+            self._move(d, d.latched - self.offsets[d.index], dt)
+        reported = self._encoder(d, k)
+        if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and abs(d.latched - reported) > window:
+            self._fault(d, 0x8611)
+        self._put(d, 0x6041, d.state)
+        self._put(d, 0x6064, L.position_to_counts(reported))
+        self._put(d, 0x6061, mode)
+        self._put(d, 0x1001, d.error_register)
+        if operational:
+            self._send_tpdos(d, k)
+        if heartbeat_every and k % heartbeat_every == 0 and not self._active("heartbeat_loss", d, k):
+            self.network.send_message(L.HEARTBEAT_BASE + d.node_id, [d.nmt])
+
+    def _scheduled(self, kind: FaultKind, d: _Drive, k: int) -> bool:
+        """A one-shot fault of ``kind`` for drive ``d`` at SYNC ``k``."""
+        return any(f.kind == kind and f.frame == k and f.node in (0, d.node_id) for f in self.faults)
+
+    def _take_setpoint(self, d: _Drive, k: int, operational: bool) -> None:
+        """The RPDO received since the last SYNC: its controlword to the state machine, its target latched in
+        operation enabled; without one, the set-point watchdog (0x8130 after ``watchdog_syncs``)."""
+        if operational and self._apply_rpdo(d):
+            self._controlword(d, self._get(d, 0x6040))
+            if d.state == L.Statusword.OPERATION_ENABLED:
+                d.latched = L.counts_to_position(self._get(d, 0x607A))
+                d.last_setpoint_sync = k
+        elif d.state == L.Statusword.OPERATION_ENABLED and k - d.last_setpoint_sync > self.params.watchdog_syncs:
+            self._fault(d, 0x8130)
+
+    def _move(self, d: _Drive, command: float, dt: float) -> None:
+        """The position loop over one period: a first-order lag towards ``command`` [m or rad, the machine's
+        coordinate], limited to the maximum velocity."""
+        p = self.params
+        step = (command - d.position) * (1.0 - math.exp(-dt / p.lag_time))
+        vmax = p.max_velocity * dt
+        d.position += max(-vmax, min(vmax, step))
+
+    def _encoder(self, d: _Drive, k: int) -> float:
+        """What the encoder reports this period (frozen while a ``frozen_feedback`` fault is active)."""
+        frozen = self._active("frozen_feedback", d, k)
+        if frozen and d.frozen is None:
+            d.frozen = self._reported(d)
+        elif not frozen:
+            d.frozen = None
+        return self._reported(d)
+
     def _send_tpdos(self, d: _Drive, k: int) -> None:
-        frames = []
-        for m in d.local.tpdo.map.values():
-            if m.enabled and m.trans_type and 1 <= m.trans_type <= 240 and k % m.trans_type == 0:
+        frames: list[tuple[int, bytes]] = []
+        for m in pdo_maps(d.local.tpdo).values():
+            if m.enabled and m.cob_id and m.trans_type and 1 <= m.trans_type <= 240 and k % m.trans_type == 0:
                 mapped = [var for var in m.map if var.length]
-                if all(var.offset % 8 == 0 and var.length == len(var.od) for var in mapped):  # whole objects
+                if all((var.offset or 0) % 8 == 0 and var.length == len(var.od) for var in mapped):  # whole objects
                     data = b"".join(d.local.get_data(var.index, var.subindex) for var in mapped)
                 else:
                     for var in mapped:
@@ -601,7 +520,7 @@ class FakeDrives:
                 if d is None or self._silent(d):
                     return
                 if self._active("drop_setpoint", d) and any(
-                    m.enabled and m.cob_id == aid for m in d.local.rpdo.map.values()
+                    m.enabled and m.cob_id == aid for m in pdo_maps(d.local.rpdo).values()
                 ):
                     return
             self._now = now
@@ -619,7 +538,7 @@ class FakeDrives:
     def start(self) -> None:
         """Run the drives in a background thread (wall-clock mode)."""
 
-        def loop():
+        def loop() -> None:
             while not self._stop.is_set():
                 msg = self.bus.recv(timeout=0.01)
                 if msg is not None:
@@ -643,22 +562,5 @@ class FakeDrives:
     def __enter__(self) -> FakeDrives:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.shutdown()
-
-
-def node_id_list(node_ids, n: int) -> list[int]:
-    """The node id of each of ``n`` drives: 1..n by default; distinct, in 1..127.
-
-    Raises:
-        ConfigError: not ``n`` distinct ids in 1..127.
-    """
-    if node_ids is None:
-        return list(range(1, n + 1))
-    try:
-        ids = [int(i) for i in node_ids]
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"node ids must be integers 1..{L.MAX_NODES}, got {node_ids!r}") from e
-    if len(ids) != n or len(set(ids)) != n or not all(1 <= i <= L.MAX_NODES for i in ids):
-        raise ConfigError(f"give {n} distinct node ids in 1..{L.MAX_NODES} (one per actuator), got {node_ids!r}")
-    return ids

@@ -43,17 +43,31 @@ from __future__ import annotations
 import functools
 import queue
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeVar
 
 import can
 import canopen
 import numpy as np
+from canopen.emcy import EmcyError
+from canopen.pdo import PdoMap
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from pkpmp.bus import layout as L
-from pkpmp.bus.dictionary import DRIVE_EDS, RPDO_OBJECTS, TPDO_OBJECTS, PdoLayout, load_eds, period_frames
-from pkpmp.bus.drives import node_id_list, open_bus
+from pkpmp.bus.adapter import node_id_list, open_bus
+from pkpmp.bus.dictionary import (
+    DRIVE_EDS,
+    RPDO_OBJECTS,
+    TPDO_OBJECTS,
+    EdsSpec,
+    PdoLayout,
+    eds_per_node,
+    load_eds,
+    pdo_maps,
+    period_frames,
+)
 from pkpmp.errors import ConfigError, PkpmpError
 
 __all__ = ["CanopenMaster", "Exchange", "Reply", "StreamError", "interpolation_period", "state_name"]
@@ -90,31 +104,48 @@ def _abort_text(e: SdoAbortedError) -> str:
     return f"SDO abort 0x{e.code:08X} ({SdoAbortedError.CODES.get(e.code, 'unknown abort code')})"
 
 
+def _raw(variable: Any) -> Any:
+    """An SDO variable's value (read from the node when called)."""
+    return variable.raw
+
+
+class LockstepPeer(Protocol):
+    """What the master needs of the fake drives in lockstep: handle every pending frame (their count)."""
+
+    def process(self) -> int: ...
+
+
+#: a logged frame: ``(seconds since the start, "tx" | "rx", COB-ID, data)``
+Frame = tuple[float, str, int, bytes]
+T = TypeVar("T")
+
+
 class _HostNetwork(canopen.Network):
     """python-canopen's network, logging every frame; in lockstep each frame sent is handled by the fake
     drives at once and their answers read back, without threads."""
 
-    def __init__(self, bus: can.BusABC, lockstep_drives, t0: float):
+    def __init__(self, bus: can.BusABC, lockstep_drives: LockstepPeer | None, t0: float):
         super().__init__(bus)
-        self.frames: list = []
+        self.frames: list[Frame] = []
         self._drives = lockstep_drives
         self._t0 = t0
 
     def now(self) -> float:
         return time.perf_counter() - self._t0
 
-    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
         self.frames.append((self.now(), "tx", can_id, bytes(data)))
         if self._drives is not None:
             self._drives.process()
             self.pump()
 
-    def notify(self, can_id: int, data, timestamp: float) -> None:
+    def notify(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self.frames.append((self.now(), "rx", can_id, bytes(data)))
         super().notify(can_id, data, timestamp)
 
     def pump(self) -> None:
+        assert self.bus is not None  # given at construction
         while (msg := self.bus.recv(timeout=0.0)) is not None:
             self.notify(msg.arbitration_id, msg.data, msg.timestamp)
 
@@ -169,9 +200,9 @@ class CanopenMaster:
         interface: str = "virtual",
         channel: str = "pkpmp",
         clock: str = "lockstep",
-        drives=None,
-        eds=DRIVE_EDS,
-        node_ids=None,
+        drives: LockstepPeer | None = None,
+        eds: EdsSpec = DRIVE_EDS,
+        node_ids: Iterable[int] | None = None,
         reply_timeout: float | None = None,
         boot_timeout: float = 5.0,
         sdo_timeout: float = 0.3,
@@ -182,9 +213,7 @@ class CanopenMaster:
         n = len(names)
         self.names, self.n, self.clock = list(names), n, clock
         self.node_ids = node_id_list(node_ids, n)
-        eds_list = list(eds) if isinstance(eds, (list, tuple)) else [eds] * n
-        if len(eds_list) != n:
-            raise ConfigError(f"give one EDS for every node ({n}), or one for all; got {len(eds_list)}")
+        eds_list = eds_per_node(eds, n)
         ods = [load_eds(e, nid) for e, nid in zip(eds_list, self.node_ids)]  # file errors before the bus opens
         #: data bytes of the SYNC, RPDO1 and TPDO1 of one period (for the bus-load check)
         self.period_frames = period_frames(eds_list)
@@ -233,16 +262,16 @@ class CanopenMaster:
         else:
             self.last_heartbeat[i] = self.period_index
 
-    def _on_emcy(self, i: int, entry) -> None:
+    def _on_emcy(self, i: int, entry: EmcyError) -> None:
         if entry.code & 0xFF00:  # 0x00xx: error reset / no error
             self._emcy.put((i, entry.code, entry.register))
 
-    def _on_tpdo(self, i: int, pdo_map) -> None:
+    def _on_tpdo(self, i: int, pdo_map: PdoMap) -> None:
         statusword, position = self._tpdo_codec[i].unpack_from(pdo_map.data)
         self._replies.put((i, statusword, position, self.now()))
 
     # --- start-up -----------------------------------------------------------------------------------
-    def _sdo(self, i: int, what: str, action):
+    def _sdo(self, i: int, what: str, action: Callable[[], T]) -> T:
         try:
             return action()
         except SdoAbortedError as e:
@@ -293,7 +322,7 @@ class CanopenMaster:
                     f"(supported drive modes 0x6502 = 0x{modes:08X}, bit 7 clear)"
                 )
 
-        def write(what, obj, v):
+        def write(what: str, obj: Any, v: int) -> None:
             self._sdo(i, f"writing {what} = {v}", lambda: setattr(obj, "raw", v))
 
         write("the producer heartbeat time 0x1017 [ms]", node.sdo[0x1017], self.heartbeat_ms)
@@ -303,8 +332,8 @@ class CanopenMaster:
         window = L.position_to_counts(self.following_window, "following window")
         write("the following error window 0x6065 [counts]", node.sdo[0x6065], window)
         for maps, wanted, label in ((node.rpdo, RPDO_OBJECTS, "RPDO"), (node.tpdo, TPDO_OBJECTS, "TPDO")):
-            for k, m in maps.map.items():
-                cob = self._sdo(i, f"reading the {label}{k} COB-ID", lambda m=m: m.com_record[1].raw)
+            for k, m in pdo_maps(maps).items():
+                cob: int = self._sdo(i, f"reading the {label}{k} COB-ID", functools.partial(_raw, m.com_record[1]))
                 if k != 1:
                     if not cob & 0x80000000:
                         write(f"the {label}{k} COB-ID (invalid: unused)", m.com_record[1], cob | 0x80000000)

@@ -28,13 +28,16 @@ import gc
 import signal
 import threading
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 import numpy as np
 
 from pkpmp.bus import layout as L
-from pkpmp.bus.dictionary import DRIVE_EDS, PdoLayout, decode_pdo
+from pkpmp.bus.dictionary import DRIVE_EDS, EdsSpec, PdoLayout, decode_pdo
+from pkpmp.bus.drives import FakeDrives
 from pkpmp.bus.master import CanopenMaster, Exchange, StreamError, state_name
 from pkpmp.bus.timing import check_bus_load
 from pkpmp.errors import ConfigError, LimitError
@@ -69,8 +72,12 @@ class StreamInterrupted(KeyboardInterrupt):
         self.log = log
 
 
+#: ``on_reply(k, actual (n,))`` after each period of a stream: may return the next set-point row
+OnReply = Callable[[int, np.ndarray], "np.ndarray | None"]
+
+
 @contextlib.contextmanager
-def _signals_held():
+def _signals_held() -> Iterator[None]:
     """Let a quick stop finish: SIGINT/SIGTERM arriving meanwhile are noted, not raised (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -161,7 +168,7 @@ class StreamLog:
                 out.setdefault(aid, []).append((t, direction, decode_pdo(layout, data)))
         return out
 
-    def write_candump(self, path, force: bool = False) -> None:
+    def write_candump(self, path: str | Path, force: bool = False) -> None:
         """Write every frame in candump log format (``(t) can0 ID#DATA``), readable by python-can and
         cantools; atomically (a complete log or none).
 
@@ -262,14 +269,14 @@ class Streamer:
         channel: str = "pkpmp",
         interface: str = "virtual",
         clock: str = "lockstep",
-        drives=None,
+        drives: FakeDrives | None = None,
         max_velocity: float = 0.5,
         reply_watchdog: int = 3,
         heartbeat_timeout: float = 0.3,
         reply_timeout: float | None = None,
         following_limit: float = 0.005,
-        eds=DRIVE_EDS,
-        node_ids=None,
+        eds: EdsSpec = DRIVE_EDS,
+        node_ids: Iterable[int] | None = None,
         boot_timeout: float = 5.0,
         drive_following_window: float = 0.01,
         bitrate: float = 1e6,
@@ -384,8 +391,8 @@ class Streamer:
     def recover(self) -> np.ndarray:
         """Fault reset, then re-enable at the actual position (no jump); a node that rebooted is
         configured again first (NMT and SDO start-up). Returns the positions."""
-        if self._rebooted:
-            period = self.master.configured_period
+        period = self.master.configured_period
+        if self._rebooted and period is not None:
             self.master.configured_period = None
             self.configure(period)
         self._command_all(L.Controlword.DISABLE_VOLTAGE)
@@ -433,7 +440,9 @@ class Streamer:
         return Cycle(actual, statusword, ex.late, latency if self.clock == "wall" else [], events, stop)
 
     # --- streaming ----------------------------------------------------------------------------
-    def stream(self, q: np.ndarray, dt: float, recover: bool = False, enable: bool = True, on_reply=None) -> StreamLog:
+    def stream(
+        self, q: np.ndarray, dt: float, recover: bool = False, enable: bool = True, on_reply: OnReply | None = None
+    ) -> StreamLog:
         """Send a set-point trajectory ``(steps, n_act)`` at period ``dt``.
 
         Args:
@@ -457,7 +466,7 @@ class Streamer:
             try:
                 start = self.enable(dt)
             except KeyboardInterrupt:
-                self._stop_on_interrupt(log, 0, len(self.frames))
+                self.stop_after(log, 0, len(self.frames))
                 raise StreamInterrupted(log) from None
             if self.master.startups > startups:
                 log.startup_time = self.master.startup_time
@@ -482,7 +491,7 @@ class Streamer:
             if gc_was_enabled:
                 gc.enable()
 
-    def _stream(self, log: StreamLog, q: np.ndarray, dt: float, recover: bool, on_reply) -> StreamLog:
+    def _stream(self, log: StreamLog, q: np.ndarray, dt: float, recover: bool, on_reply: OnReply | None) -> StreamLog:
         steps = q.shape[0]
         t_start = time.perf_counter()
         k, frames_at_step = 0, len(self.frames)
@@ -508,11 +517,11 @@ class Streamer:
                     self._stop(log, k, stop_reason, recover)
                     break
         except BaseException as e:  # Ctrl-C, or an error in an on_reply callback: never leave drives running
-            self._stop_on_interrupt(log, k, frames_at_step, interrupted=isinstance(e, KeyboardInterrupt))
+            self.stop_after(log, k, frames_at_step, interrupted=isinstance(e, KeyboardInterrupt))
             if isinstance(e, KeyboardInterrupt):
                 raise StreamInterrupted(log) from None
             raise
-        if self.clock == "wall":  # replies still on their way count as late
+        if self.clock == "wall" and self.master.reply_timeout:  # replies still on their way count as late
             time.sleep(self.master.reply_timeout)
         account_late(log, steps, self.master.drain_late())
         log.frames, log.pdo_layouts = list(self.frames), dict(self.master.layouts)
@@ -536,7 +545,7 @@ class Streamer:
                     )
                 )
 
-    def _stop_on_interrupt(self, log: StreamLog, k: int, frames_at_step: int, interrupted: bool = True) -> None:
+    def stop_after(self, log: StreamLog, k: int, frames_at_step: int, interrupted: bool = True) -> None:
         """Ctrl-C / SIGTERM (or an error) at step ``k``: quick-stop every axis (signals held until it is
         sent) and complete the accounting: set-points of step ``k`` that never left are *not sent*."""
         rpdo_axis = self.master.rpdo_axis
@@ -560,7 +569,7 @@ class Streamer:
     def __enter__(self) -> Streamer:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.shutdown()
 
 

@@ -112,14 +112,18 @@ def _frame_seconds(n_bytes: int, worst: bool, bitrate: float, data_bitrate: floa
     return nominal / bitrate + data / data_bitrate
 
 
-def _period_seconds(axes: int, worst: bool, frames, bitrate: float, data_bitrate: float | None) -> float:
+def _period_seconds(
+    axes: int, worst: bool, frames: tuple[int, int, int], bitrate: float, data_bitrate: float | None
+) -> float:
     """Bus time of the frames sent once a period: the SYNC, then per axis an RPDO and a TPDO."""
     sync, rpdo, tpdo = frames
     t = lambda n: _frame_seconds(n, worst, bitrate, data_bitrate)  # noqa: E731
     return t(sync) + axes * (t(rpdo) + t(tpdo))
 
 
-def _check_rates(axes, bitrate, data_bitrate, heartbeat_period, rate_hz=1.0) -> None:
+def _check_rates(
+    axes: int, bitrate: float, data_bitrate: float | None, heartbeat_period: float, rate_hz: float = 1.0
+) -> None:
     if not (rate_hz > 0 and bitrate > 0 and heartbeat_period > 0 and int(axes) >= 1):
         raise ConfigError(f"bus load of {axes} axes at {rate_hz} Hz on {bitrate} bit/s: all must be positive")
     if data_bitrate is not None and not data_bitrate >= bitrate:

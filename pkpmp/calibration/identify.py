@@ -69,7 +69,7 @@ def assemble_at_poses(
             raise CalibrationError(f"the model does not assemble at pose {np.round(T, 6).tolist()} (residual "
                                    f"{sol.residual:.2g}): the geometry left the mechanism's range")  # fmt: skip
         qs.append(sol.q)
-        stacks.append(mech.last_jacobian.copy())
+        stacks.append(sol.jacobian.copy())
         qa.append(mech.actuator_value(sol.q))
     return np.array(qs), stacks, np.array(qa)
 
@@ -165,7 +165,7 @@ class Calibration:
     def report(self) -> str:
         """The fit, per parameter (estimate +- 1 sigma, SI and mm / mrad), and what could not be identified."""
         unit = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
-        fam = {}
+        fam: dict[str, int] = {}
         for p in self.unidentifiable:
             fam[p.family] = fam.get(p.family, 0) + 1
         lines = [
@@ -262,7 +262,7 @@ def identify(
             step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-30), g) * scale
             try:
                 mech = robot.build_mechanism(*apply_parameters(robot, params, x + step))
-                q_try, st_try, qa_try = assemble_at_poses(mech, [poses[i] for i in fit], q_fit)
+                q_try, st_try, qa_try = assemble_at_poses(mech, poses[fit], q_fit)
             except CalibrationError:
                 lam *= 10
                 continue

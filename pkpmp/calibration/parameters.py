@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from pkpmp.errors import KinematicsError
 from pkpmp.mechanism.joints import ONE_DOF, joint_kind
 from pkpmp.robot.description import Robot
 from pkpmp.robot.xmltree import joint_link
@@ -162,11 +163,16 @@ def calibrated_urdf(robot: Robot, params: list[Parameter], values: np.ndarray, n
         _set_origin(el, F.inverse() * model.jointPlacements[j])
     for fid in {p.index for p in params if p.kind == "frame"}:
         name = robot.model.frames[fid].name
-        el = by_child.get(name) or by_name.get(name)
+        frame_el = by_child.get(name) or by_name.get(name)
+        if frame_el is None:
+            raise KinematicsError(f"frame {name!r} has no joint in the URDF text to write its placement to")
+        el = frame_el
         O0 = _origin(el)
         G = robot.model.frames[fid].placement * O0.inverse()
         _set_origin(el, G.inverse() * model.frames[fid].placement)
     block = root.find("pkpmp")
+    if block is None:
+        raise KinematicsError(f"{robot.name}: its URDF text has no <pkpmp> block to write the calibration to")
     for el, a, off in zip(block.findall("actuator"), robot.actuators, offsets):
         el.set("zero", repr(float(off - a.offset)))  # the encoder zero; the geometry's offset is unchanged
         el.set("min", repr(float(a.lower)))

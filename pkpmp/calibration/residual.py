@@ -22,12 +22,17 @@ differences of ``f`` (its effect on ``J_inv`` is of the order of the compliance,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from pkpmp.kinematics.schema import geometric_schema
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.robot.description import Robot
+
+if TYPE_CHECKING:
+    from pkpmp.calibration.identify import Calibration
 
 __all__ = ["KEEP_GAIN", "HybridSchema", "ResidualFit", "fit_residual", "load_residual", "save_residual",
            "static_forces"]  # fmt: skip
@@ -76,7 +81,7 @@ class HybridSchema:
         return (np.concatenate([np.sin(arg), np.cos(arg)], -1),
                 np.concatenate([w * np.cos(arg), -w * np.sin(arg)], -1))  # fmt: skip
 
-    def _force(self, T: np.ndarray) -> np.ndarray:
+    def unit_weight_forces(self, T: np.ndarray) -> np.ndarray:
         """Static actuator forces ``(..., n)`` under a unit weight along ``-z``."""
         J = self.geometry.J_inv(torch.as_tensor(T)).numpy()
         return static_forces(J, self.robot.pose_names) if self.use_force else np.zeros(J.shape[:-1])
@@ -85,7 +90,7 @@ class HybridSchema:
         F, _ = self._fourier(q)
         r = np.einsum("...nf,nf->...n", F, self.coefficients[:, : F.shape[-1]])
         if self.use_force:
-            r = r + self.coefficients[:, -1] * self._force(T)
+            r = r + self.coefficients[:, -1] * self.unit_weight_forces(T)
         return r
 
     # --- the body-schema interface -----------------------------------------------------------------
@@ -107,7 +112,7 @@ class HybridSchema:
             for k in range(Tn.shape[-1]):
                 e = np.zeros(Tn.shape[-1])
                 e[k] = _FD
-                cols.append((self._force(Tn + e) - self._force(Tn - e)) / (2 * _FD))
+                cols.append((self.unit_weight_forces(Tn + e) - self.unit_weight_forces(Tn - e)) / (2 * _FD))
             dJ = dJ + self.coefficients[:, -1][:, None] * np.stack(cols, -1)
         return q + torch.as_tensor(self._residual(T.numpy(), qn)), J + torch.as_tensor(dJ)
 
@@ -130,7 +135,7 @@ class ResidualFit:
 
 
 def fit_residual(
-    robot: Robot, poses: np.ndarray, q_measured: np.ndarray, heldout: np.ndarray, calibration=None
+    robot: Robot, poses: np.ndarray, q_measured: np.ndarray, heldout: np.ndarray, calibration: Calibration | None = None
 ) -> ResidualFit:
     """Fit the residual model of the calibrated ``robot`` on the poses not in ``heldout`` (an index array) and
     judge it on those in ``heldout`` (see the module docstring).
@@ -148,7 +153,7 @@ def fit_residual(
     q_geo = probe.geometry.q_a(torch.as_tensor(T)).numpy()
     q_range = (q_geo[fit].min(0), q_geo[fit].max(0))  # the series over the measured range: fewer harmonics
     E = Q - q_geo
-    force = probe._force(T) if use_force else np.zeros_like(q_geo)
+    force = probe.unit_weight_forces(T) if use_force else np.zeros_like(q_geo)
     J = _geometry_jacobian(calibration, T) if calibration is not None else np.zeros((len(T), n, 0))
     rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
     before = rms(E[heldout])
@@ -182,7 +187,7 @@ def fit_residual(
     return ResidualFit(HybridSchema(base, best[1], best[2], use_force, q_range), before, best[0], best[1])
 
 
-def _geometry_jacobian(calibration, T: np.ndarray) -> np.ndarray:
+def _geometry_jacobian(calibration: Calibration, T: np.ndarray) -> np.ndarray:
     """``d q_a / d p`` of the calibration's parameters at its values, at poses ``T``: ``(N, n_act, n_params)``."""
     from pkpmp.calibration.identify import assemble_at_poses, identification_jacobian
     from pkpmp.calibration.parameters import apply_parameters
@@ -193,7 +198,7 @@ def _geometry_jacobian(calibration, T: np.ndarray) -> np.ndarray:
     return identification_jacobian(r, params, values, qs, stacks).reshape(len(T), r.n_act, len(params))
 
 
-def save_residual(schema: HybridSchema, path, force: bool = False):
+def save_residual(schema: HybridSchema, path: str | Path, force: bool = False) -> Path:
     """Write the residual model (an NPZ with the geometry hash of the robot it stands on), atomically."""
     from pkpmp.outputs import atomic_write
 
@@ -201,10 +206,10 @@ def save_residual(schema: HybridSchema, path, force: bool = False):
         np.savez(f, kind=np.array("pkpmp-residual"), geometry_hash=np.array(schema.robot.geometry_hash),
                  harmonics=np.array(schema.harmonics), use_force=np.array(schema.use_force),
                  coefficients=schema.coefficients, q_lo=schema.q_range[0], q_hi=schema.q_range[1])  # fmt: skip
-    return path
+    return Path(path)
 
 
-def load_residual(path, robot: Robot) -> HybridSchema:
+def load_residual(path: str | Path, robot: Robot) -> HybridSchema:
     """The hybrid schema of ``robot`` (the calibrated description the residual model was fitted on).
 
     Raises:

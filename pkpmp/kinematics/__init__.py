@@ -2,6 +2,7 @@
 
 from pkpmp.kinematics.casadi_fk import CasadiFK, FKResult, solve_fk
 from pkpmp.kinematics.closed_form import ClosedFormKinematics
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import (
     LimitViolation,
     check_stroke,
@@ -12,7 +13,7 @@ from pkpmp.kinematics.limits import (
 )
 from pkpmp.kinematics.pinocchio_backend import Assembly, PinocchioKinematics
 from pkpmp.kinematics.sampling import sample_workspace
-from pkpmp.kinematics.schema import BodySchema, geometric_schema
+from pkpmp.kinematics.schema import BodySchema
 
 __all__ = [
     "Assembly",

@@ -72,7 +72,7 @@ class FKResult:
         return s
 
 
-def _exp3(w) -> ca.SX:
+def _exp3(w: ca.SX) -> ca.SX:
     """Rotation matrix of a rotation vector (symbolic), smooth through 0: ``sin(t)/t`` and
     ``(1 - cos t)/t^2 = sinc(t/2)^2 / 2`` with ``t = sqrt(w.w + 1e-200)``."""
     t = ca.sqrt(ca.dot(w, w) + 1e-200)
@@ -81,7 +81,7 @@ def _exp3(w) -> ca.SX:
     return ca.DM.eye(3) + (ca.sin(t) / t) * K + 0.5 * half**2 * (K @ K)
 
 
-def _rot(axis: np.ndarray, angle) -> ca.SX:
+def _rot(axis: np.ndarray, angle: ca.SX | float) -> ca.SX:
     """Rodrigues rotation about a unit axis (numeric) by a symbolic angle."""
     K = ca.DM([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return ca.DM.eye(3) + ca.sin(angle) * K + (1 - ca.cos(angle)) * (K @ K)
@@ -139,7 +139,7 @@ class CasadiFK:
         act_k = {j: k for k, j in enumerate(robot.actuator_joint_ids)}
         placements: dict[int, tuple] = {0: (ca.DM.eye(3), ca.DM.zeros(3))}
 
-        def joint_value(j: int):
+        def joint_value(j: int) -> ca.SX | float:
             v = m.joints[j].idx_v
             if v in slot:
                 return x[slot[v]]
@@ -147,7 +147,7 @@ class CasadiFK:
                 return p[act_k[j]]
             return self._angle_or_value(self._home_q[None], j)[0]  # held, or idle and out of the square system
 
-        def oMi(j: int):
+        def oMi(j: int) -> tuple[ca.SX, ca.SX]:
             if j in placements:
                 return placements[j]
             R0, t0 = oMi(m.parents[j])
@@ -166,7 +166,7 @@ class CasadiFK:
             placements[j] = (R, t)
             return placements[j]
 
-        def oMf(fid: int):
+        def oMf(fid: int) -> tuple[ca.SX, ca.SX]:
             f = m.frames[fid]
             R, t = oMi(f.parentJoint)
             return R @ ca.DM(f.placement.rotation), R @ ca.DM(f.placement.translation) + t
@@ -195,6 +195,7 @@ class CasadiFK:
         if robot.pose_joint_ids:  # the pose joints come first among the unknowns
             task = x[: robot.n_pose]
         else:
+            assert mech.reference_frame is not None and mech.task_frame is not None  # a frame task
             (Rr, pr), (Ro, po) = oMf(mech.reference_frame), oMf(mech.task_frame)
             R, t = Rr.T @ Ro, Rr.T @ (po - pr)
             rpy = [ca.atan2(R[2, 1], R[2, 2]), ca.atan2(-R[2, 0], ca.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2)),
@@ -202,7 +203,7 @@ class CasadiFK:
             full = ca.vertcat(t, *rpy)
             task = ca.vertcat(*[full[i] for i in mech.task_coordinates])
         self._task = ca.Function("task", [x, p], [task])
-        self._task_maps: dict[int, ca.Function] = {}
+        self._task_maps: dict[int, tuple[ca.Function, ca.Function]] = {}
         p_home = self._home_q[robot.actuator_idx_q]
         self._home_fk_sign = np.sign(np.linalg.det(np.array(self._fk_jacobian(self._x_home, p_home))))
         J_home = self._pin.J_inv_constraints(self._home_q)
@@ -212,11 +213,11 @@ class CasadiFK:
         try:
             from pkpmp.kinematics.closed_form import ClosedFormKinematics
 
-            self._closed_form = ClosedFormKinematics(robot)
+            self._closed_form: ClosedFormKinematics | None = ClosedFormKinematics(robot)
         except KinematicsError:
             self._closed_form = None
 
-    def _mapped(self, n: int):
+    def _mapped(self, n: int) -> tuple[ca.Function, ca.Function]:
         if n not in self._maps:
             self._maps[n] = (self._solver.map(n), self._residual.map(n))
         return self._maps[n]

@@ -22,21 +22,17 @@ included, whose dispatch dominates its cost; the numpy kernel makes far fewer.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import torch
 
 from pkpmp.errors import KinematicsError
 from pkpmp.kinematics.legs import LegGeometry, detect_length_legs, leg_geometry
 from pkpmp.kinematics.pose import anchor_kernel, euler_rate_to_angular_velocity, split_pose
+from pkpmp.kinematics.schema import PoseKernel
 from pkpmp.mechanism.legs import rotary_angle
 from pkpmp.robot.description import Robot
 
-__all__ = ["ClosedFormKinematics", "PoseKernel"]
-
-PoseKernel = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-"""``kernel(T (n_pose,)) -> (q_a (n_act,), J_inv (n_act, n_pose))``, numpy float64, one pose."""
+__all__ = ["ClosedFormKinematics"]
 
 
 class ClosedFormKinematics:
@@ -85,7 +81,7 @@ class ClosedFormKinematics:
             }
         return self._buffers[key]
 
-    def _evaluate(self, pose: torch.Tensor, need_jacobian: bool):
+    def _evaluate(self, pose: torch.Tensor, need_jacobian: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         b = self._buf(pose)
         t, R = split_pose(pose)
         RP = b["anchor"] @ R.transpose(-1, -2)  # (..., n, 3) anchors rotated into the base frame
@@ -108,7 +104,15 @@ class ClosedFormKinematics:
         J_rot = torch.linalg.cross(RP, g, dim=-1) @ E
         return q_a, torch.cat([g, J_rot], -1)
 
-    def _rotary(self, b, P_g, v, length, u, need_jacobian):
+    def _rotary(
+        self,
+        b: dict[str, torch.Tensor],
+        P_g: torch.Tensor,
+        v: torch.Tensor,
+        length: torch.Tensor,
+        u: torch.Tensor,
+        need_jacobian: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Rotary legs (computed for all legs, selected by mask)."""
         r0, n, lf = b["arm"], b["axis"], b["forearm"]
         nxr = torch.linalg.cross(n, r0, dim=-1)
@@ -168,8 +172,10 @@ class ClosedFormKinematics:
 
     def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
         """Inverse Jacobian ``dq_a/dT``, ``(..., n_act, n_pose)``."""
-        return self._evaluate(pose, need_jacobian=True)[1]
+        return self.q_a_and_J_inv(pose)[1]
 
     def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Both at once (one evaluation of the anchors)."""
-        return self._evaluate(pose, need_jacobian=True)
+        q, J = self._evaluate(pose, need_jacobian=True)
+        assert J is not None  # asked for
+        return q, J

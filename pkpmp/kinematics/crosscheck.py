@@ -6,6 +6,7 @@ with its own asserts on more poses.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,9 @@ from pkpmp.validation import integer
 __all__ = ["CrossCheckReport", "cross_check", "central_difference_jacobian"]
 
 
-def central_difference_jacobian(q_a_fn, pose: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+def central_difference_jacobian(
+    q_a_fn: Callable[[np.ndarray], np.ndarray], pose: np.ndarray, eps: float = 1e-6
+) -> np.ndarray:
     """``(..., n_act, n_pose)`` central differences of ``q_a_fn`` (float64, error ~eps^2)."""
     cols = []
     for k in range(pose.shape[-1]):
@@ -80,7 +83,7 @@ class CrossCheckReport:
         )
 
     def lines(self, robot: Robot) -> list[str]:
-        def fmt(v, why):
+        def fmt(v: float | None, why: str) -> str:
             return "n/a" if v is None else f"{v:.2e}"
 
         cf = self.closed_form
@@ -135,12 +138,12 @@ def cross_check(robot: Robot, n_poses: int = 200, seed: int = 0) -> CrossCheckRe
         if robot.legs:
             dJf = float(np.abs(pk.J_inv_frames(asm.q) - J_c)[good].max(initial=0.0))
 
-        def q_fn(x):
+        def q_fn(x: np.ndarray) -> np.ndarray:
             return cf.q_a(torch.as_tensor(x)).numpy()
     else:
         q_cf = asm.q_a
 
-        def q_fn(x):
+        def q_fn(x: np.ndarray) -> np.ndarray:
             return pk.assemble(x, q_seed=asm.q).q_a
 
     J_fd = central_difference_jacobian(q_fn, T)

@@ -98,7 +98,7 @@ def leg_geometry(robot: Robot, leg: Leg) -> LegGeometry:
     anchor = model.frames[leg.anchor_frame_id].placement.translation.copy()
     name = leg.closure.name
 
-    def same_point(joint_ids) -> np.ndarray | None:
+    def same_point(joint_ids: list[int]) -> np.ndarray | None:
         pts = [data.oMi[j].translation for j in joint_ids]
         return pts[0].copy() if all(np.linalg.norm(p - pts[0]) < _TOL for p in pts) else None
 

@@ -59,9 +59,11 @@ class LimitViolation:
         )
 
 
-def _violations(values, names, lower, upper, units) -> list[LimitViolation]:
+def _violations(
+    given: object, names: list[str], lower: np.ndarray, upper: np.ndarray, units: list[str]
+) -> list[LimitViolation]:
     try:
-        values = np.asarray(values, dtype=float)
+        values = np.asarray(given, dtype=float)
     except (TypeError, ValueError) as e:
         raise LimitError(f"{', '.join(names[:3])}...: values must be numbers, got {type(values).__name__}") from e
     if values.ndim == 0 or values.shape[-1] != len(names):

@@ -30,6 +30,7 @@ import pinocchio as pin
 import torch
 
 from pkpmp.kinematics.legs import leg_geometry
+from pkpmp.kinematics.schema import PoseKernel
 from pkpmp.robot.description import Robot
 
 __all__ = ["ASSEMBLED", "SCHEMA_TOL", "Assembly", "PinocchioKinematics"]
@@ -97,7 +98,7 @@ class PinocchioKinematics:
         sol = self.mech.solve(seed, task=pose, tol=tol, max_iter=max_iter, jacobian_hint=hint)
         if not sol.residual < 1e3 * tol and not np.array_equal(seed, self._home_q):
             sol = self.mech.solve(self._home_q, task=pose, tol=tol, max_iter=max_iter)  # a far jump: from home
-        return sol.q, sol.residual, sol.iterations, self.mech.last_jacobian
+        return sol.q, sol.residual, sol.iterations, sol.jacobian
 
     def assemble(
         self, pose: np.ndarray, q_seed: np.ndarray | None = None, tol: float = 1e-12, max_iter: int | None = None
@@ -184,7 +185,7 @@ class PinocchioKinematics:
     def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
         return self.q_a_and_J_inv(pose)[1]
 
-    def pose_kernel(self):
+    def pose_kernel(self) -> PoseKernel:
         """``T (n_pose,) -> (q_a (n_act,), J_inv (n_act, n_pose))`` in numpy for one pose, warm-started
         from the previous call of this kernel (the one-robot PMP loop's evaluator) with a first-order
         predictor: the seed is the last configuration moved by ``dv/dT`` times the change of pose, so a

@@ -77,10 +77,10 @@ def split_pose(pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 # eps[k, c, j] = epsilon_{c j k}: (r @ (_EPS_KCJ @ E).reshape(3, 9))[n, (c, m)] = (E[:, m] x r_n)_c
-_EPS_KCJ = np.zeros((3, 3, 3))
+_EPS = np.zeros((3, 3, 3))
 for _c, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _EPS_KCJ[_k, _c, _j], _EPS_KCJ[_j, _c, _k] = 1.0, -1.0
-_EPS_KCJ = _EPS_KCJ.reshape(9, 3)
+    _EPS[_k, _c, _j], _EPS[_j, _c, _k] = 1.0, -1.0
+_EPS_KCJ = _EPS.reshape(9, 3)
 
 
 def anchor_kernel(anchors: np.ndarray, n_pose: int) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:

@@ -1,22 +1,28 @@
 """The body-schema protocol: anything that maps poses to actuator coordinates and ``J_inv``.
 
 The PMP engine takes any object with these methods; the analytic schema is
-:class:`~pkpmp.kinematics.closed_form.ClosedFormKinematics` itself.
+:class:`~pkpmp.kinematics.closed_form.ClosedFormKinematics` itself, and
+:func:`pkpmp.kinematics.geometric.geometric_schema` picks a robot's own.
 
 Optionally a schema also has ``pose_kernel() -> kernel`` with ``kernel(T (n_pose,)) ->
-(q_a (n_act,), J_inv (n_act, n_pose))`` in numpy float64 for one pose (the closed form and
-the learned schemas do); the engine then runs one robot through its numpy loop.
+(q_a (n_act,), J_inv (n_act, n_pose))`` in numpy float64 for one pose (the closed form, Pinocchio and
+the learned schemas do: :class:`PoseKernelSchema`); the engine then runs one robot through its numpy loop.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
+import numpy as np
 import torch
 
 from pkpmp.robot.description import Robot
 
-__all__ = ["BodySchema", "geometric_schema"]
+__all__ = ["BodySchema", "PoseKernel", "PoseKernelSchema"]
+
+#: ``kernel(T (n_pose,)) -> (q_a (n_act,), J_inv (n_act, n_pose))``, numpy float64, one pose
+PoseKernel = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @runtime_checkable
@@ -32,17 +38,8 @@ class BodySchema(Protocol):
     def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
-def geometric_schema(robot: Robot) -> BodySchema:
-    """The robot's own geometry as a body schema: the closed form where it applies (a detected fast
-    path: platform legs of a known family), else the Pinocchio path, which handles any mechanism.
+@runtime_checkable
+class PoseKernelSchema(BodySchema, Protocol):
+    """A body schema with a one-pose numpy kernel (:data:`PoseKernel`) for the one-robot PMP loop."""
 
-    A new instance each call: the Pinocchio member keeps warm starts and is not thread-safe.
-    """
-    from pkpmp.errors import KinematicsError
-    from pkpmp.kinematics.closed_form import ClosedFormKinematics
-    from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
-
-    try:
-        return ClosedFormKinematics(robot)
-    except KinematicsError:
-        return PinocchioKinematics(robot)
+    def pose_kernel(self) -> PoseKernel: ...

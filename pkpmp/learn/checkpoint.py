@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -40,7 +41,7 @@ def save_schema(
     from pkpmp.version import __version__
 
     model = result.model if isinstance(result, TrainResult) else result
-    meta = {
+    meta: dict[str, Any] = {
         "robot": model.robot.name,
         "geometry_hash": model.robot.geometry_hash,
         "architecture": model.architecture,
@@ -84,8 +85,8 @@ def _read(path: Path) -> tuple[dict, dict]:
     if blob.get("version") != VERSION:
         raise InputFileError(f"{path}: checkpoint version {blob.get('version')!r} is not supported (this is {VERSION})")
     try:
-        meta = json.loads(blob.get("meta"))
-    except (TypeError, ValueError) as e:
+        meta = json.loads(blob["meta"])
+    except (KeyError, TypeError, ValueError) as e:
         raise InputFileError(f"{path}: the checkpoint metadata is not valid JSON ({e})") from e
     state = blob.get("state_dict")
     if not isinstance(meta, dict) or not isinstance(state, dict):
@@ -138,7 +139,7 @@ def load_schema(path: str | Path, robot: Robot) -> LearnedSchema:
     cls = MODELS[arch["kind"]]
     n_in, n_out = cls.network_io(robot)
     widths = [n_in, *arch["hidden"], n_out]
-    expected = {}
+    expected: dict[str, tuple[int, ...]] = {}
     for i, (a, b) in enumerate(zip(widths, widths[1:])):
         expected[f"net.{2 * i}.weight"], expected[f"net.{2 * i}.bias"] = (b, a), (b,)
     stored = {k: tuple(v.shape) for k, v in state.items() if k.startswith("net.")}

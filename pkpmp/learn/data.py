@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from pkpmp.errors import InputFileError, PkpmpError, PkpmpWarning
 from pkpmp.inputs import read_csv_table, read_npz
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
-from pkpmp.kinematics.schema import geometric_schema
 from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, integer
@@ -84,7 +85,7 @@ STROKE_MARGIN = 0.10
 WORKSPACE_OUTSIDE_LIMIT = 0.5
 
 
-def measured_dataset(robot: Robot, pose, q_a, src: str = "measured data") -> Dataset:
+def measured_dataset(robot: Robot, pose: ArrayLike, q_a: ArrayLike, src: str = "measured data") -> Dataset:
     """Check measured ``(pose (N, n_pose), q_a (N, n_act))`` pairs for ``robot`` and wrap them.
 
     Raises:

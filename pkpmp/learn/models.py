@@ -20,7 +20,8 @@ transform layer's own Jacobian (3x cheaper per PMP step; tests prove both equal)
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Callable, Sequence
+from typing import Any, Literal
 
 import numpy as np
 import pinocchio as pin
@@ -30,6 +31,7 @@ from torch import nn
 from pkpmp.errors import ConfigError, PkpmpError
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.kinematics.schema import PoseKernel
 from pkpmp.learn.transform import TransformLayer, output_points
 from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, integer
@@ -48,11 +50,15 @@ __all__ = [
 
 
 def mlp_params(net: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """``(W, b)`` of every Linear layer of a Linear/SiLU MLP (SiLU after every hidden layer)."""
+    """``(W, b)`` of every Linear layer of a Linear/SiLU MLP (SiLU after every hidden layer).
+
+    Raises:
+        ConfigError: the network is not such an MLP (the message names the first layer that is not).
+    """
     for i, layer in enumerate(net):
         want = nn.Linear if i % 2 == 0 else nn.SiLU
         if not isinstance(layer, want) or len(net) % 2 == 0:
-            raise TypeError(
+            raise ConfigError(
                 f"expected Linear/SiLU layers alternating and ending in Linear; layer {i} is {type(layer).__name__}"
             )
     return [(layer.weight, layer.bias) for layer in net if isinstance(layer, nn.Linear)]
@@ -63,7 +69,7 @@ def numpy_sigmoid(h: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * h))
 
 
-def mlp_with_jacobian(params, x, sigmoid=torch.sigmoid):
+def mlp_with_jacobian(params: Sequence[tuple[Any, Any]], x: Any, sigmoid: Callable[[Any], Any] = torch.sigmoid) -> Any:
     """Output ``(..., m)`` and input Jacobian ``(..., m, k)`` of a Linear/SiLU MLP, in one pass.
 
     The paper's Eq. 11, ``J = W_M prod diag(f'(h_i)) W_i``, accumulated from the output side (one
@@ -93,7 +99,7 @@ def mlp_with_jacobian(params, x, sigmoid=torch.sigmoid):
     return y, J
 
 
-def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation=nn.SiLU) -> nn.Sequential:
+def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation: type[nn.Module] = nn.SiLU) -> nn.Sequential:
     layers: list[nn.Module] = []
     for h in hidden:
         layers += [nn.Linear(n_in, h), activation()]
@@ -106,6 +112,15 @@ class LearnedSchema(nn.Module):
     """Base of the learned schemas: stroke scaling, dtype handling, autodiff ``J_inv``."""
 
     kind: str = "learned"
+    # buffers (register_buffer) and the network, declared for the type checker
+    q_lo: torch.Tensor
+    q_span: torch.Tensor
+    q_base: torch.Tensor
+    pose_lo: torch.Tensor
+    pose_span: torch.Tensor
+    net: nn.Sequential
+    #: a loaded checkpoint's metadata (:func:`pkpmp.learn.load_schema`); ``None`` for a model built here
+    metadata: dict[str, Any] | None = None
 
     def __init__(self, robot: Robot, hidden: tuple[int, ...]):
         super().__init__()
@@ -166,7 +181,7 @@ class LearnedSchema(nn.Module):
     def J_inv(self, pose: torch.Tensor) -> torch.Tensor:
         return self.q_a_and_J_inv(pose)[1]
 
-    def pose_kernel(self):  # pragma: no cover - abstract
+    def pose_kernel(self) -> PoseKernel:  # pragma: no cover - abstract
         """``T (n_pose,) -> (q_a (n_act,), J_inv (n_act, n_pose))`` in numpy for one pose: the same
         network (weights shared, not copied, on the CPU) and the same chain rule as
         :meth:`q_a_and_J_inv`, for the one-robot PMP loop; the network runs in the model's dtype,
@@ -191,6 +206,9 @@ class _AnchorSchema(LearnedSchema):
     differentiable; tests prove both paths agree.
     """
 
+    transform: TransformLayer
+    softplus: nn.Softplus
+
     def __init__(self, robot: Robot, hidden: tuple[int, ...], evaluator: Literal["direct", "pk"]):
         super().__init__(robot, hidden)
         self.transform = TransformLayer(robot, evaluator)
@@ -199,7 +217,7 @@ class _AnchorSchema(LearnedSchema):
     def from_anchors(self, P: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def from_anchors_with_jacobian(self, P: torch.Tensor):  # pragma: no cover - abstract
+    def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # pragma: no cover
         raise NotImplementedError
 
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
@@ -232,7 +250,7 @@ class ANNSchema(LearnedSchema):
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
         return self.q_lo + self.q_span * (0.5 + 0.5 * self.net(self._pose_normalised(pose)))
 
-    def pose_kernel(self):
+    def pose_kernel(self) -> PoseKernel:
         params, dtype = self._numpy_params()
         q_lo, q_span, lo, span = self._numpy("q_lo", "q_span", "pose_lo", "pose_span")
         scale = (0.5 * q_span)[:, None] * (2 / span)  # dq/dz dz/dx dx/dT, around the network's dz/dx
@@ -248,6 +266,8 @@ class PINNSchema(_AnchorSchema):
     """The paper's PINN: pose -> rigid-body transform layer -> normalised ``P_g`` -> MLP -> Softplus."""
 
     kind = "pinn"
+    p_mean: torch.Tensor
+    p_std: torch.Tensor
 
     def __init__(
         self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256), evaluator: Literal["direct", "pk"] = "direct"
@@ -277,7 +297,7 @@ class PINNSchema(_AnchorSchema):
         dq = (self.q_span * torch.sigmoid(z)).unsqueeze(-1) * dz / self.p_std
         return q, dq.reshape(*dq.shape[:-1], P.shape[-2], 3)
 
-    def pose_kernel(self):
+    def pose_kernel(self) -> PoseKernel:
         anchors = self.transform.pose_kernel()
         params, dtype = self._numpy_params()
         q_base, q_span, mean, std = self._numpy("q_base", "q_span", "p_mean", "p_std")
@@ -295,6 +315,11 @@ class LegwiseSchema(_AnchorSchema):
     """Structure-aware: one network shared by all legs on each leg's local anchor vector."""
 
     kind = "legwise"
+    mount_R: torch.Tensor
+    mount_p: torch.Tensor
+    v_mean: torch.Tensor
+    v_std: torch.Tensor
+    leg_id: torch.Tensor
 
     def __init__(
         self, robot: Robot, hidden: tuple[int, ...] = (128, 128, 128), evaluator: Literal["direct", "pk"] = "direct"
@@ -351,7 +376,7 @@ class LegwiseSchema(_AnchorSchema):
         eye = torch.eye(n, dtype=P.dtype, device=P.device)
         return self.q_base + self.q_span * self.softplus(z), eye.unsqueeze(-1) * dq_dP.unsqueeze(-3)
 
-    def pose_kernel(self):
+    def pose_kernel(self) -> PoseKernel:
         anchors = self.transform.pose_kernel()
         params, dtype = self._numpy_params()
         q_base, q_span, mount_R, mount_p, v_mean, v_std, leg_id = self._numpy(
@@ -375,7 +400,11 @@ def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:
     return sample_workspace(robot, n, seed=12345)
 
 
-MODELS = {"ann": ANNSchema, "pinn": PINNSchema, "legwise": LegwiseSchema}
+MODELS: dict[str, type[ANNSchema] | type[PINNSchema] | type[LegwiseSchema]] = {
+    "ann": ANNSchema,
+    "pinn": PINNSchema,
+    "legwise": LegwiseSchema,
+}
 
 
 def build_model(robot: Robot, kind: str, hidden: tuple[int, ...] | None = None, seed: int = 0) -> LearnedSchema:
@@ -388,7 +417,7 @@ def build_model(robot: Robot, kind: str, hidden: tuple[int, ...] | None = None, 
         PkpmpError: unknown kind (the message lists the valid ones).
     """
     if kind not in MODELS:
-        raise PkpmpError(f"unknown model {kind!r}; valid: {', '.join(MODELS)}")
+        raise ConfigError(f"unknown model {kind!r}; valid: {', '.join(MODELS)}")
     cls = MODELS[kind]
     if hidden is not None:
         hidden = tuple(integer("hidden layer width", h, lo=1) for h in hidden)

@@ -21,14 +21,15 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from pkpmp.errors import ConfigError, LimitError, PkpmpError
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import stroke_violations
 from pkpmp.kinematics.sampling import sample_workspace
-from pkpmp.kinematics.schema import geometric_schema
 from pkpmp.learn.data import Dataset, self_supervised_dataset
 from pkpmp.learn.models import LearnedSchema
 from pkpmp.outputs import atomic_write, check_writable, save_figure
@@ -57,7 +58,7 @@ class Recipe:
     jac_weight: float = 0.1
     jac_fraction: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"recipe name must be a non-empty string; got {self.name!r}")
         for name, lo, hi in (("n_samples", 10, None), ("batch_size", 1, 1_000_000), ("epochs", 1, 1_000_000)):
@@ -70,8 +71,8 @@ class Recipe:
             ("jac_weight", 0.0, 1e6, False, False),
             ("jac_fraction", 0.0, 1.0, True, False),
         )
-        for name, lo, hi, lo_open, hi_open in fields:
-            v = number(f"recipe {name}", getattr(self, name), lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
+        for name, low, high, lo_open, hi_open in fields:
+            v = number(f"recipe {name}", getattr(self, name), lo=low, hi=high, lo_open=lo_open, hi_open=hi_open)
             object.__setattr__(self, name, v)
         if self.lr_final > self.lr:
             raise ConfigError(f"recipe lr_final {self.lr_final:g} must not exceed lr {self.lr:g}")
@@ -81,13 +82,13 @@ class Recipe:
                 "or no training samples; use more samples"
             )
 
-    def with_overrides(self, **kw) -> Recipe:
+    def with_overrides(self, **kw: Any) -> Recipe:
         """A copy with the given fields replaced (``None`` keeps a field); checked like a new recipe."""
         return replace(self, **{k: v for k, v in kw.items() if v is not None})
 
 
 #: what the three training recipes share (the paper's recipe is :class:`Recipe`'s defaults)
-_SHARED = {"lr": 3e-3, "batch_size": 1024, "weight_decay": 0.0, "jac_weight": 0.1, "jac_fraction": 0.25}
+_SHARED: dict[str, Any] = {"lr": 3e-3, "batch_size": 1024, "weight_decay": 0.0, "jac_weight": 0.1, "jac_fraction": 0.25}
 
 RECIPES = {
     "paper": Recipe("paper", n_samples=500_000),
@@ -171,12 +172,11 @@ def train_schema(
     train, val = data.split(recipe.val_fraction, seed)
     if len(train) < recipe.batch_size:
         recipe = replace(recipe, batch_size=max(8, len(train) // 4))
-    use_J = train.J_inv is not None and recipe.jac_weight > 0
     model = model.to(device)
     dt = model.q_lo.dtype
     X, Y = train.pose.to(device, dt), train.q_a.to(device, dt)
-    JY = train.J_inv.to(device, dt) if use_J else None
-    col = _jacobian_column_scale(JY) if use_J else None
+    JY = train.J_inv.to(device, dt) if train.J_inv is not None and recipe.jac_weight > 0 else None
+    col = None if JY is None else _jacobian_column_scale(JY)
     span = model.q_span
     opt = torch.optim.Adam(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
     n_batches = math.ceil(len(X) / recipe.batch_size)
@@ -198,7 +198,7 @@ def train_schema(
         for b in range(n_batches):
             idx = perm[b * recipe.batch_size : (b + 1) * recipe.batch_size]
             x, y = X[idx], Y[idx]
-            if use_J:
+            if JY is not None and col is not None:
                 xj = x[:n_jac]
                 q_j, J_pred = model.q_a_and_J_inv(xj.detach().requires_grad_(True), create_graph=True)
                 q_rest = model.forward(x[n_jac:])
@@ -301,11 +301,12 @@ def evaluate_schema(robot: Robot, model: LearnedSchema, n: int = 20000, seed: in
             )
     else:
         T = sample_workspace(robot, n, seed=seed)
-    T = torch.as_tensor(T)
-    q, J = cf.q_a_and_J_inv(T)
+    poses = torch.as_tensor(T)
+    q_true, J = cf.q_a_and_J_inv(poses)
     with torch.no_grad():
-        e = (model.q_a(T) - q).abs()
-    return Evaluation(float(e.pow(2).mean().sqrt()), float(e.mean()), float(e.max()), _J_rel_error(model, T, J), len(T))
+        e = (model.q_a(poses) - q_true).abs()
+    return Evaluation(float(e.pow(2).mean().sqrt()), float(e.mean()), float(e.max()), _J_rel_error(model, poses, J),
+                      len(poses))  # fmt: skip
 
 
 def write_curve(

@@ -156,6 +156,22 @@ def pose_chain_urdf(robot: Robot) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+def _frames_to(chain: pk.Chain, name: str) -> list[pk.Frame]:
+    """The frames of a pytorch-kinematics chain from its root to frame ``name``, root first.
+
+    Through the chain's public index maps (``get_frame_indices``, ``parents_indices``, ``idx_to_frame``,
+    ``find_frame``; pytorch-kinematics 0.10, the floor in ``pyproject.toml``), not ``SerialChain``'s private
+    frame list."""
+    index = int(chain.get_frame_indices(name)[0])
+    return [chain.find_frame(chain.idx_to_frame[int(i)]) for i in chain.parents_indices[index]]
+
+
+#: one joint of the direct chain: type, axis, fixed rotation and translation before it, pose index (-1: fixed)
+_Step = tuple[str, torch.Tensor, torch.Tensor, torch.Tensor, int]
+#: the same, cast: type, axis, (K, K^2) of the axis, rotation or None (identity), translation or None, index
+_CastStep = tuple[str, torch.Tensor, tuple[torch.Tensor, torch.Tensor], torch.Tensor | None, torch.Tensor | None, int]
+
+
 class TransformLayer(torch.nn.Module):
     """Pose ``(..., n_pose)`` -> global anchors ``P_g (..., n_legs, 3)`` [m], differentiable.
 
@@ -163,6 +179,9 @@ class TransformLayer(torch.nn.Module):
         robot: the robot whose URDF defines the chain.
         evaluator: ``"direct"`` (default) or ``"pk"`` (pytorch-kinematics ``forward_kinematics``).
     """
+
+    _to_chain: torch.Tensor  # buffers, declared for the type checker
+    _full_home: torch.Tensor
 
     def __init__(self, robot: Robot, evaluator: Literal["direct", "pk"] = "direct"):
         super().__init__()
@@ -186,18 +205,18 @@ class TransformLayer(torch.nn.Module):
         # pytorch-kinematics orders joints in tree order; the pose vector has its own order.
         self.register_buffer("_to_chain", torch.tensor([pose_joint_names.index(n) for n in names]))
         self._direct = self._build_direct(names)
-        self._cast_cache: dict = {}
+        self._cast_cache: dict[tuple[torch.dtype, torch.device], tuple[list[_CastStep], torch.Tensor]] = {}
         kinds = [k for k, *_ in self._direct[0]]
         # forward_with_jacobian assumes the convention chain: prismatic joints before revolute ones.
         self.prismatic_first = all(
             k != "prismatic" for k in kinds[next((i for i, k in enumerate(kinds) if k == "revolute"), len(kinds)) :]
         )
 
-    def _build_direct(self, names):
+    def _build_direct(self, names: list[str]) -> tuple[list[_Step], torch.Tensor]:
         """The platform's serial chain (shared by all anchors) and each anchor's fixed offset."""
         pose_index = {n: i for i, n in enumerate(names)}
 
-        def matrix(f):
+        def matrix(f: pk.Frame) -> torch.Tensor:
             if f.link.offset is not None and not torch.allclose(
                 f.link.offset.get_matrix()[0], torch.eye(4), atol=1e-12
             ):
@@ -205,16 +224,16 @@ class TransformLayer(torch.nn.Module):
             j = f.joint
             return j.offset.get_matrix()[0].double() if j.offset is not None else torch.eye(4, dtype=torch.float64)
 
-        platform_frames = pk.SerialChain(self.chain, self.platform_link)._serial_frames
+        platform_frames = _frames_to(self.chain, self.platform_link)
         steps = []
         for f in platform_frames:
             M = matrix(f)
             j = f.joint
-            idx = self._to_chain[pose_index[j.name]].item() if j.joint_type != "fixed" else -1
+            idx = int(self._to_chain[pose_index[j.name]]) if j.joint_type != "fixed" else -1
             steps.append((j.joint_type, j.axis.double(), M[:3, :3], M[:3, 3], idx))
         offsets = []
         for a in self.anchor_names:
-            frames = pk.SerialChain(self.chain, a)._serial_frames
+            frames = _frames_to(self.chain, a)
             tail = frames[len(platform_frames) :]
             if [f.name for f in frames[: len(platform_frames)]] != [f.name for f in platform_frames] or any(
                 f.joint.joint_type != "fixed" for f in tail
@@ -247,7 +266,7 @@ class TransformLayer(torch.nn.Module):
         P = torch.stack([frames[a].get_matrix()[:, :3, 3] for a in self.anchor_names], dim=1)
         return P.reshape(*pose.shape[:-1], len(self.anchor_names), 3)
 
-    def _cast(self, dtype: torch.dtype, device) -> tuple:
+    def _cast(self, dtype: torch.dtype, device: torch.device) -> tuple[list[_CastStep], torch.Tensor]:
         """The direct chain's constants in ``dtype`` on ``device`` (cached; no casts in the hot path)."""
         key = (dtype, device)
         if key not in self._cast_cache:
@@ -269,7 +288,9 @@ class TransformLayer(torch.nn.Module):
             self._cast_cache[key] = (cast, anchors.to(device, dtype))
         return self._cast_cache[key]
 
-    def _platform_transform(self, pose: torch.Tensor, with_axes: bool = False):
+    def _platform_transform(
+        self, pose: torch.Tensor, with_axes: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, dict[int, tuple[str, torch.Tensor]]]:
         """Platform rotation ``R``, translation ``t`` and (optionally) each pose joint's world axis."""
         steps, _ = self._cast(pose.dtype, pose.device)
         R = None

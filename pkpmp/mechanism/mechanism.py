@@ -60,12 +60,15 @@ SystemKind = Literal["task", "actuators"]
 
 @dataclass(frozen=True)
 class Solution:
-    """A Newton solve: the configuration, the largest residual left (closures [m, rad], task, actuators)
-    and the iterations used."""
+    """A Newton solve: the configuration, the largest residual left (closures [m, rad], task, actuators),
+    the iterations used, and the stacked Jacobian at ``q`` (rows: closures, then task, then actuators;
+    columns: the free velocity coordinates), so that :meth:`Mechanism.J_inv_from` needs no second
+    evaluation."""
 
     q: np.ndarray
     residual: float
     iterations: int
+    jacobian: np.ndarray = field(repr=False, compare=False)
 
 
 @dataclass(frozen=True)
@@ -155,7 +158,6 @@ class Mechanism:
         self.n_task = len(task_joints) if task_joints else len(task_coordinates)
         self.n_closure_rows = sum(c.rows for c in self.closures)
         self._angular = angular_mask(TASK_COORDINATES[i] for i in self.task_coordinates)
-        self.last_jacobian: np.ndarray | None = None
         self._patterns: dict[SystemKind, SolvePattern] = {}
         # Pinocchio 4.1's constraint algorithms refuse mimic joints ("does not support Joint Mimic type")
         mimic = any(model.joints[j].shortname() == "JointModelMimic" for j in range(1, model.njoints))
@@ -283,9 +285,8 @@ class Mechanism:
         and/or the actuators held at given values (NaN: that actuator is free), from ``q0``.
 
         Returns the last iterate; ``Solution.residual`` says whether it is assembled (callers decide).
-        The stacked Jacobian at the returned configuration is kept in :attr:`last_jacobian` (rows:
-        closures, then task, then actuators; columns: the free velocity coordinates), so that
-        :meth:`J_inv_from` needs no second evaluation. ``jacobian_hint``: a stacked Jacobian from a
+        The stacked Jacobian at the returned configuration comes with it (:attr:`Solution.jacobian`).
+        ``jacobian_hint``: a stacked Jacobian from a
         configuration near ``q0`` (the previous step of a trajectory) for the first step (a chord step:
         the residual there is tiny, so the Jacobian's own small error does not matter), which saves
         evaluating the Jacobian at ``q0``.
@@ -321,8 +322,7 @@ class Mechanism:
             q, r, J, norm = q_try, r_try, J_try, n_try
         if J is jacobian_hint:  # converged at q0 without a step: the Jacobian there, not the hint
             J = self._system(q, task, actuators)[1]
-        self.last_jacobian = J
-        return Solution(q, norm if np.isfinite(norm) else np.inf, it)
+        return Solution(q, norm if np.isfinite(norm) else np.inf, it, J)
 
     # --- linear solves: least squares, or a reduced square system when the structure is known -----------------
     def set_pattern(self, q: np.ndarray, tol: float = 1e-9) -> None:
@@ -371,7 +371,7 @@ class Mechanism:
 
     def J_inv_from(self, stacked: np.ndarray) -> np.ndarray:
         """``dq_a/dT (n_act, n_task)`` from the stacked closure + task Jacobian of a task solve
-        (:attr:`last_jacobian`), by the implicit function theorem (see :meth:`J_inv`)."""
+        (:attr:`Solution.jacobian`), by the implicit function theorem (see :meth:`J_inv`)."""
         return self.dv_dT_from(stacked)[self.act_v]
 
     def dv_dT_from(self, stacked: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkpmp.errors import ConfigError
 from pkpmp.kinematics.casadi_fk import solve_fk
 from pkpmp.pmp.engine import PMPResult
 from pkpmp.robot.description import Robot
@@ -37,14 +38,17 @@ def fk_cross_check(robot: Robot | PMPResult, result: PMPResult | None = None) ->
 
     Call as ``fk_cross_check(result)`` (the result knows its robot) or ``fk_cross_check(robot, result)``.
     """
-    if result is None:  # fk_cross_check(result): the result knows its robot
-        robot, result = robot.schema.robot, robot
+    if isinstance(robot, PMPResult):  # fk_cross_check(result): the result knows its robot
+        result = robot
+        robot = result.schema.robot
+    if result is None:
+        raise ConfigError("fk_cross_check(robot, result): give the PMP result to check")
     q_t = result.q_target.detach().cpu().numpy()
     final = result.final_pose.detach().cpu().numpy()
     fk = solve_fk(robot, q_t)
     # PMP's own mode: FK seeded at PMP's final pose says which mode that pose is in.
     own = solve_fk(robot, q_t, seed=final)
-    linear = np.array([n in ("x", "y", "z") for n in robot.pose_names])
+    linear = ~robot.angular_coordinates
     dpos = np.linalg.norm(fk.pose[..., linear] - final[..., linear], axis=-1)
     drot = np.abs(fk.pose[..., ~linear] - final[..., ~linear]).max(-1) if (~linear).any() else np.zeros(len(final))
     return FKCrossCheck(fk.pose, dpos, drot, fk.ok, own.working_mode == fk.working_mode)

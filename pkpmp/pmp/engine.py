@@ -31,23 +31,44 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 import torch
 
 from pkpmp.errors import ConfigError, LimitError
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, inverse_condition_number
-from pkpmp.kinematics.schema import BodySchema, geometric_schema
+from pkpmp.kinematics.schema import BodySchema, PoseKernel, PoseKernelSchema
 from pkpmp.pmp.references import (
     constant_reference,
     min_jerk_reference,
     terminal_attractor_gain,
     vtgs_reference,
 )
+from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, number
 
-__all__ = ["PMPConfig", "PMPResult", "UnstableGainError", "run_pmp", "stable_gain_limit"]
+__all__ = [
+    "MeasureCallback",
+    "PMPConfig",
+    "PMPPlan",
+    "PMPResult",
+    "UnstableGainError",
+    "plan_pmp",
+    "run_plan",
+    "run_pmp",
+    "stable_gain_limit",
+]
+
+#: an array of either loop: a torch tensor (the batched loop) or a numpy array (the one-robot loop)
+Array: TypeAlias = Any
+#: an array a user passes: a tensor, a numpy array, a list or a number
+ArrayLike: TypeAlias = "torch.Tensor | np.ndarray | list[Any] | tuple[Any, ...] | float"
+#: ``measure(k, pose_k+1 (B, n_pose)) -> q (B, n_act)``: measured actuator coordinates for step ``k``
+MeasureCallback: TypeAlias = Callable[[int, torch.Tensor], Any]
+#: what a loop returns: pose, q_a, force, rate (time-major tensors), statuses, valid steps, step time [s]
+LoopOutput: TypeAlias = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, list[str], np.ndarray, float]
 
 
 #: largest gain, damping, participation or admittance accepted (see :class:`PMPConfig`)
@@ -113,12 +134,12 @@ class PMPConfig:
     check_stability: bool = True
     divergence_factor: float = 10.0
 
-    def __post_init__(self):
-        def choice(name, value, valid):
+    def __post_init__(self) -> None:
+        def choice(name: str, value: object, valid: tuple[str, ...]) -> None:
             if not isinstance(value, str) or value not in valid:
                 raise ConfigError(f"{name} must be one of {', '.join(map(repr, valid))}; got {value!r}")
 
-        def gain(name, value, hi=_MAX_GAIN, hi_open=False):
+        def gain(name: str, value: object, hi: float = _MAX_GAIN, hi_open: bool = False) -> None:
             arr = np.asarray(value, dtype=object)
             if arr.ndim > 1 or arr.size == 0:
                 raise ConfigError(f"{name} must be a scalar or one value per coordinate; got {value!r}")
@@ -214,7 +235,7 @@ class PMPResult:
         return self.pose[-1]
 
 
-def _vec(v, n: int, like: torch.Tensor, name: str) -> torch.Tensor:
+def _vec(v: float | tuple[float, ...] | str, n: int, like: torch.Tensor, name: str) -> torch.Tensor:
     """A config value (scalar or ``n`` values, range-checked by :class:`PMPConfig`) as an ``(n,)`` tensor."""
     t = torch.as_tensor(v, dtype=like.dtype, device=like.device)
     if t.dim() == 0:
@@ -287,12 +308,12 @@ class _NumpyOps:
         return np.linalg.pinv(JtJ) if np.isfinite(JtJ).all() else np.zeros_like(JtJ)
 
 
-def _matvec(M, v):
+def _matvec(M: Array, v: Array) -> Array:
     """``M @ v`` for a matrix and a vector, batched or not, torch or numpy."""
     return (M @ v[..., None])[..., 0]
 
 
-def _mapping(ops, cfg: PMPConfig, J, A):
+def _mapping(ops: type[_TorchOps] | type[_NumpyOps], cfg: PMPConfig, J: Array, A: Array | None) -> Array:
     """The map ``M`` from actuator force to pose rate (paper eq. 3: ``A J_inv^T``; or ``J_inv^-1``,
     ``J_inv^T``, damped least squares), for either loop's arrays."""
     Jt = J.swapaxes(-1, -2)
@@ -305,7 +326,7 @@ def _mapping(ops, cfg: PMPConfig, J, A):
     return A @ Jt
 
 
-def _eye_like(X, n: int):
+def _eye_like(X: Array, n: int) -> Array:
     if isinstance(X, torch.Tensor):
         return torch.eye(n, dtype=X.dtype, device=X.device)
     return _np_eye(n)
@@ -318,7 +339,16 @@ def _np_eye(n: int) -> np.ndarray:
     return eye
 
 
-def _pose_rate(ops, plan_flags: tuple[bool, bool], cfg: PMPConfig, S, D, J, F, A):
+def _pose_rate(
+    ops: type[_TorchOps] | type[_NumpyOps],
+    plan_flags: tuple[bool, bool],
+    cfg: PMPConfig,
+    S: Array,
+    D: Array,
+    J: Array,
+    F: Array,
+    A: Array | None,
+) -> tuple[Array, Array]:
     """One PMP step's pose rate ``dT/dt`` and the actuator force after damping: the equations of both
     loops, written once (torch ``(B, ...)`` tensors with :class:`_TorchOps`, numpy with :class:`_NumpyOps`).
 
@@ -369,7 +399,7 @@ def stable_gain_limit(
     return torch.where(finite, limit, torch.zeros_like(limit))
 
 
-def _as_float_tensor(x, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
+def _as_float_tensor(x: object, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
     """A user array as a float tensor: integers and float16/bfloat16 become float64 (lossless);
     float32 and float64 are kept (a float32 run is a choice); ``like`` fixes dtype and device."""
     try:  # lists and Python floats go through numpy, whose default is float64 (torch's is float32)
@@ -387,13 +417,13 @@ def _as_float_tensor(x, name: str, like: torch.Tensor | None = None) -> torch.Te
 
 def run_pmp(
     schema: BodySchema,
-    q_target: torch.Tensor | None = None,
-    pose0: torch.Tensor | None = None,
+    q_target: ArrayLike | None = None,
+    pose0: ArrayLike | None = None,
     cfg: PMPConfig = PMPConfig(),
-    measure: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
-    reference: tuple[torch.Tensor, torch.Tensor] | None = None,
-    q0: torch.Tensor | None = None,
-    target_pose: torch.Tensor | None = None,
+    measure: MeasureCallback | None = None,
+    reference: tuple[ArrayLike, ArrayLike] | None = None,
+    q0: ArrayLike | None = None,
+    target_pose: ArrayLike | None = None,
 ) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
@@ -409,7 +439,7 @@ def run_pmp(
             the robot's home pose.
         target_pose: ``(B, n_pose)`` or ``(n_pose,)`` target poses in task coordinates instead of
             ``q_target``: the actuator targets are the robot's own geometry at those poses
-            (:func:`~pkpmp.kinematics.schema.geometric_schema`, as the paper scores final poses), never
+            (:func:`~pkpmp.kinematics.geometric.geometric_schema`, as the paper scores final poses), never
             a learned schema's belief.
         cfg: gains and settings.
         measure: for ``feedback="measured"``: ``measure(k, pose_k+1) -> q (B, n_act)``.
@@ -427,12 +457,109 @@ def run_pmp(
         UnstableGainError: explicit Euler unstable at the start pose (``check_stability``); the
             message gives the largest stable gain for this ``dt``.
     """
+    return run_plan(plan_pmp(schema, q_target, pose0, cfg, measure, reference, q0, target_pose))
+
+
+def plan_pmp(
+    schema: BodySchema,
+    q_target: ArrayLike | None = None,
+    pose0: ArrayLike | None = None,
+    cfg: PMPConfig = PMPConfig(),
+    measure: MeasureCallback | None = None,
+    reference: tuple[ArrayLike, ArrayLike] | None = None,
+    q0: ArrayLike | None = None,
+    target_pose: ArrayLike | None = None,
+) -> PMPPlan:
+    """Everything a PMP run needs, validated and on the run's device and dtype: the first half of
+    :func:`run_pmp` (same arguments, same errors), which :func:`run_plan` then executes.
+
+    Raises:
+        ConfigError, LimitError, UnstableGainError: as :func:`run_pmp`.
+    """
     if not isinstance(cfg, PMPConfig):
         raise ConfigError(f"cfg must be a PMPConfig, got {type(cfg).__name__}")
     if not isinstance(schema, BodySchema):
         raise ConfigError(
             f"schema must be a body schema (robot, q_a, J_inv, q_a_and_J_inv), got {type(schema).__name__}"
         )
+    robot = schema.robot
+    n_act, n_pose = robot.n_act, robot.n_pose
+    targets, starts = _targets_and_starts(schema, q_target, pose0, target_pose)
+    B, steps = max(targets.shape[0], starts.shape[0]), cfg.steps
+    # Trajectory storage (pose, q_a, force, rate) and the reference (q_ref, dq_ref), before any of it exists.
+    check_memory(
+        (steps + 1) * B * (4 * n_act + 2 * n_pose + 1) * targets.element_size(),
+        f"a PMP run of {B} sample(s) x {steps} steps",
+        "use fewer targets per call, a shorter duration or a larger dt",
+    )
+    targets, starts = targets.expand(B, n_act).clone(), starts.expand(B, n_pose).clone()
+    check_stroke(robot, targets.detach().cpu().numpy())
+    if not torch.isfinite(starts).all():
+        raise LimitError("start poses must be finite")
+    if cfg.feedback == "measured" and measure is None:
+        raise ConfigError("feedback='measured' needs a measure(k, pose) callback")
+    K = _vec(cfg.K, n_act, targets, "K")
+    D = _vec(cfg.D, n_act, targets, "D")
+    bq = _vec(cfg.B_Q, n_pose, targets, "B_Q")
+    c = _vec(cfg.C, n_pose, targets, "C")
+    t = torch.arange(steps + 1, dtype=targets.dtype, device=targets.device) * cfg.dt
+    if cfg.time_base == "terminal_attractor":
+        gain = terminal_attractor_gain(t, cfg.tau, cfg.dt * float(K.max()))
+        K_peak = K * gain.max()
+    else:
+        gain, K_peak = None, K
+    with torch.no_grad():
+        q_start, J0 = _start_state(schema, starts, q0)
+        A = _admittance(cfg, J0)
+        if cfg.check_stability:
+            _check_stable(cfg, J0, A, bq, c, K, K_peak)
+        q_ref, dq_ref = _reference(robot, cfg, reference, q_start, targets, t)
+        # Largest excursion the motion itself asks for: start error and reference excursion.
+        e0 = torch.maximum((targets - q_start).abs().amax(-1), (q_ref - targets).abs().amax(0).amax(-1))
+    return PMPPlan(
+        cfg=cfg,
+        schema=schema,
+        measure=measure,
+        K=K,
+        D=D,
+        S=(1 - bq) * c,
+        gain=gain,
+        A=A,
+        q_ref=q_ref,
+        dq_ref=dq_ref,
+        q_target=targets,
+        bound=cfg.divergence_factor * e0 + 0.01,
+        lo=torch.as_tensor(robot.stroke_lower, dtype=q_start.dtype, device=q_start.device),
+        hi=torch.as_tensor(robot.stroke_upper, dtype=q_start.dtype, device=q_start.device),
+        time=t,
+        pose0=starts,
+        q0=q_start,
+        J0=J0,
+    )
+
+
+def run_plan(plan: PMPPlan) -> PMPResult:
+    """Run a :class:`PMPPlan`: the one-robot numpy loop for one robot on the CPU in float64 with a schema that
+    has a one-pose kernel (:class:`~pkpmp.kinematics.schema.PoseKernelSchema`), the batched tensor loop
+    otherwise (module docstring)."""
+    schema, q0 = plan.schema, plan.q0
+    with torch.no_grad():
+        one_robot = q0.shape[0] == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64
+        if one_robot and isinstance(schema, PoseKernelSchema):
+            pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, schema.pose_kernel())
+        else:
+            pose, qs, force, rate, status, valid, step_time = _loop_batched(plan)
+        steps = plan.cfg.steps
+        force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
+    return PMPResult(plan.time, pose, qs, plan.q_ref, force, rate, plan.q_target, tuple(status), valid, step_time,
+                     schema)  # fmt: skip
+
+
+def _targets_and_starts(
+    schema: BodySchema, q_target: ArrayLike | None, pose0: ArrayLike | None, target_pose: ArrayLike | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The targets ``(B_t, n_act)`` and start poses ``(B_p, n_pose)`` as tensors, their shapes checked to
+    broadcast (one of ``B_t``, ``B_p`` is 1, or both are equal)."""
     robot = schema.robot
     n_act, n_pose = robot.n_act, robot.n_pose
     if (q_target is None) == (target_pose is None):
@@ -444,135 +571,112 @@ def run_pmp(
         q_target = geometric_schema(robot).q_a(T.double()).to(T.dtype)
         if not torch.isfinite(q_target).all():
             raise LimitError(f"target_pose {T.tolist()} cannot be assembled: it is outside what the mechanism reaches")
-    if pose0 is None:
-        pose0 = robot.home_pose
-    q_target = _as_float_tensor(q_target, "q_target")
-    pose0 = _as_float_tensor(pose0, "pose0", like=q_target)
-    if q_target.dim() == 0 or pose0.dim() == 0 or q_target.shape[-1] != n_act or pose0.shape[-1] != n_pose:
+    targets = _as_float_tensor(q_target, "q_target")
+    starts = _as_float_tensor(robot.home_pose if pose0 is None else pose0, "pose0", like=targets)
+    if targets.dim() == 0 or starts.dim() == 0 or targets.shape[-1] != n_act or starts.shape[-1] != n_pose:
         raise ConfigError(
             f"q_target must be (..., {n_act}) and pose0 (..., {n_pose}) for {robot.name}; got "
-            f"{tuple(q_target.shape)} and {tuple(pose0.shape)}"
+            f"{tuple(targets.shape)} and {tuple(starts.shape)}"
         )
-    q_target, pose0 = q_target.reshape(-1, n_act), pose0.reshape(-1, n_pose)
-    if 0 in (q_target.shape[0], pose0.shape[0]):
+    targets, starts = targets.reshape(-1, n_act), starts.reshape(-1, n_pose)
+    if 0 in (targets.shape[0], starts.shape[0]):
         raise ConfigError("run_pmp needs at least one target and one start pose; got an empty batch")
-    if q_target.shape[0] != pose0.shape[0] and 1 not in (q_target.shape[0], pose0.shape[0]):
-        raise ConfigError(f"{q_target.shape[0]} targets and {pose0.shape[0]} start poses do not broadcast")
-    B = max(q_target.shape[0], pose0.shape[0])
-    steps = cfg.steps
-    # Trajectory storage (pose, q_a, force, rate) and the reference (q_ref, dq_ref), before any of it exists.
-    check_memory(
-        (steps + 1) * B * (4 * n_act + 2 * n_pose + 1) * q_target.element_size(),
-        f"a PMP run of {B} sample(s) x {steps} steps",
-        "use fewer targets per call, a shorter duration or a larger dt",
-    )
-    q_target = q_target.expand(B, n_act).clone()
-    pose0 = pose0.expand(B, n_pose).clone()
-    check_stroke(robot, q_target.detach().cpu().numpy())
-    if not torch.isfinite(pose0).all():
-        raise LimitError("start poses must be finite")
-    if cfg.feedback == "measured" and measure is None:
-        raise ConfigError("feedback='measured' needs a measure(k, pose) callback")
-    K = _vec(cfg.K, n_act, q_target, "K")
-    D = _vec(cfg.D, n_act, q_target, "D")
-    bq = _vec(cfg.B_Q, n_pose, q_target, "B_Q")
-    c = _vec(cfg.C, n_pose, q_target, "C")
-    t = torch.arange(steps + 1, dtype=q_target.dtype, device=q_target.device) * cfg.dt
-    if cfg.time_base == "terminal_attractor":
-        gain = terminal_attractor_gain(t, cfg.tau, cfg.dt * float(K.max()))
-        K_peak = K * gain.max()
-    else:
-        gain, K_peak = None, K
+    if targets.shape[0] != starts.shape[0] and 1 not in (targets.shape[0], starts.shape[0]):
+        raise ConfigError(f"{targets.shape[0]} targets and {starts.shape[0]} start poses do not broadcast")
+    return targets, starts
 
-    with torch.no_grad():
-        q0_schema, J0 = schema.q_a_and_J_inv(pose0)
-        if tuple(q0_schema.shape) != (B, n_act) or tuple(J0.shape) != (B, n_act, n_pose):
-            raise ConfigError(
-                f"the schema returned q_a {tuple(q0_schema.shape)} and J_inv {tuple(J0.shape)} for {B} pose(s); "
-                f"a body schema of {robot.name} must return ({B}, {n_act}) and ({B}, {n_act}, {n_pose})"
-            )
-        if q0 is None:
-            q0 = q0_schema
-        else:
-            q0 = _as_float_tensor(q0, "q0", like=q0_schema)
-            if q0.dim() == 0 or q0.shape[-1] != n_act or q0.reshape(-1, n_act).shape[0] not in (1, B):
-                raise ConfigError(f"q0 must be ({n_act},) or ({B}, {n_act}); got {tuple(q0.shape)}")
-            q0 = q0.reshape(-1, n_act).expand(B, n_act).clone()
-        try:
-            check_stroke(robot, q0.cpu().numpy())
-        except LimitError as e:
-            raise LimitError(f"start pose: the schema's actuator coordinates are not valid: {e}") from e
-        A = _admittance(cfg, J0)
-        if cfg.check_stability:
-            limit = stable_gain_limit(cfg, J0, A, bq, c, K_peak)
-            limit = torch.where(_finite_rows(J0), limit, torch.full_like(limit, torch.inf))  # the guard's case
-            if (limit <= 1.0).any():
-                k = int(torch.argmin(limit))
-                if float(limit[k]) == 0.0:
-                    raise UnstableGainError(
-                        f"explicit Euler cannot be checked for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample "
-                        f"{k}): dt * K * J M overflows; lower K, the admittance or C"
-                    )
-                kmax = float(K.max() * limit[k])
-                raise UnstableGainError(
-                    f"explicit Euler is unstable for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample {k}: "
-                    f"dt * K * lambda_max(J M) = {2.0 / float(limit[k]):.3f} >= 2); the largest stable gain "
-                    f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)"
-                )
-        if reference is not None:
-            q_ref, dq_ref = (_as_float_tensor(r_, "reference", like=q0) for r_ in reference)
-            q_ref, dq_ref = (x if x.dim() == 3 else x.unsqueeze(1) for x in (q_ref, dq_ref))
-            if any(
-                x.shape[0] != steps + 1 or x.shape[-1] != n_act or x.shape[1] not in (1, B) for x in (q_ref, dq_ref)
-            ):
-                raise ConfigError(
-                    f"the explicit reference needs (q_ref, dq_ref) arrays of ({steps + 1}, {B}, {n_act}) or "
-                    f"({steps + 1}, {n_act}); got {tuple(q_ref.shape)} and {tuple(dq_ref.shape)}"
-                )
-            q_ref, dq_ref = q_ref.expand(steps + 1, B, n_act), dq_ref.expand(steps + 1, B, n_act)
-            if not (torch.isfinite(q_ref).all() and torch.isfinite(dq_ref).all()):
-                raise LimitError("the explicit reference contains non-finite values")
-            check_stroke(robot, q_ref.cpu().numpy())
-        elif cfg.reference == "constant":
-            q_ref, dq_ref = constant_reference(q_target, t)
-        elif cfg.reference == "vtgs":
-            q_ref, dq_ref = vtgs_reference(q0, q_target, t, cfg.tau)
-        else:
-            q_ref, dq_ref = min_jerk_reference(q0, q_target, t, cfg.tau)
-        # Largest excursion the motion itself asks for: start error and reference excursion.
-        e0 = torch.maximum((q_target - q0).abs().amax(-1), (q_ref - q_target).abs().amax(0).amax(-1))
-        plan = _Plan(
-            cfg=cfg,
-            schema=schema,
-            measure=measure,
-            K=K,
-            D=D,
-            S=(1 - bq) * c,
-            gain=gain,
-            A=A,
-            q_ref=q_ref,
-            dq_ref=dq_ref,
-            q_target=q_target,
-            bound=cfg.divergence_factor * e0 + 0.01,
-            lo=torch.as_tensor(robot.stroke_lower, dtype=q0.dtype, device=q0.device),
-            hi=torch.as_tensor(robot.stroke_upper, dtype=q0.dtype, device=q0.device),
+
+def _start_state(schema: BodySchema, starts: torch.Tensor, q0: ArrayLike | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The actuator state ``(B, n_act)`` and ``J_inv (B, n_act, n_pose)`` at the start poses."""
+    robot = schema.robot
+    n_act, n_pose, B = robot.n_act, robot.n_pose, starts.shape[0]
+    q0_schema, J0 = schema.q_a_and_J_inv(starts)
+    if tuple(q0_schema.shape) != (B, n_act) or tuple(J0.shape) != (B, n_act, n_pose):
+        raise ConfigError(
+            f"the schema returned q_a {tuple(q0_schema.shape)} and J_inv {tuple(J0.shape)} for {B} pose(s); "
+            f"a body schema of {robot.name} must return ({B}, {n_act}) and ({B}, {n_act}, {n_pose})"
         )
-        kernel = getattr(schema, "pose_kernel", None)
-        if B == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64 and kernel is not None:
-            pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, kernel(), pose0, q0, J0)
-        else:
-            pose, qs, force, rate, status, valid, step_time = _loop_batched(plan, pose0, q0, J0)
-        force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
-    return PMPResult(t, pose, qs, q_ref, force, rate, q_target, tuple(status), valid, step_time, schema)
+    if q0 is None:
+        q_start = q0_schema
+    else:
+        q_start = _as_float_tensor(q0, "q0", like=q0_schema)
+        if q_start.dim() == 0 or q_start.shape[-1] != n_act or q_start.reshape(-1, n_act).shape[0] not in (1, B):
+            raise ConfigError(f"q0 must be ({n_act},) or ({B}, {n_act}); got {tuple(q_start.shape)}")
+        q_start = q_start.reshape(-1, n_act).expand(B, n_act).clone()
+    try:
+        check_stroke(robot, q_start.cpu().numpy())
+    except LimitError as e:
+        raise LimitError(f"start pose: the schema's actuator coordinates are not valid: {e}") from e
+    return q_start, J0
+
+
+def _check_stable(
+    cfg: PMPConfig,
+    J0: torch.Tensor,
+    A: torch.Tensor | None,
+    bq: torch.Tensor,
+    c: torch.Tensor,
+    K: torch.Tensor,
+    K_peak: torch.Tensor,
+) -> None:
+    """Refuse gains for which explicit Euler is unstable at the start pose (a sample whose ``J_inv`` is not
+    finite is the guard's case, not this check's)."""
+    limit = stable_gain_limit(cfg, J0, A, bq, c, K_peak)
+    limit = torch.where(_finite_rows(J0), limit, torch.full_like(limit, torch.inf))
+    if not (limit <= 1.0).any():
+        return
+    k = int(torch.argmin(limit))
+    if float(limit[k]) == 0.0:
+        raise UnstableGainError(
+            f"explicit Euler cannot be checked for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample "
+            f"{k}): dt * K * J M overflows; lower K, the admittance or C"
+        )
+    kmax = float(K.max() * limit[k])
+    raise UnstableGainError(
+        f"explicit Euler is unstable for K = {K.max().item():g} at dt = {cfg.dt:g} s (sample {k}: "
+        f"dt * K * lambda_max(J M) = {2.0 / float(limit[k]):.3f} >= 2); the largest stable gain "
+        f"for this dt is K < {kmax:.4g} (or lower dt, or pass check_stability=False)"
+    )
+
+
+def _reference(
+    robot: Robot,
+    cfg: PMPConfig,
+    reference: tuple[ArrayLike, ArrayLike] | None,
+    q_start: torch.Tensor,
+    targets: torch.Tensor,
+    t: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``q_ref, dq_ref (steps + 1, B, n_act)``: the explicit reference, checked, or the configured one."""
+    steps, (B, n_act) = cfg.steps, targets.shape
+    if reference is None:
+        if cfg.reference == "constant":
+            return constant_reference(targets, t)
+        if cfg.reference == "vtgs":
+            return vtgs_reference(q_start, targets, t, cfg.tau)
+        return min_jerk_reference(q_start, targets, t, cfg.tau)
+    q_ref, dq_ref = (_as_float_tensor(r_, "reference", like=q_start) for r_ in reference)
+    q_ref, dq_ref = (x if x.dim() == 3 else x.unsqueeze(1) for x in (q_ref, dq_ref))
+    if any(x.shape[0] != steps + 1 or x.shape[-1] != n_act or x.shape[1] not in (1, B) for x in (q_ref, dq_ref)):
+        raise ConfigError(
+            f"the explicit reference needs (q_ref, dq_ref) arrays of ({steps + 1}, {B}, {n_act}) or "
+            f"({steps + 1}, {n_act}); got {tuple(q_ref.shape)} and {tuple(dq_ref.shape)}"
+        )
+    q_ref, dq_ref = q_ref.expand(steps + 1, B, n_act), dq_ref.expand(steps + 1, B, n_act)
+    if not (torch.isfinite(q_ref).all() and torch.isfinite(dq_ref).all()):
+        raise LimitError("the explicit reference contains non-finite values")
+    check_stroke(robot, q_ref.cpu().numpy())
+    return q_ref, dq_ref
 
 
 @dataclass(frozen=True)
-class _Plan:
-    """Everything a loop needs, validated and on the run's device and dtype."""
+class PMPPlan:
+    """Everything a PMP run needs, validated and on the run's device and dtype (:func:`plan_pmp`): gains,
+    reference, targets, divergence bounds, and the start (``pose0``, ``q0``, ``J0``, batch ``B``)."""
 
     cfg: PMPConfig
     schema: BodySchema
-    measure: Callable | None
+    measure: MeasureCallback | None
     K: torch.Tensor  # (n_act,)
     D: torch.Tensor  # (n_act,)
     S: torch.Tensor  # (n_pose,) diagonal of (I - B_Q) C
@@ -584,6 +688,10 @@ class _Plan:
     bound: torch.Tensor  # (B,) divergence bound on the actuator error
     lo: torch.Tensor  # (n_act,) stroke
     hi: torch.Tensor
+    time: torch.Tensor  # (steps + 1,) [s]
+    pose0: torch.Tensor  # (B, n_pose) start poses
+    q0: torch.Tensor  # (B, n_act) start actuator state
+    J0: torch.Tensor  # (B, n_act, n_pose) J_inv at the start
 
     @property
     def damped(self) -> bool:
@@ -614,8 +722,9 @@ def _divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True) -> 
 _BAD_START = "diverged: non-finite J_inv from the schema at the start pose at step 0"
 
 
-def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
+def _loop_batched(plan: PMPPlan) -> LoopOutput:
     """The batched tensor loop (any batch, device and dtype)."""
+    pose0, q0, J0 = plan.pose0, plan.q0, plan.J0
     cfg, schema, K, D, S, gain, lo, hi = plan.cfg, plan.schema, plan.K, plan.D, plan.S, plan.gain, plan.lo, plan.hi
     q_ref, dq_ref, q_target, bound, A = plan.q_ref, plan.dq_ref, plan.q_target, plan.bound, plan.A
     steps, (B, n_pose) = cfg.steps, pose0.shape
@@ -644,6 +753,7 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
             q_new = q + (J @ dT.unsqueeze(-1)).squeeze(-1) * cfg.dt
             J_new = schema.J_inv(T_new)
         else:
+            assert plan.measure is not None  # plan_pmp checks it is given for measured feedback
             q_new = _measured(plan.measure(k, T_new), q0)
             J_new = schema.J_inv(T_new)
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
@@ -680,7 +790,7 @@ def _loop_batched(plan: _Plan, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.
     return pose, qs, force, rate, status, valid, step_time
 
 
-def _measured(q, like: torch.Tensor) -> torch.Tensor:
+def _measured(q: object, like: torch.Tensor) -> torch.Tensor:
     """The measure callback's answer as a ``like``-shaped tensor (NaN rows are the guard's business)."""
     q = _as_float_tensor(q, "the measure callback's q", like=like)
     if q.numel() != like.numel():
@@ -688,12 +798,13 @@ def _measured(q, like: torch.Tensor) -> torch.Tensor:
     return q.reshape(like.shape)
 
 
-def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, J0: torch.Tensor):
+def _loop_one_robot(plan: PMPPlan, kernel: PoseKernel) -> LoopOutput:
     """The same step for one robot on the CPU in float64 numpy, the schema evaluated by its one-pose
     kernel (``schema.pose_kernel()``): a batch-1 torch step makes hundreds of aten calls, numpy far
     fewer (``benchmarks/pmp.py`` times both). Every equation, branch and guard is the batched loop's;
     ``tests/test_one_robot_loop.py`` proves both give the same trajectories."""
     cfg, measure = plan.cfg, plan.measure
+    pose0, q0, J0 = plan.pose0, plan.q0, plan.J0
     K, D, S, lo, hi = (x.numpy() for x in (plan.K, plan.D, plan.S, plan.lo, plan.hi))
     gain = None if plan.gain is None else plan.gain.tolist()
     q_ref, dq_ref = plan.q_ref[:, 0].numpy(), plan.dq_ref[:, 0].numpy()
@@ -722,6 +833,7 @@ def _loop_one_robot(plan: _Plan, kernel, pose0: torch.Tensor, q0: torch.Tensor, 
         elif cfg.feedback == "integrated":
             q_new, J_new = q + (J @ dT) * dt, kernel(T_new)[1]
         else:
+            assert measure is not None  # plan_pmp checks it is given for measured feedback
             q_new = _measured(measure(k, torch.from_numpy(T_new)[None]), q0).reshape(n_act).numpy()
             J_new = kernel(T_new)[1]
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.

@@ -18,9 +18,10 @@ import numpy as np
 import torch
 
 from pkpmp.kinematics.closed_form import ClosedFormKinematics
+from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import inverse_condition_number
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
-from pkpmp.kinematics.schema import BodySchema, geometric_schema
+from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.engine import PMPResult
 
 __all__ = ["PMPMetrics", "compute_metrics", "conditioning_along"]
@@ -57,7 +58,7 @@ def compute_metrics(
     Args:
         result: a PMP run (it knows its schema and robot: ``compute_metrics(result)`` is enough).
         analytic: the reference geometry that scores the final pose; default the robot's own
-            (:func:`~pkpmp.kinematics.schema.geometric_schema`: closed form or Pinocchio).
+            (:func:`~pkpmp.kinematics.geometric.geometric_schema`: closed form or Pinocchio).
         schema: the schema that drove the run, if it is not ``analytic`` (a learned one); default
             the run's own schema when it is a learned one.
         band: settling band around the target [m or rad] (the paper's +-0.02 mm).

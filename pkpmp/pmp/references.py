@@ -21,6 +21,7 @@ from typing import Literal
 import torch
 
 from pkpmp.errors import ConfigError
+from pkpmp.kinematics.schema import BodySchema
 
 __all__ = [
     "min_jerk",
@@ -234,7 +235,9 @@ def primitive_sequence(
     return torch.arange(len(T_all), dtype=start.dtype) * dt, T_all, dT_all
 
 
-def pose_reference_to_actuator(schema, T_ref: torch.Tensor, dT_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def pose_reference_to_actuator(
+    schema: BodySchema, T_ref: torch.Tensor, dT_ref: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Map a pose reference through a schema: ``q_ref = q_a(T_ref)``, ``dq_ref = J_inv dT_ref``."""
     q, J = schema.q_a_and_J_inv(T_ref)
     return q, (J @ dT_ref.unsqueeze(-1)).squeeze(-1)

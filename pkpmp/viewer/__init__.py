@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ def viewer_page(robot: Robot, trajectory: str | Path | None = None, sample: int 
     return page_html(vis.window.commands, f"pkpmp: {robot.name}", what), what
 
 
-def _trajectory_frames(robot: Robot, path: Path, sample: int):
+def _trajectory_frames(robot: Robot, path: Path, sample: int) -> tuple[np.ndarray, dict[str, Any], float]:
     """Configurations ``(F, nq)`` along the trajectory, the drawn paths and the duration [s]."""
     import pinocchio as pin
 
@@ -78,7 +79,7 @@ def _trajectory_frames(robot: Robot, path: Path, sample: int):
     data = model.createData()
     fid = robot.frame_id(robot.task.frame)
 
-    def output_points(qs):
+    def output_points(qs: np.ndarray) -> np.ndarray:
         out = []
         for q in qs:
             pin.framesForwardKinematics(model, data, q)

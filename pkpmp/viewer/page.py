@@ -17,6 +17,7 @@ import http.server
 import importlib.resources
 import threading
 from pathlib import Path
+from typing import Any
 
 from pkpmp.errors import ConfigError
 from pkpmp.outputs import atomic_write
@@ -55,7 +56,7 @@ if (viewer.animator.actions.length) {{
 
 
 def _viewer_js() -> str:
-    return importlib.resources.files("meshcat").joinpath("viewer", "dist", "main.min.js").read_text()
+    return importlib.resources.files("meshcat").joinpath("viewer").joinpath("dist").joinpath("main.min.js").read_text()
 
 
 def page_html(commands: list[bytes], title: str, caption: str = "") -> str:
@@ -89,7 +90,7 @@ def serve(html: str, port: int = 7010, tries: int = 20) -> tuple[http.server.Thr
     body = html.encode()
 
     class Handler(http.server.BaseHTTPRequestHandler):
-        def do_GET(self):  # noqa: N802 (the http.server interface)
+        def do_GET(self) -> None:  # noqa: N802 (the http.server interface)
             if self.path.split("#")[0].split("?")[0] not in ("/", "/index.html"):
                 self.send_error(404)
                 return
@@ -99,7 +100,7 @@ def serve(html: str, port: int = 7010, tries: int = 20) -> tuple[http.server.Thr
             self.end_headers()
             self.wfile.write(body)
 
-        def log_message(self, *args):  # quiet: the command prints what matters
+        def log_message(self, *args: Any) -> None:  # quiet: the command prints what matters
             pass
 
     notes = []

@@ -23,6 +23,7 @@ counted in one warning and the simple shapes stand for them.
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -50,7 +51,7 @@ class _Recorder:
     def __init__(self) -> None:
         self.commands: list[bytes] = []
 
-    def send(self, command) -> None:
+    def send(self, command: Any) -> None:
         self.commands.append(umsgpack.packb(command.lower()))
 
 
@@ -60,7 +61,7 @@ def _joint_frames(robot: Robot, q: np.ndarray) -> list[pin.SE3]:
     return [data.oMi[j].copy() for j in range(robot.model.njoints)]
 
 
-def _cylinder(node, a: np.ndarray, b: np.ndarray, radius: float, color: int) -> None:
+def _cylinder(node: Any, a: np.ndarray, b: np.ndarray, radius: float, color: int) -> None:
     d = b - a
     length = float(np.linalg.norm(d))
     if length < 1e-6:
@@ -75,14 +76,14 @@ def _cylinder(node, a: np.ndarray, b: np.ndarray, radius: float, color: int) -> 
     node.set_transform(R)
 
 
-def _triad(node, size: float) -> None:
+def _triad(node: Any, size: float) -> None:
     pts = np.array([[0, 0, 0], [size, 0, 0], [0, 0, 0], [0, size, 0], [0, 0, 0], [0, 0, size]], dtype=float).T
     colors = np.array([[1, 0, 0], [1, 0, 0], [0, 0.7, 0], [0, 0.7, 0], [0, 0, 1], [0, 0, 1]], dtype=float).T
     node.set_object(g.LineSegments(g.PointsGeometry(pts, color=colors), g.LineBasicMaterial(vertexColors=True,
                                                                                             linewidth=3)))  # fmt: skip
 
 
-def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict | None = None):
+def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict[str, Any] | None = None) -> Any:
     """The meshcat visualizer that recorded the drawing commands of ``robot`` at configuration ``q`` (default:
     home), in ``vis.window.commands`` (:func:`animate` adds an animation to it).
 
@@ -193,7 +194,7 @@ def _visual_meshes(robot: Robot) -> tuple[list, list[str]]:
     return found, missing
 
 
-def _draw_path(node, path: dict, r: float) -> None:
+def _draw_path(node: Any, path: dict[str, Any], r: float) -> None:
     out = np.asarray(path["output"], dtype=float)
     if len(out) >= 2:
         c = np.asarray(path.get("conditioning", np.ones(len(out))), dtype=float)
@@ -213,7 +214,7 @@ def _draw_path(node, path: dict, r: float) -> None:
         node["target"].set_transform(tf.translation_matrix(np.asarray(path["target"], dtype=float)))
 
 
-def animate(robot: Robot, vis, configurations: np.ndarray, fps: float = 30.0) -> None:
+def animate(robot: Robot, vis: Any, configurations: np.ndarray, fps: float = 30.0) -> None:
     """Record an animation of the joint frames through ``configurations (N, nq)``, ``fps`` frames a second."""
     anim = meshcat.animation.Animation(default_framerate=fps)
     for k, q in enumerate(configurations):
