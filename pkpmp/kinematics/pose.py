@@ -22,9 +22,6 @@ import numpy as np
 import pinocchio as pin
 import torch
 
-POSE_NAMES_6 = ("x", "y", "z", "roll", "pitch", "yaw")
-POSE_NAMES_3 = ("x", "y", "z")
-
 
 def rotation_from_rpy(rpy: torch.Tensor) -> torch.Tensor:
     """Rotation matrices ``Rz(yaw) Ry(pitch) Rx(roll)``.

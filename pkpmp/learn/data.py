@@ -30,6 +30,7 @@ from pkpmp.errors import InputFileError, PkpmpError, PkpmpWarning
 from pkpmp.inputs import read_csv_table, read_npz
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.mechanism.coordinates import coordinate_unit
 from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
 from pkpmp.validation import check_memory, integer
@@ -187,7 +188,7 @@ def save_measured(robot: Robot, path: str | Path, pose: np.ndarray, q_a: np.ndar
             np.savez(f, pose=pose, q_a=q_a)
         return path
     cols = list(robot.pose_names) + [f"q{i + 1}" for i in range(robot.n_act)]
-    units = ["m" if c in ("x", "y", "z") else "rad" for c in robot.pose_names] + [a.unit for a in robot.actuators]
+    units = [coordinate_unit(c) for c in robot.pose_names] + [a.unit for a in robot.actuators]
     header = "units: " + ", ".join(f"{c} [{u}]" for c, u in zip(cols, units))
     with atomic_write(path, "w", force=force) as f:
         f.write(f"# {header}\n" + ",".join(cols) + "\n")

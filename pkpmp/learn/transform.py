@@ -42,7 +42,7 @@ import torch
 
 from pkpmp.errors import ConfigError, KinematicsError
 from pkpmp.kinematics.pose import anchor_kernel
-from pkpmp.mechanism.coordinates import TASK_COORDINATES
+from pkpmp.mechanism.coordinates import COORDINATE_AXIS, POSE_CHAIN_ORDER, TASK_COORDINATES, TRANSLATIONS
 from pkpmp.robot.description import Robot
 from pkpmp.robot.xmltree import joint_link
 
@@ -106,10 +106,11 @@ def output_points(robot: Robot) -> tuple[tuple[str, ...], np.ndarray]:
     return _OUTPUT_POINTS[robot]
 
 
-_CHAIN = (("pose_x", "prismatic", "1 0 0", 0), ("pose_y", "prismatic", "0 1 0", 1), ("pose_z", "prismatic", "0 0 1", 2),
-          ("pose_yaw", "revolute", "0 0 1", 5), ("pose_pitch", "revolute", "0 1 0", 4),
-          ("pose_roll", "revolute", "1 0 0", 3))  # fmt: skip
-_FULL_POSE_JOINTS = ("pose_x", "pose_y", "pose_z", "pose_roll", "pose_pitch", "pose_yaw")
+#: the convention pose chain: joint name, type and axis of each coordinate, in tree order
+_CHAIN = tuple((f"pose_{c}", "prismatic" if c in TRANSLATIONS else "revolute", " ".join(map(str, COORDINATE_AXIS[c])))
+               for c in POSE_CHAIN_ORDER)  # fmt: skip
+#: its joint names in task-vector order
+_FULL_POSE_JOINTS = tuple(f"pose_{c}" for c in TASK_COORDINATES)
 
 
 def _task_chain_urdf(robot: Robot) -> str:
@@ -118,7 +119,7 @@ def _task_chain_urdf(robot: Robot) -> str:
     names, pts = output_points(robot)
     parts = ['<robot name="pkpmp_task_chain">', '<link name="base"/>']
     parent = "base"
-    for name, kind, axis, _ in _CHAIN:
+    for name, kind, axis in _CHAIN:
         child = "platform" if name == "pose_roll" else f"{name}_link"
         parts += [f'<link name="{child}"/>', f'<joint name="{name}" type="{kind}"><parent link="{parent}"/>'
                   f'<child link="{child}"/><axis xyz="{axis}"/><limit lower="-100" upper="100" effort="1" '

@@ -14,6 +14,8 @@ import pinocchio as pin
 
 __all__ = [
     "ANGULAR",
+    "COORDINATE_AXIS",
+    "POSE_CHAIN_ORDER",
     "TASK_COORDINATES",
     "TRANSLATIONS",
     "angular_mask",
@@ -29,6 +31,18 @@ TASK_COORDINATES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 TRANSLATIONS: tuple[str, ...] = TASK_COORDINATES[:3]
 #: the angles among them [rad]
 ANGULAR: tuple[str, ...] = TASK_COORDINATES[3:]
+#: the tree order of a virtual pose chain's joints: translations, then yaw, pitch, roll, so that the platform
+#: rotation is ``Rz(yaw) Ry(pitch) Rx(roll)``
+POSE_CHAIN_ORDER: tuple[str, ...] = ("x", "y", "z", "yaw", "pitch", "roll")
+#: the unit axis each coordinate moves along (translations) or about (angles), in the reference frame
+COORDINATE_AXIS: dict[str, tuple[int, int, int]] = {
+    "x": (1, 0, 0),
+    "y": (0, 1, 0),
+    "z": (0, 0, 1),
+    "roll": (1, 0, 0),
+    "pitch": (0, 1, 0),
+    "yaw": (0, 0, 1),
+}
 
 
 def is_angular(name: str) -> bool:

@@ -19,6 +19,7 @@ import numpy as np
 
 from pkpmp.errors import InputFileError
 from pkpmp.inputs import read_csv_table, read_npz
+from pkpmp.mechanism.coordinates import coordinate_unit
 from pkpmp.outputs import atomic_write
 from pkpmp.pmp.engine import PMPResult
 from pkpmp.robot.description import Robot
@@ -35,7 +36,7 @@ def trajectory_columns(robot: Robot) -> list[tuple[str, str]]:
     """``(name, unit)`` of every CSV column."""
     au = [a.unit for a in robot.actuators]
     cols = [("t", "s"), ("sample", "1")]
-    cols += [(n, "m" if n in ("x", "y", "z") else "rad") for n in robot.pose_names]
+    cols += [(n, coordinate_unit(n)) for n in robot.pose_names]
     cols += [(f"q{i + 1}", u) for i, u in enumerate(au)]
     cols += [(f"q_ref{i + 1}", u) for i, u in enumerate(au)]
     cols += [(f"F{i + 1}", f"{u}/s") for i, u in enumerate(au)]

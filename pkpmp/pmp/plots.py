@@ -7,6 +7,7 @@ from types import ModuleType
 
 import numpy as np
 
+from pkpmp.mechanism.coordinates import is_angular
 from pkpmp.outputs import save_figure
 from pkpmp.pmp.engine import PMPResult
 from pkpmp.robot.description import Robot
@@ -36,7 +37,7 @@ def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int =
     names = list(robot.pose_names)
     k = names.index("z") if "z" in names else 0  # the platform height, or the first task coordinate
     value = result.pose[:, sample, k].cpu().numpy()
-    linear = names[k] in ("x", "y", "z")
+    linear = not is_angular(names[k])
     ax[0].plot(t, value * 1e3 if linear else np.degrees(value))
     ax[0].set(
         xlabel="t [s]",

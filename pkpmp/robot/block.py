@@ -24,7 +24,7 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
 from pkpmp.mechanism.analysis import ASSEMBLY_TOL, loop_joints
-from pkpmp.mechanism.coordinates import TASK_COORDINATES, TRANSLATIONS
+from pkpmp.mechanism.coordinates import COORDINATE_AXIS, POSE_CHAIN_ORDER, TASK_COORDINATES, TRANSLATIONS
 from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind, set_joint_value
 from pkpmp.mechanism.spherical import merge_sphericals
 from pkpmp.robot.description import Actuator, Closure, HeldJoint, Inferred, Leg, Robot, Task, build_mechanism
@@ -41,9 +41,8 @@ from pkpmp.robot.xmltree import (
 
 __all__ = ["BLOCK_ELEMENTS", "COORDINATE_ATTRIBUTES", "Parts", "complete", "parse_robot"]
 
-#: the virtual pose chain's joints in tree order (translations, then yaw, pitch, roll: ``R = Rz Ry Rx``)
-_CHAIN6 = ("x", "y", "z", "yaw", "pitch", "roll")
-_POSE_JOINT = {"x": "PX", "y": "PY", "z": "PZ", "roll": "RX", "pitch": "RY", "yaw": "RZ"}
+#: the Pinocchio joint type of each pose-chain coordinate: prismatic or revolute along its axis (``PX``, ``RZ``...)
+_POSE_JOINT = {c: ("P" if c in TRANSLATIONS else "R") + "XYZ"[COORDINATE_AXIS[c].index(1)] for c in TASK_COORDINATES}
 
 #: what a ``<pkpmp>`` block may contain: element -> its attributes (docs/robot-format.md)
 BLOCK_ELEMENTS: dict[str, set[str]] = {
@@ -326,7 +325,7 @@ def _parse_pose_chain(
         if not lo[-1] <= home[-1] <= hi[-1]:
             raise RobotDescriptionError(f"{what}: home {home[-1]} outside its workspace [{lo[-1]}, {hi[-1]}]")
         ids.append(jid)
-    order = _CHAIN6 if len(names) == 6 else TRANSLATIONS
+    order = POSE_CHAIN_ORDER if len(names) == 6 else TRANSLATIONS
     by_name = dict(zip(names, ids))
     for a, b in zip(order, order[1:]):
         if model.parents[by_name[b]] != by_name[a]:

@@ -29,7 +29,13 @@ import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.mechanism.coordinates import TASK_COORDINATES, TRANSLATIONS, place_points
+from pkpmp.mechanism.coordinates import (
+    COORDINATE_AXIS,
+    POSE_CHAIN_ORDER,
+    TASK_COORDINATES,
+    TRANSLATIONS,
+    place_points,
+)
 from pkpmp.mechanism.legs import rotary_angle
 from pkpmp.mechanism.sampling import box_corners, sample_box
 from pkpmp.outputs import atomic_write
@@ -46,8 +52,6 @@ __all__ = [
 
 # Tree order of the virtual pose chain: translations, then yaw, pitch, roll, so the
 # platform rotation is Rz(yaw) Ry(pitch) Rx(roll).
-_CHAIN_ORDER6 = ("x", "y", "z", "yaw", "pitch", "roll")
-_AXIS = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1), "roll": (1, 0, 0), "pitch": (0, 1, 0), "yaw": (0, 0, 1)}
 
 
 def _f(v: float) -> str:
@@ -119,14 +123,14 @@ class _Urdf:
 
 def _pose_chain(u: _Urdf, names: tuple[str, ...]) -> None:
     """Virtual pose chain base -> platform; joint values equal the pose coordinates."""
-    order = _CHAIN_ORDER6 if len(names) == 6 else TRANSLATIONS
+    order = POSE_CHAIN_ORDER if len(names) == 6 else TRANSLATIONS
     parent = "base"
     for i, c in enumerate(order):
         child = "platform" if i == len(order) - 1 else f"pose_{c}_link"
         u.link(child)
         kind = "prismatic" if c in TRANSLATIONS else "revolute"
         lim = (-10.0, 10.0) if kind == "prismatic" else (-math.pi, math.pi)
-        u.joint(f"pose_{c}", kind, parent, child, axis=_AXIS[c], limit=lim)
+        u.joint(f"pose_{c}", kind, parent, child, axis=COORDINATE_AXIS[c], limit=lim)
         parent = child
 
 
