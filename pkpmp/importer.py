@@ -6,6 +6,7 @@ as its source (``q_a`` and ``J_inv`` at seeded poses, through Pinocchio) before 
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -13,12 +14,13 @@ import numpy as np
 from pkpmp.errors import RobotDescriptionError
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
 from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.mechanism.joints import joint_values
 from pkpmp.outputs import atomic_write, check_writable
 from pkpmp.robot.block import parse_robot
 from pkpmp.robot.description import Robot
 from pkpmp.robot.importing import build_pkpmp_text, xml_comment
 from pkpmp.robot.loader import format_of, import_source
-from pkpmp.robot.source import StrokeSpecs
+from pkpmp.robot.source import JointValue, LoadOptions, StrokeSpecs, load_options
 from pkpmp.robot.xmltree import read_text
 
 __all__ = ["import_description", "same_robot_gap"]
@@ -28,15 +30,20 @@ def import_description(
     path: str | Path,
     out: str | Path,
     closures: str | Path | None = None,
-    task: str | None = None,
+    task: str | Iterable[str] | None = None,
     strokes: StrokeSpecs | None = None,
+    home: Mapping[str, JointValue] | Iterable[str] | None = None,
+    hold: Mapping[str, float] | Iterable[str] | None = None,
+    workspace: Mapping[str, tuple[float, float]] | Iterable[str] | None = None,
     force: bool = False,
 ) -> tuple[Path, float]:
     """``pkpmp import``: write a description written for another tool as an editable pkpmp-format URDF.
 
     The file holds the source's tree (as pkpmp read it) and a ``<pkpmp>`` block with every inferred value,
     each after a comment saying where it came from; the workspace and home found by loading are written
-    out too. Loading the file gives the same robot as loading the source (checked before writing).
+    out too, and the assembled home configuration as the block's start (``<home>``), so that the file assembles
+    on the same branch as its source. Loading the file gives the same robot as loading the source (checked
+    before writing). The options are :func:`pkpmp.robot.loader.load_robot`'s.
 
     Returns:
         The path written, and the largest difference of ``q_a`` and ``J_inv`` between the source and the
@@ -50,13 +57,14 @@ def import_description(
     check_writable([out], force=force)
     if not path.is_file():
         raise RobotDescriptionError(f"no description file {path}")
+    options = load_options(closures, task, strokes, home, hold, workspace)
     text = read_text(path, "robot description")
-    src = import_source(path, text, format_of(path, text), closures)
-    first, inferred = build_pkpmp_text(src, task=task, strokes=strokes)
-    robot = parse_robot(first, source=src.source)
+    src = import_source(path, text, format_of(path, text), options.closures)
+    first, inferred = build_pkpmp_text(src, options)
+    robot = parse_robot(first, source=src.source, inferred=inferred, options=LoadOptions(workspace=options.workspace))
     notes = {k: robot.inferred.get(k, "given") for k in ("workspace", "home")}
     ws = (robot.workspace_lower, robot.workspace_upper, robot.home_pose, notes)
-    final = build_pkpmp_text(src, task=task, strokes=strokes, workspace=ws)[0]
+    final = build_pkpmp_text(src, options, workspace=ws, home_q=joint_values(robot.model, robot.home_q))[0]
     header = xml_comment(
         f"{src.header or 'imported by pkpmp'} (pkpmp import); every value pkpmp inferred is in the <pkpmp> block at "
         "the end, after a comment saying where it came from: edit them there"

@@ -160,11 +160,10 @@ def test_bad_imports_give_one_line_and_write_nothing(tmp_path, capsys):
         "type": ("urdf", yaml_text.replace("6d", "4d"), "closure type '4d' is not supported"),
         "motor": ("urdf", yaml_text.replace("mot1", "mot9"), "unknown joint 'mot9'"),
         "class": ("mjcf", good.replace('class="pivot"/>', 'class="nosuch"/>', 1), "class 'nosuch' is not defined"),
-        "free": ("mjcf", good.replace('<body name="base">', '<body name="base"><freejoint/>'), "free joint"),
         "equality": (
             "mjcf",
-            good.replace("</equality>", '<joint joint1="pivot1" joint2="pivot2"/></equality>'),
-            "<equality><joint> is not supported",
+            good.replace("</equality>", '<joint joint1="pivot1" joint2="pivot2" polycoef="0 1 0.5 0 0"/></equality>'),
+            "is not linear",
         ),  # fmt: skip
         "xml": ("mjcf", good[:200], "XML parse error"),
     }
@@ -197,7 +196,7 @@ def test_sdf_and_missing_closures_are_refused_with_what_to_do(tmp_path):
     lone.write_text((GEPETTO / "5bar_linkage" / "robot.urdf").read_text())
     with pytest.raises(RobotDescriptionError, match=r"no <pkpmp> block and no closure file .*--closures"):
         load_robot(lone)
-    with pytest.raises(RobotDescriptionError, match="options for imported descriptions only"):
+    with pytest.raises(RobotDescriptionError, match="--task: .* is a pose-chain robot"):
         load_robot("stewart_sim", task="platform:x")
 
 

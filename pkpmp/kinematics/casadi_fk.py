@@ -195,13 +195,15 @@ class CasadiFK:
         if robot.pose_joint_ids:  # the pose joints come first among the unknowns
             task = x[: robot.n_pose]
         else:
-            assert mech.reference_frame is not None and mech.task_frame is not None  # a frame task
-            (Rr, pr), (Ro, po) = oMf(mech.reference_frame), oMf(mech.task_frame)
-            R, t = Rr.T @ Ro, Rr.T @ (po - pr)
-            rpy = [ca.atan2(R[2, 1], R[2, 2]), ca.atan2(-R[2, 0], ca.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2)),
-                   ca.atan2(R[1, 0], R[0, 0])]  # fmt: skip
-            full = ca.vertcat(t, *rpy)
-            task = ca.vertcat(*[full[i] for i in mech.task_coordinates])
+            parts = []
+            for o in mech.outputs:
+                (Rr, pr), (Ro, po) = oMf(o.reference), oMf(o.frame)
+                R, t = Rr.T @ Ro, Rr.T @ (po - pr)
+                rpy = [ca.atan2(R[2, 1], R[2, 2]), ca.atan2(-R[2, 0], ca.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2)),
+                       ca.atan2(R[1, 0], R[0, 0])]  # fmt: skip
+                full = ca.vertcat(t, *rpy)
+                parts += [full[i] for i in o.coordinates]
+            task = ca.vertcat(*parts)
         self._task = ca.Function("task", [x, p], [task])
         self._task_maps: dict[int, tuple[ca.Function, ca.Function]] = {}
         p_home = self._home_q[robot.actuator_idx_q]

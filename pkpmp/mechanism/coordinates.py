@@ -19,6 +19,7 @@ __all__ = [
     "TASK_COORDINATES",
     "TRANSLATIONS",
     "angular_mask",
+    "bare",
     "coordinate_unit",
     "is_angular",
     "place_points",
@@ -45,9 +46,16 @@ COORDINATE_AXIS: dict[str, tuple[int, int, int]] = {
 }
 
 
+def bare(name: str) -> str:
+    """The coordinate of a task coordinate's name: ``foot1.z -> z`` (a stacked task names its coordinates
+    ``FRAME.COORD``), ``z -> z``."""
+    return name.rpartition(".")[2]
+
+
 def is_angular(name: str) -> bool:
-    """Whether task coordinate ``name`` is an angle [rad] (roll, pitch, yaw) rather than a length [m]."""
-    return name in ANGULAR
+    """Whether task coordinate ``name`` (``COORD`` or ``FRAME.COORD``) is an angle [rad] (roll, pitch, yaw)
+    rather than a length [m]."""
+    return bare(name) in ANGULAR
 
 
 def angular_mask(names: Iterable[str]) -> np.ndarray:

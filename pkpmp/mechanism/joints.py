@@ -17,7 +17,16 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 
-__all__ = ["ONE_DOF", "JointKind", "axes_meet", "frame_id", "joint_axis_local", "joint_kind", "set_joint_value"]
+__all__ = [
+    "ONE_DOF",
+    "JointKind",
+    "axes_meet",
+    "frame_id",
+    "joint_axis_local",
+    "joint_kind",
+    "joint_values",
+    "set_joint_value",
+]
 
 #: what a joint is to pkpmp (:func:`joint_kind`)
 JointKind = Literal["revolute", "continuous", "prismatic", "spherical", "mimic", "other"]
@@ -55,12 +64,19 @@ def joint_axis_local(model: pin.Model, jid: int) -> np.ndarray:
     Raises:
         RobotDescriptionError: the joint is not one of those (the message names its type).
     """
-    short = model.joints[jid].shortname()
-    if joint_kind(model, jid) not in ONE_DOF:
+    jm = model.joints[jid]
+    short = jm.shortname()
+    kind = joint_kind(model, jid)
+    if kind not in ONE_DOF:
         raise RobotDescriptionError(f"joint {model.names[jid]!r} ({short}) is not a 1-DoF revolute or prismatic joint")
     if short[-1] in _AXIS and _stem(short) != short:
         return np.array(_AXIS[short[-1]])
-    return np.asarray(model.joints[jid].extract().axis, dtype=float)
+    # an unaligned axis: the joint's motion subspace at the neutral configuration (its linear part for a
+    # slider, its angular part for a revolute); JointModelRevoluteUnboundedUnaligned has no ``axis`` attribute
+    data = jm.createData()
+    jm.calc(data, pin.neutral(model))
+    S = np.asarray(data.S, dtype=float).reshape(6)
+    return S[:3] if kind == "prismatic" else S[3:]
 
 
 def axes_meet(points: list[np.ndarray], axes: list[np.ndarray]) -> tuple[np.ndarray, float]:
@@ -69,6 +85,22 @@ def axes_meet(points: list[np.ndarray], axes: list[np.ndarray]) -> tuple[np.ndar
     projectors = [np.eye(3) - np.outer(a, a) for a in axes]  # onto the plane normal to each axis
     c = np.linalg.lstsq(sum(projectors), sum(P @ p for P, p in zip(projectors, points)), rcond=None)[0]
     return c, max(float(np.linalg.norm(P @ (c - p))) for P, p in zip(projectors, points))
+
+
+def joint_values(model: pin.Model, q: np.ndarray) -> dict[str, float | tuple[float, float, float]]:
+    """Every moving joint's value in configuration ``q``, by name: a 1-DoF joint's [m or rad] (a continuous
+    joint's angle), a spherical joint's roll, pitch, yaw [rad]; mimic joints (no value of their own) left out."""
+    out: dict[str, float | tuple[float, float, float]] = {}
+    for j in range(1, model.njoints):
+        kind, iq = joint_kind(model, j), model.joints[j].idx_q
+        if kind == "spherical":
+            rpy = pin.rpy.matrixToRpy(pin.Quaternion(q[iq : iq + 4]).normalized().matrix())
+            out[model.names[j]] = (float(rpy[0]), float(rpy[1]), float(rpy[2]))
+        elif kind == "continuous":
+            out[model.names[j]] = float(np.arctan2(q[iq + 1], q[iq]))
+        elif kind in ONE_DOF:
+            out[model.names[j]] = float(q[iq])
+    return out
 
 
 def set_joint_value(model: pin.Model, q: np.ndarray, jid: int, value: float) -> None:

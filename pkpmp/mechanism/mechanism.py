@@ -50,7 +50,7 @@ from pkpmp.mechanism.closures import ClosureSpec, constraint_models, frame_closu
 from pkpmp.mechanism.coordinates import TASK_COORDINATES, angular_mask, pose_vector
 from pkpmp.mechanism.linalg import independent_rows, null_space
 
-__all__ = ["Mechanism", "Mobility", "Solution", "SolvePattern"]
+__all__ = ["Mechanism", "Mobility", "Output", "Solution", "SolvePattern"]
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 
@@ -106,6 +106,16 @@ class Mobility:
     actuators_free: np.ndarray = field(repr=False, compare=False)
 
 
+@dataclass(frozen=True)
+class Output:
+    """One output of a task: ``coordinates`` (indices into :data:`TASK_COORDINATES`) of frame ``frame`` in
+    frame ``reference`` (Pinocchio frame ids)."""
+
+    frame: int
+    reference: int
+    coordinates: tuple[int, ...]
+
+
 class Mechanism:
     """The equations of one mechanism (not thread-safe: it owns a ``pin.Data``).
 
@@ -115,9 +125,9 @@ class Mechanism:
         actuated_joints: Pinocchio ids of the actuated 1-DoF joints, actuator order.
         actuator_offsets: ``q_a = joint value + offset`` [m or rad].
         held_joints: ids of joints held at their value in the configuration (not unknowns).
-        task_frame, reference_frame: frame ids of the output frame and of the frame its task
-            coordinates are expressed in (frame-based task).
-        task_coordinates: indices into :data:`TASK_COORDINATES` of the task coordinates.
+        outputs: the task read off the frames: each output's coordinates, stacked in this order (several
+            outputs: a quadruped's four feet); ``task_frame``, ``reference_frame`` and ``task_coordinates``
+            give one output instead.
         task_joints: ids of the joints of a virtual pose chain whose values *are* the task coordinates
             (in task order); when given, the frame-based task is not used.
     """
@@ -133,6 +143,7 @@ class Mechanism:
         reference_frame: int | None = None,
         task_coordinates: tuple[int, ...] = (),
         task_joints: tuple[int, ...] = (),
+        outputs: tuple[Output, ...] = (),
     ):
         self.model, self.data = model, model.createData()
         self.closures = tuple(closures)
@@ -140,6 +151,7 @@ class Mechanism:
         self.offsets = np.asarray(actuator_offsets, dtype=float)
         self.act_q = np.array([model.joints[j].idx_q for j in actuated_joints], dtype=int)
         self.act_v = np.array([model.joints[j].idx_v for j in actuated_joints], dtype=int)
+        self.held_joints = tuple(held_joints)
         held = set(held_joints)
         self.free_v = np.array(
             [
@@ -150,14 +162,15 @@ class Mechanism:
             ],
             dtype=int,
         )
-        self.task_frame, self.reference_frame = task_frame, reference_frame
-        self.task_coordinates = tuple(task_coordinates)
+        if task_frame is not None and reference_frame is not None:
+            outputs = (*outputs, Output(task_frame, reference_frame, tuple(task_coordinates)))
+        self.outputs = tuple(outputs)
         self.task_joints = tuple(task_joints)
         self.task_q = np.array([model.joints[j].idx_q for j in task_joints], dtype=int)
         self.task_v = np.array([model.joints[j].idx_v for j in task_joints], dtype=int)
-        self.n_task = len(task_joints) if task_joints else len(task_coordinates)
+        self.n_task = len(task_joints) if task_joints else sum(len(o.coordinates) for o in self.outputs)
         self.n_closure_rows = sum(c.rows for c in self.closures)
-        self._angular = angular_mask(TASK_COORDINATES[i] for i in self.task_coordinates)
+        self._angular = angular_mask(TASK_COORDINATES[i] for o in self.outputs for i in o.coordinates)
         self._patterns: dict[SystemKind, SolvePattern] = {}
         # Pinocchio 4.1's constraint algorithms refuse mimic joints ("does not support Joint Mimic type")
         mimic = any(model.joints[j].shortname() == "JointModelMimic" for j in range(1, model.njoints))
@@ -211,31 +224,41 @@ class Mechanism:
         return frame_closure_residual(self.model, self.data, self.closures, jacobian)
 
     def task_value(self, q: np.ndarray) -> np.ndarray:
-        """``(n_task,)`` task coordinates at the updated ``q`` [m, rad]."""
+        """``(n_task,)`` task coordinates at the updated ``q`` [m, rad] (the outputs' stacked)."""
         if self.task_joints:
             return q[self.task_q].copy()
         d = self.data
-        return pose_vector(d.oMf[self.reference_frame].inverse() * d.oMf[self.task_frame])[list(self.task_coordinates)]
+        if len(self.outputs) == 1:
+            o = self.outputs[0]
+            return pose_vector(d.oMf[o.reference].inverse() * d.oMf[o.frame])[list(o.coordinates)]
+        parts = [pose_vector(d.oMf[o.reference].inverse() * d.oMf[o.frame])[list(o.coordinates)] for o in self.outputs]
+        return np.concatenate(parts) if parts else np.zeros(0)
 
-    def task_jacobian(self, x_full_rpy: np.ndarray | None = None) -> np.ndarray:
+    def task_jacobian(self) -> np.ndarray:
         """``(n_task, nv)`` derivative of the task coordinates at the updated ``q``."""
-        m, d = self.model, self.data
-        if self.task_frame is None and not self.task_joints:  # closures only (an import being assembled)
-            return np.zeros((0, m.nv))
+        m = self.model
         if self.task_joints:
             J = np.zeros((len(self.task_joints), m.nv))
             J[np.arange(len(self.task_joints)), self.task_v] = 1.0
             return J
-        oMref, oMout = d.oMf[self.reference_frame], d.oMf[self.task_frame]
+        if not self.outputs:  # closures only (an import being assembled)
+            return np.zeros((0, m.nv))
+        if len(self.outputs) == 1:
+            return self._output_jacobian(self.outputs[0])
+        return np.vstack([self._output_jacobian(o) for o in self.outputs])
+
+    def _output_jacobian(self, o: Output) -> np.ndarray:
+        """``(len(o.coordinates), nv)``: the output's coordinates, differentiated."""
+        m, d = self.model, self.data
+        oMref, oMout = d.oMf[o.reference], d.oMf[o.frame]
         refMout = oMref.inverse() * oMout
-        Jout = pin.getFrameJacobian(m, d, self.task_frame, _LOCAL)
-        Jref = pin.getFrameJacobian(m, d, self.reference_frame, _LOCAL)
+        Jout = pin.getFrameJacobian(m, d, o.frame, _LOCAL)
+        Jref = pin.getFrameJacobian(m, d, o.reference, _LOCAL)
         nu = Jout - refMout.inverse().action @ Jref  # twist of out relative to ref, in out's frame
         R = refMout.rotation
         lin, ang = R @ nu[:3], R @ nu[3:]  # in the reference frame
-        rpy = pin.rpy.matrixToRpy(R) if x_full_rpy is None else x_full_rpy
-        rates = pin.rpy.computeRpyJacobianInverse(rpy, pin.ReferenceFrame.WORLD) @ ang
-        return np.concatenate([lin, rates])[list(self.task_coordinates)]
+        rates = pin.rpy.computeRpyJacobianInverse(pin.rpy.matrixToRpy(R), pin.ReferenceFrame.WORLD) @ ang
+        return np.concatenate([lin, rates])[list(o.coordinates)]
 
     def actuator_value(self, q: np.ndarray) -> np.ndarray:
         return q[self.act_q] + self.offsets

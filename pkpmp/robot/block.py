@@ -2,9 +2,10 @@
 
 Two forms (``docs/robot-format.md``), one construction: a platform on a **virtual pose chain**
 (``<pose_chain>``: its pose coordinates are joint values, its legs get a closed form) and **any mechanism**
-(``<task>``: an output frame and its coordinates in a reference frame, closures between any two frames).
-Both are read into the same parts -- a :class:`~pkpmp.robot.description.Task`, closures, actuators, held
-joints, a workspace box and (perhaps) a home -- from which :func:`complete` computes, with free functions of
+(``<task>``: an output frame and its coordinates in a reference frame -- several ``<task>`` elements: a stacked
+task -- closures between any two frames). Both are read into the same parts -- the outputs
+(:class:`~pkpmp.robot.description.Task`), closures, actuators, held joints, a workspace box, (perhaps) a home
+and the configuration assembly starts from -- from which :func:`complete` computes, with free functions of
 :mod:`pkpmp.robot.inference`, the assembled home, the mobility and what the block did not state, before the
 frozen robot is built once.
 
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +25,28 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
 from pkpmp.mechanism.analysis import ASSEMBLY_TOL, loop_joints
-from pkpmp.mechanism.coordinates import COORDINATE_AXIS, POSE_CHAIN_ORDER, TASK_COORDINATES, TRANSLATIONS
+from pkpmp.mechanism.coordinates import (
+    COORDINATE_AXIS,
+    POSE_CHAIN_ORDER,
+    TASK_COORDINATES,
+    TRANSLATIONS,
+    coordinate_unit,
+)
 from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind, set_joint_value
 from pkpmp.mechanism.spherical import merge_sphericals
-from pkpmp.robot.description import Actuator, Closure, HeldJoint, Inferred, Leg, Robot, Task, build_mechanism
+from pkpmp.robot.description import (
+    Actuator,
+    Closure,
+    HeldJoint,
+    Inferred,
+    Leg,
+    Robot,
+    Task,
+    build_mechanism,
+    task_names,
+)
 from pkpmp.robot.inference import assemble_home, check_mobility, infer_workspace
+from pkpmp.robot.source import NO_OPTIONS, JointValue, LoadOptions
 from pkpmp.robot.xmltree import (
     build_urdf_model,
     check_tree,
@@ -39,7 +57,16 @@ from pkpmp.robot.xmltree import (
     urdf_limits,
 )
 
-__all__ = ["BLOCK_ELEMENTS", "COORDINATE_ATTRIBUTES", "Parts", "complete", "parse_robot"]
+__all__ = [
+    "BLOCK_ELEMENTS",
+    "BLOCK_VERSIONS",
+    "COORDINATE_ATTRIBUTES",
+    "Parts",
+    "complete",
+    "parse_robot",
+    "read_block",
+    "start_configuration",
+]
 
 #: the Pinocchio joint type of each pose-chain coordinate: prismatic or revolute along its axis (``PX``, ``RZ``...)
 _POSE_JOINT = {c: ("P" if c in TRANSLATIONS else "R") + "XYZ"[COORDINATE_AXIS[c].index(1)] for c in TASK_COORDINATES}
@@ -51,6 +78,7 @@ BLOCK_ELEMENTS: dict[str, set[str]] = {
     "closure": {"name", "tip", "anchor", "frame_a", "frame_b", "type"},
     "actuator": {"joint", "offset", "zero", "min", "max"},
     "hold": {"joint", "value"},
+    "home": {"joint", "value"},
     "spherical": {"joints"},
 }
 COORDINATE_ATTRIBUTES: set[str] = {"name", "joint", "min", "max", "home"}  # inside <pose_chain> or <task>
@@ -94,7 +122,7 @@ class Parts:
     source: str
     text: str
     model: pin.Model
-    task: Task
+    outputs: tuple[Task, ...]
     closures: tuple[Closure, ...]
     actuators: tuple[Actuator, ...]
     legs: tuple[Leg, ...]
@@ -104,38 +132,61 @@ class Parts:
     home: np.ndarray | None
     inferred: Mapping[str, str]
     sphericals: tuple[tuple[str, str, str], ...] = ()
+    start: Mapping[str, JointValue] = field(default_factory=dict)
 
 
-def parse_robot(text: str, source: str = "<string>", inferred: Mapping[str, str] | None = None) -> Robot:
+def parse_robot(
+    text: str,
+    source: str = "<string>",
+    inferred: Mapping[str, str] | None = None,
+    options: LoadOptions = NO_OPTIONS,
+) -> Robot:
     """Parse and validate URDF text with a ``pkpmp`` block (see :func:`pkpmp.robot.loader.load_robot`).
 
     Args:
         text: the URDF text.
         source: where it came from (for messages and :attr:`Robot.source`).
         inferred: notes ``what -> source`` of an importer that wrote the block (reported first).
+        options: what the user gives on top of the block (outputs, strokes, home, held joints, workspace).
 
     Raises:
         RobotDescriptionError: the message names the problem and what would be valid.
     """
-    parts = read_block(text, source)
+    parts = read_block(text, source, options)
     if inferred:
-        parts = Parts(**{**parts.__dict__, "inferred": {**inferred, **parts.inferred}})
+        parts = replace(parts, inferred={**inferred, **parts.inferred})
     return complete(parts)
 
 
-def read_block(text: str, source: str) -> Parts:
-    """The checked :class:`Parts` of URDF text with a ``pkpmp`` block.
+#: the versions of the ``<pkpmp>`` block this pkpmp reads
+BLOCK_VERSIONS = ("1", "2")
+
+
+def read_block(text: str, source: str, options: LoadOptions = NO_OPTIONS) -> Parts:
+    """The checked :class:`Parts` of URDF text with a ``pkpmp`` block, the user's ``options`` applied.
 
     Raises:
         RobotDescriptionError: the message names the problem and what would be valid.
     """
     root = parse_xml(text, source, "robot", "a URDF file")
     links, joints = check_tree(root)
-    block = root.find("pkpmp")
-    if block is None:
+    blocks = root.findall("pkpmp")
+    if not blocks:
         raise RobotDescriptionError(
             f"{source} has no <pkpmp> block: a parallel robot needs its pose chain, closures and "
             "actuators declared (see docs/robot-format.md)"
+        )
+    if len(blocks) > 1:
+        raise RobotDescriptionError(
+            f"{source} has {len(blocks)} <pkpmp> blocks; a description has one (merge them: pkpmp would read only "
+            "one and ignore the others)"
+        )
+    block = blocks[0]
+    version = block.get("version")
+    if version is not None and version not in BLOCK_VERSIONS:
+        raise RobotDescriptionError(
+            f"<pkpmp version={version!r}>: this pkpmp reads block versions {', '.join(BLOCK_VERSIONS)} "
+            "(docs/robot-format.md); a newer pkpmp wrote this file, or the version is a typo"
         )
     _check_block_schema(block)
     model = build_urdf_model(text, source)
@@ -154,15 +205,24 @@ def read_block(text: str, source: str) -> Parts:
             groups.append(group)  # type: ignore[arg-type]  # merge_sphericals checks there are three
         if groups:
             model, dropped = merge_sphericals(model, groups)
-            used = [task_el.get("frame"), task_el.get("reference")]
+            used = [el.get(k) for el in block.findall("task") for k in ("frame", "reference")]
             used += [el.get(k) for el in block.findall("closure") for k in ("frame_a", "frame_b")]
             if on_ball := next((f for f in used if f in dropped), None):
                 raise RobotDescriptionError(
                     f"frame {on_ball!r} is on a link inside a <spherical> triple; after the merge it has no place: "
                     "use a frame after the third joint"
                 )
-        return _mechanism_parts(root, block, model, joints, text, source, name, tuple(groups))
-    return _pose_chain_parts(root, block, model, links, joints, text, source, name)
+        parts = _mechanism_parts(root, block, model, joints, text, source, name, tuple(groups), options)
+    else:
+        if options.tasks or options.hold:
+            given = "--task" if options.tasks else "--hold"
+            raise RobotDescriptionError(
+                f"{given}: {source} is a pose-chain robot (<pose_chain>): its task is the pose of its platform and "
+                "every joint outside the legs is the pose chain's; --task and --hold are for general mechanisms "
+                "(<task>)"
+            )
+        parts = _pose_chain_parts(root, block, model, links, joints, text, source, name)
+    return _with_options(parts, options)
 
 
 def _pose_chain_parts(
@@ -201,7 +261,8 @@ def _pose_chain_parts(
             "(3 joint DoF per closed leg, e.g. universal + prismatic, or motor + universal elbow)"
         )
     task = Task(platform, root_link(root), pose_names, pose_joint_ids)
-    return Parts(name, source, text, model, task, closures, actuators, legs, (), lower, upper, home, {})
+    return Parts(name, source, text, model, (task,), closures, actuators, legs, (), lower, upper, home, {},
+                 start=_parse_start(block, model, joints))  # fmt: skip
 
 
 def complete(parts: Parts) -> Robot:
@@ -217,16 +278,18 @@ def complete(parts: Parts) -> Robot:
             strokes or the workspace.
     """
     p = parts
-    model, task, actuators = p.model, p.task, p.actuators
+    model, actuators = p.model, p.actuators
+    task = p.outputs[0]
+    coordinates = task_names(p.outputs)
     inferred = dict(p.inferred)
     offsets = np.array([a.offset + a.zero for a in actuators])
-    mech = build_mechanism(model, task, p.closures, actuators, p.held, offsets)
+    mech = build_mechanism(model, p.outputs, p.closures, actuators, p.held, offsets)
     names = [a.joint for a in actuators]
     lower, upper = np.array([a.lower for a in actuators]), np.array([a.upper for a in actuators])
     ws_lo, ws_hi = p.workspace_lower, p.workspace_upper
+    q = start_configuration(model, p.start, p.held)
     if task.joints:
         assert p.home is not None  # a pose chain gives its home (checked by _parse_pose_chain)
-        q = pin.neutral(model)
         q[[model.joints[j].idx_q for j in task.joints]] = p.home
         sol = mech.solve(q, task=p.home, max_iter=50)
         if not sol.residual < ASSEMBLY_TOL:
@@ -234,11 +297,9 @@ def complete(parts: Parts) -> Robot:
                 f"the home pose does not assemble (closure gap {sol.residual:.3g} m): check the anchors and legs"
             )
         home_q, home = sol.q, p.home
-        mobility = check_mobility(mech, home_q, names, task.coordinates)
+        mobility = check_mobility(mech, home_q, names, coordinates)
+        _check_home_strokes(mech.actuator_value(home_q), actuators)
     else:
-        q = pin.neutral(model)
-        for h in p.held:
-            set_joint_value(model, q, model.getJointId(h.joint), h.value)
         home_q = assemble_home(mech, [c.name for c in p.closures], (lower + upper) / 2, p.home, q0=q)
         mech.update(home_q)
         # a home the file gives is the definition (reached to Newton's 1e-12): keep it exactly, so that a file
@@ -246,23 +307,21 @@ def complete(parts: Parts) -> Robot:
         home = mech.task_value(home_q) if p.home is None else np.array(p.home, dtype=float)
         if p.home is None:
             inferred["home"] = "the mechanism assembled with every actuator at mid-stroke"
-        mobility = check_mobility(mech, home_q, names, task.coordinates)
-        qa_home = mech.actuator_value(home_q)
-        if np.any(qa_home < lower) or np.any(qa_home > upper):
-            raise RobotDescriptionError(
-                f"the home pose puts the actuators at {np.round(qa_home, 6).tolist()}, outside their strokes"
-            )
+        mobility = check_mobility(mech, home_q, names, coordinates)
+        _check_home_strokes(mech.actuator_value(home_q), actuators)
         if np.isnan(ws_lo).any() or np.isnan(ws_hi).any():
-            ws_lo, ws_hi, how = infer_workspace(mech, home_q, lower, upper, ws_lo, ws_hi)
+            ws_lo, ws_hi, how = infer_workspace(mech, home_q, lower, upper, ws_lo, ws_hi, coordinates)
             inferred["workspace"] = how
         if np.any(home < ws_lo) or np.any(home > ws_hi):
-            raise RobotDescriptionError(f"home {np.round(home, 6).tolist()} lies outside the workspace box")
+            out = [f"{c} {home[i]:.6g} not in {ws_lo[i]:.6g}..{ws_hi[i]:.6g} {coordinate_unit(c)}"
+                   for i, c in enumerate(coordinates) if not ws_lo[i] <= home[i] <= ws_hi[i]]  # fmt: skip
+            raise RobotDescriptionError(f"the home pose lies outside the workspace box: {'; '.join(out)}")
     return Robot(
         name=p.name,
         source=p.source,
         urdf_xml=p.text,
         model=model,
-        task=task,
+        outputs=p.outputs,
         closures=p.closures,
         actuators=actuators,
         legs=p.legs,
@@ -275,6 +334,38 @@ def complete(parts: Parts) -> Robot:
         inferred=Inferred.of(inferred),
         sphericals=p.sphericals,
     )
+
+
+def _check_home_strokes(qa_home: np.ndarray, actuators: tuple[Actuator, ...]) -> None:
+    """Refuse a home outside the strokes, naming each actuator out, its value and its stroke."""
+    out = [(a, v) for a, v in zip(actuators, qa_home) if not a.lower <= v <= a.upper]
+    if out:
+        scale = {"prismatic": (1e3, "mm"), "revolute": (180 / np.pi, "deg")}
+        what = "; ".join(
+            f"{a.joint} {v * scale[a.kind][0]:.3f} {scale[a.kind][1]} outside [{a.lower * scale[a.kind][0]:.3f}, "
+            f"{a.upper * scale[a.kind][0]:.3f}]"
+            for a, v in out
+        )
+        raise RobotDescriptionError(
+            f"the home pose puts the actuators outside their strokes: {what}; give strokes that contain home "
+            "(<actuator min max>, --stroke) or another home"
+        )
+
+
+def start_configuration(model: pin.Model, start: Mapping[str, JointValue], held: tuple[HeldJoint, ...]) -> np.ndarray:
+    """The configuration assembly starts from: the neutral one, the ``start`` values set (a spherical joint's from
+    its roll, pitch, yaw), the held joints at their values."""
+    q = pin.neutral(model)
+    for jn, value in start.items():
+        jid = model.getJointId(jn)
+        if isinstance(value, tuple):
+            iq = model.joints[jid].idx_q
+            q[iq : iq + 4] = pin.Quaternion(pin.rpy.rpyToMatrix(*value)).coeffs()
+        else:
+            set_joint_value(model, q, jid, value)
+    for h in held:
+        set_joint_value(model, q, model.getJointId(h.joint), h.value)
+    return q
 
 
 def _parse_pose_chain(
@@ -549,6 +640,7 @@ def _parse_held(
     joints: dict[str, ET.Element],
     closures: tuple[Closure, ...],
     actuators: tuple[Actuator, ...],
+    given: Mapping[str, float],
 ) -> tuple[tuple[HeldJoint, ...], dict[str, str]]:
     """Joints held at a value: the ones the block names, and every moving joint outside the loops
     that is not actuated (at 0, reported)."""
@@ -563,6 +655,13 @@ def _parse_held(
                 "continuous, prismatic) can be held at a value"
             )
         held[jn] = number_attribute(el, "value", f"hold {jn!r}") if el.get("value") is not None else 0.0
+    for jn, value in given.items():  # --hold: on top of the block's
+        if not model.existJointName(jn):
+            raise RobotDescriptionError("hold: " + did_you_mean("joint", jn, joints))
+        if joint_kind(model, model.getJointId(jn)) not in ONE_DOF:
+            raise RobotDescriptionError(f"hold joint {jn!r}: only 1-DoF joints (revolute, continuous, prismatic) "
+                                        "can be held at a value")  # fmt: skip
+        held[jn] = float(value)
     loops = _loop_joints(model, closures)
     actuated = {a.joint for a in actuators}
     for a in actuators:
@@ -591,20 +690,92 @@ def _mechanism_parts(
     text: str,
     source: str,
     name: str,
-    sphericals: tuple[tuple[str, str, str], ...] = (),
+    sphericals: tuple[tuple[str, str, str], ...],
+    options: LoadOptions,
 ) -> Parts:
-    """The general model: an output frame and its task coordinates, closures between any two frames."""
-    task_el = block.find("task")
-    assert task_el is not None  # read_block chose this form because there is one
-    task, ws_lo, ws_hi, task_home = _parse_task(task_el, model, root_link(root))
+    """The general model: outputs and their task coordinates, closures between any two frames."""
+    task_els = block.findall("task")
+    if options.tasks:  # the user's outputs replace the block's: FRAME:COORDS each (no inference here)
+        if missing := next((f for f, c in options.tasks if c is None), None):
+            raise RobotDescriptionError(
+                f"task {missing!r}: give its coordinates (--task {missing}:x,y,z...) for a pkpmp file; FRAME alone is "
+                "for descriptions pkpmp imports, which infer them"
+            )
+        task_els = [ET.Element("task", frame=f, coordinates=" ".join(c or ())) for f, c in options.tasks]
+    parsed = [_parse_task(el, model, root_link(root)) for el in task_els]
+    frames = [t.frame for t, *_ in parsed]
+    if len(set(frames)) != len(frames):
+        raise RobotDescriptionError(f"outputs {frames}: each output frame once (a stacked task has distinct outputs)")
+    outputs = tuple(t for t, *_ in parsed)
+    ws_lo = np.concatenate([lo for _, lo, _, _ in parsed])
+    ws_hi = np.concatenate([hi for _, _, hi, _ in parsed])
+    homes = [h for *_, h in parsed]
+    if any(h is None for h in homes) and not all(h is None for h in homes):
+        raise RobotDescriptionError("task home: give a home for every output's coordinates, or for none")
+    task_home = None if homes[0] is None else np.concatenate([h for h in homes if h is not None])
     closures = _parse_general_closures(block, model)
     actuators, inferred = _parse_general_actuators(block, model, joints)
-    if len(actuators) < len(task.coordinates):
+    n_task = len(ws_lo)
+    if len(actuators) < n_task:
         raise RobotDescriptionError(
-            f"{len(actuators)} actuators for {len(task.coordinates)} task coordinates {list(task.coordinates)}: "
+            f"{len(actuators)} actuators for {n_task} task coordinates {list(task_names(outputs))}: "
             "a mechanism needs at least one actuator per task coordinate"
         )
-    held, held_inferred = _parse_held(block, model, joints, closures, actuators)
+    held, held_inferred = _parse_held(block, model, joints, closures, actuators, options.hold)
     inferred.update(held_inferred)
-    return Parts(name, source, text, model, task, closures, actuators, (), held, ws_lo, ws_hi, task_home, inferred,
-                 sphericals)  # fmt: skip
+    return Parts(name, source, text, model, outputs, closures, actuators, (), held, ws_lo, ws_hi, task_home, inferred,
+                 sphericals, start=_parse_start(block, model, joints))  # fmt: skip
+
+
+def _parse_start(block: ET.Element, model: pin.Model, joints: dict[str, ET.Element]) -> dict[str, JointValue]:
+    """``<home joint=... value=...>``: the configuration assembly starts from (a spherical joint's value is its
+    roll, pitch, yaw)."""
+    out: dict[str, JointValue] = {}
+    for el in block.findall("home"):
+        jn = el.get("joint", "")
+        if not model.existJointName(jn):
+            raise RobotDescriptionError("<home>: " + did_you_mean("joint", jn, [*joints, *model.names[1:]]))
+        try:
+            values = [float(v) for v in el.get("value", "").split()]
+        except ValueError as e:
+            raise RobotDescriptionError(f"<home joint={jn!r}>: value={el.get('value')!r} is not numbers") from e
+        kind = joint_kind(model, model.getJointId(jn))
+        want = 3 if kind == "spherical" else 1
+        if len(values) != want or not np.all(np.isfinite(values)):
+            raise RobotDescriptionError(
+                f"<home joint={jn!r}>: give {'roll pitch yaw [rad]' if want == 3 else 'one finite value [m or rad]'} "
+                f"for this {kind} joint, got {el.get('value')!r}"
+            )
+        out[jn] = (values[0], values[1], values[2]) if want == 3 else values[0]
+    return out
+
+
+def _with_options(parts: Parts, options: LoadOptions) -> Parts:
+    """The user's strokes, workspace and start values applied on top of the block's (checked against it)."""
+    p = parts
+    model = p.model
+    actuators = list(p.actuators)
+    inferred = dict(p.inferred)
+    for jn, (lo, hi) in options.strokes.items():
+        k = next((i for i, a in enumerate(actuators) if a.joint == jn), None)
+        if k is None:
+            raise RobotDescriptionError(
+                f"stroke given for {jn!r}, which is not an actuator ({', '.join(a.joint for a in actuators)})"
+            )
+        actuators[k] = replace(actuators[k], lower=lo, upper=hi)
+        inferred[f"stroke {jn}"] = "given"
+    ws_lo, ws_hi = p.workspace_lower.copy(), p.workspace_upper.copy()
+    names = task_names(p.outputs)
+    for coord, (lo, hi) in options.workspace.items():
+        if coord not in names:
+            raise RobotDescriptionError(f"workspace given for {coord!r}; the task coordinates are {', '.join(names)}")
+        ws_lo[names.index(coord)], ws_hi[names.index(coord)] = lo, hi
+    start = dict(p.start)
+    for jn, value in options.home.items():
+        if not model.existJointName(jn):
+            raise RobotDescriptionError("home: " + did_you_mean("joint", jn, model.names[1:]))
+        start[jn] = value
+    if options.home:
+        inferred["start"] = "the configuration given (--home), then assembled"
+    return replace(p, actuators=tuple(actuators), workspace_lower=ws_lo, workspace_upper=ws_hi, start=start,
+                   inferred=inferred)  # fmt: skip

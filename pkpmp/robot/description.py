@@ -27,7 +27,7 @@ import pinocchio as pin
 from pkpmp.mechanism.closures import ClosureSpec
 from pkpmp.mechanism.coordinates import TASK_COORDINATES, angular_mask, is_angular, pose_vector
 from pkpmp.mechanism.joints import frame_id
-from pkpmp.mechanism.mechanism import Mechanism, Mobility
+from pkpmp.mechanism.mechanism import Mechanism, Mobility, Output
 from pkpmp.mechanism.spherical import spherical_candidates
 
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "Robot",
     "Task",
     "build_mechanism",
+    "task_names",
 ]
 
 #: resolution of :attr:`Robot.geometry_hash` [m, rad, unit-axis components]
@@ -167,8 +168,9 @@ class Robot:
         source: where it was loaded from (a path, or ``bundled:<name>``).
         urdf_xml: the URDF text (tree + ``pkpmp`` block).
         model: the Pinocchio model of the open tree.
-        task: what PMP moves (for a pose-chain robot: the platform in the base, its pose coordinates, the
-            chain's joints).
+        outputs: what PMP moves: one output (for a pose-chain robot: the platform in the base, its pose
+            coordinates, the chain's joints) or several (a quadruped's feet), their coordinates stacked
+            into the task vector in this order.
         closures, actuators, legs: the closed-loop description (legs in actuator order; only platform robots
             on a pose chain have legs).
         held: joints outside the loops held at a value.
@@ -185,7 +187,7 @@ class Robot:
     source: str
     urdf_xml: str
     model: pin.Model
-    task: Task
+    outputs: tuple[Task, ...]
     closures: tuple[Closure, ...]
     actuators: tuple[Actuator, ...]
     legs: tuple[Leg, ...]
@@ -200,9 +202,15 @@ class Robot:
 
     # --- the task ------------------------------------------------------------------------------
     @property
+    def task(self) -> Task:
+        """The (first) output: the only one unless the task is stacked (:attr:`outputs`)."""
+        return self.outputs[0]
+
+    @property
     def pose_names(self) -> tuple[str, ...]:
-        """Task coordinate names in task-vector order (``task.coordinates``)."""
-        return self.task.coordinates
+        """Task coordinate names in task-vector order: an output's coordinates, or for a stacked task every
+        output's as ``FRAME.COORD``."""
+        return task_names(self.outputs)
 
     @property
     def pose_joint_ids(self) -> tuple[int, ...]:
@@ -311,7 +319,7 @@ class Robot:
         placements: a calibration's trial geometry) and actuator offsets."""
         return build_mechanism(
             self.model if model is None else model,
-            self.task,
+            self.outputs,
             self.closures,
             self.actuators,
             self.held,
@@ -343,8 +351,11 @@ class Robot:
         columns for conditioning (the platform-anchor radius of a Stewart platform)."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, self.home_q)
-        out = data.oMf[self.frame_id(self.task.frame)].translation
-        r = [np.linalg.norm(data.oMf[self.frame_id(c.frame_b)].translation - out) for c in self.closures]
+        outs = [data.oMf[self.frame_id(o.frame)].translation for o in self.outputs]
+        # each closure point's distance from its nearest output (one output: from it)
+        r = [
+            min(np.linalg.norm(data.oMf[self.frame_id(c.frame_b)].translation - p) for p in outs) for c in self.closures
+        ]
         return float(max(np.mean(r) if r else 0.0, 1e-3))
 
     @cached_property
@@ -381,7 +392,8 @@ class Robot:
         for c in self.closures:  # a 3-D closure hashes as before the general model (checkpoints stay valid)
             h.update(f"closure:{c.name}:{c.tip}:{c.anchor}{'' if c.kind == '3d' else ':' + c.kind}".encode())
         if not self.pose_joint_ids:
-            h.update(f"task:{self.task.frame}:{self.task.reference}:{','.join(self.task.coordinates)}".encode())
+            for o in self.outputs:  # one output hashes as before stacked tasks
+                h.update(f"task:{o.frame}:{o.reference}:{','.join(o.coordinates)}".encode())
         for held in self.held:
             h.update(f"held:{held.joint}".encode())
             num(held.value)
@@ -402,9 +414,12 @@ class Robot:
         scale = {"prismatic": 1e3, "revolute": 180.0 / np.pi}
         kinds = {k: sum(c.kind == k for c in self.closures) for k in ("3d", "6d")}
         chain = " (a virtual pose chain)" if self.pose_joint_ids else ""
-        lines = [
-            f"robot      {self.name}  ({self.source})",
-            f"task       [{' '.join(self.pose_names)}] of frame {self.task.frame!r} in {self.task.reference!r}{chain}",
+        lines = [f"robot      {self.name}  ({self.source})"]
+        lines += [
+            f"task       [{' '.join(o.coordinates)}] of frame {o.frame!r} in {o.reference!r}{chain}"
+            for o in self.outputs
+        ]
+        lines += [
             f"closures   {len(self.closures)} ({kinds['3d']} x 3-D point, {kinds['6d']} x 6-D frame)"
             + (f"; {len(self.legs)} platform legs" if self.legs else ""),
             f"actuators  {self.n_act} ({self.actuator_kind})",
@@ -439,9 +454,17 @@ class Robot:
         return "\n".join(lines)
 
 
+def task_names(outputs: tuple[Task, ...]) -> tuple[str, ...]:
+    """The task vector's coordinate names: one output's coordinates, or ``FRAME.COORD`` of each output of a
+    stacked task."""
+    if len(outputs) == 1:
+        return outputs[0].coordinates
+    return tuple(f"{o.frame}.{c}" for o in outputs for c in o.coordinates)
+
+
 def build_mechanism(
     model: pin.Model,
-    task: Task,
+    outputs: tuple[Task, ...],
     closures: tuple[Closure, ...],
     actuators: tuple[Actuator, ...],
     held: tuple[HeldJoint, ...],
@@ -450,14 +473,22 @@ def build_mechanism(
     """The :class:`~pkpmp.mechanism.Mechanism` of a description's parts (the loader's, before the
     :class:`Robot` exists, and :meth:`Robot.build_mechanism`)."""
     specs = tuple(ClosureSpec(frame_id(model, c.frame_a), frame_id(model, c.frame_b), c.kind) for c in closures)
+    chain = outputs[0].joints if len(outputs) == 1 else ()
     return Mechanism(
         model,
         specs,
         tuple(model.getJointId(a.joint) for a in actuators),
         offsets,
         held_joints=tuple(model.getJointId(h.joint) for h in held),
-        task_frame=frame_id(model, task.frame),
-        reference_frame=frame_id(model, task.reference),
-        task_coordinates=tuple(TASK_COORDINATES.index(c) for c in task.coordinates),
-        task_joints=task.joints,
+        task_joints=chain,
+        outputs=()
+        if chain
+        else tuple(
+            Output(
+                frame_id(model, o.frame),
+                frame_id(model, o.reference),
+                tuple(TASK_COORDINATES.index(c) for c in o.coordinates),
+            )
+            for o in outputs
+        ),  # fmt: skip
     )

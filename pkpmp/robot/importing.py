@@ -32,8 +32,10 @@ What the source does not say, and the rule for it (each reported by ``pkpmp chec
 from __future__ import annotations
 
 import itertools
+import re
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
@@ -51,10 +53,12 @@ from pkpmp.mechanism.closures import ClosureSpec
 from pkpmp.mechanism.coordinates import ANGULAR, TASK_COORDINATES, angular_mask
 from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind
 from pkpmp.mechanism.linalg import independent_rows, inverse_condition_number
-from pkpmp.mechanism.mechanism import Mechanism
+from pkpmp.mechanism.mechanism import Mechanism, Output
 from pkpmp.mechanism.spherical import merge_sphericals, spherical_candidates
+from pkpmp.robot.block import start_configuration
+from pkpmp.robot.description import HeldJoint
 from pkpmp.robot.inference import worst_closure
-from pkpmp.robot.source import ImportSource, StrokeSpecs, parse_strokes, parse_task
+from pkpmp.robot.source import NO_OPTIONS, ImportSource, JointValue, LoadOptions
 from pkpmp.robot.xmltree import (
     build_urdf_model,
     check_tree,
@@ -201,137 +205,365 @@ def _better_centre(mech: Mechanism, q0: np.ndarray, movable: list[int], kinds: S
 
 #: the workspace and home ``pkpmp import`` writes: ``(lower, upper, home, notes what -> source)``
 WorkspaceNotes = tuple[np.ndarray, np.ndarray, np.ndarray, Mapping[str, str]]
+#: names a declared output carries (case-insensitively, as a word): ``docs/robot-format.md``
+OUTPUT_WORDS = ("effector", "end_effector", "tcp", "tool", "foot", "toe", "platform", "ee")
+#: seeded restarts of an assembly that does not close from the start configuration
+RESTARTS = 5
+
+
+@dataclass(frozen=True)
+class _Output:
+    frame: str
+    reference: str
+    coordinates: tuple[str, ...]
+    axes_link: str = ""  # URDF text of a task_axes link, if one was added
+    note: str = ""  # how the reference was chosen
 
 
 def build_pkpmp_text(
     src: ImportSource,
-    task: str | None = None,
-    strokes: StrokeSpecs | None = None,
+    options: LoadOptions = NO_OPTIONS,
     workspace: WorkspaceNotes | None = None,
+    home_q: Mapping[str, JointValue] | None = None,
 ) -> tuple[str, dict[str, str]]:
     """The pkpmp-format URDF text of an import source, and what was inferred (``what -> source``).
 
     Args:
         src: what the importer read.
-        task: ``"FRAME:COORDS"`` to give the task instead of inferring it.
-        strokes: strokes to give instead of the URDF limits or the default (:func:`parse_strokes`).
+        options: the user's outputs, strokes, start configuration and held joints, instead of inferring them.
         workspace: ``(lower, upper, home, notes)`` of the task coordinates to write in the block (what
             ``pkpmp import`` found by loading the text once without them); ``notes``: ``what -> source``.
+        home_q: joint values to write as the block's start configuration instead of the source's (``pkpmp
+            import`` writes the assembled home, so the file assembles on the same branch as its source).
 
     Raises:
         RobotDescriptionError: a closure frame or motor that does not exist (close names listed), a motor
-            that is not a revolute or prismatic joint, closures that cannot be assembled (the gap reached and
-            the pair), a task that cannot be inferred.
+            that is not a revolute or prismatic joint, closures that cannot be assembled (the gap reached, the
+            pair, and how to give a start configuration), a task that cannot be inferred.
     """
-    given_task, given_strokes = parse_task(task), parse_strokes(strokes)
     root = parse_xml(src.urdf_text, src.source, "robot", "a URDF file")
     if root.find("pkpmp") is not None:
         raise RobotDescriptionError(f"{src.source} already has a <pkpmp> block; load it without a closure file")
     _, joints = check_tree(root)
     inferred = dict(src.inferred)
     model = build_urdf_model(src.urdf_text, src.source)
-    _check_names(model, src, joints, given_strokes)
-    used = {f for c in src.closures for f in c[:2]} | ({given_task[0]} if given_task else set())
+    _check_names(model, src, joints, options)
+    used = {f for c in src.closures for f in c[:2]} | {f for f, _ in options.tasks}
     groups = _auto_sphericals(model, src, used)
     for g in groups[len(src.sphericals) :]:
         inferred[f"spherical {g[-1]}"] = (f"revolutes {' '.join(g)} meet in a point and are joined by massless links: "
                                           "one ball joint")  # fmt: skip
     model = merge_sphericals(model, groups)[0] if groups else model
     specs = tuple(ClosureSpec(frame_id(model, a), frame_id(model, b), k) for a, b, k in src.closures)
-    motor_ids = tuple(model.getJointId(m) for m in src.motors)
     loops = loop_joints(model, [(c.frame_a, c.frame_b) for c in specs])
-    held = tuple(j for j in range(1, model.njoints) if j not in loops and j not in motor_ids and model.joints[j].nv)
+    start = {**src.start, **options.home}
+    if src.start_source and any(np.any(np.asarray(v) != 0.0) for v in src.start.values()):
+        inferred["start"] = f"{src.start_source}, then assembled"
+    if options.home:
+        inferred["start"] = "the configuration given (--home), then assembled"
+    held_values = _held_motors(src, options, inferred)
+
+    def driven(held_now: Mapping[str, float]) -> tuple[list[str], tuple[int, ...], tuple[int, ...]]:
+        """The motors still driven, their joint ids, and every joint held (outside the loops, not driven)."""
+        ms = [m for m in src.motors if m not in held_now]
+        ids = tuple(model.getJointId(m) for m in ms)
+        named = {model.getJointId(n) for n in held_now}  # --hold and the source's fixed joints, in loops too
+        still = tuple(j for j in range(1, model.njoints)
+                      if j in named or (j not in loops and j not in ids and model.joints[j].nv))  # fmt: skip
+        return ms, ids, still
+
+    motors, motor_ids, held = driven(held_values)
     for j in held:
         if joint_kind(model, j) not in ONE_DOF:
             raise RobotDescriptionError(
                 f"joint {model.names[j]!r} ({model.joints[j].shortname()}) is outside every loop and not actuated: "
                 "pkpmp would hold it, which needs a 1-DoF joint"
             )
-    zeros = np.zeros(len(motor_ids))
-    plain = Mechanism(model, specs, motor_ids, zeros, held_joints=held)
-    sol = plain.solve(pin.neutral(model), max_iter=200)
-    if not sol.residual < ASSEMBLY_TOL:
-        pairs = [f"[{a}, {b}] ({k})" for a, b, k in src.closures]
-        raise RobotDescriptionError(
-            f"cannot assemble {src.source}: {worst_closure(plain, sol.q, pairs)} after Newton from the zero "
-            "configuration; check the closure pairs and their types"
-        )
-    q0 = sol.q
-    if given_task:
-        frame, coords = given_task
-        find_frame(model, frame, "task frame")
-        rule = "given"
-    else:
-        frame, rule = _task_frame_rule(model, root, src, moving_joints(plain, q0))
-        coords = None
-    n_free = len(independent_actuators(plain, q0))
+        held_values.setdefault(model.names[j], _scalar(start.get(model.names[j], 0.0)))
+    q_start = start_configuration(model, {k: v for k, v in start.items() if k not in held_values},
+                                  tuple(HeldJoint(k, v) for k, v in held_values.items()))  # fmt: skip
+    plain = Mechanism(model, specs, motor_ids, np.zeros(len(motor_ids)), held_joints=held)
+    # motors outside the loops do not enter the closures: assembly leaves them at their start values
+    q0 = _assemble(plain, q_start, src, inferred)
+    frames, given, rule = _output_frames(model, root, src, options, plain, q0)
+    appendages = _serial_appendages(model, motors, loops, specs, frames, start, inferred)
+    if appendages:
+        held_values.update(appendages)
+        motors, motor_ids, held = driven(held_values)
+        plain = Mechanism(model, specs, motor_ids, np.zeros(len(motor_ids)), held_joints=held)
+    outputs = _outputs(model, root, frames, given, rule, plain, q0, inferred)
 
-    def task_mechanism(ref_frame: int, coordinates: tuple[int, ...]) -> Mechanism:
-        return Mechanism(model, specs, motor_ids, zeros, held_joints=held, task_frame=frame_id(model, frame),
-                         reference_frame=ref_frame, task_coordinates=coordinates)  # fmt: skip
+    def task_mechanism(outs: list[_Output], actuated: tuple[int, ...]) -> Mechanism:
+        o = tuple(Output(frame_id(model, x.frame), frame_id(model, x.reference),
+                         tuple(TASK_COORDINATES.index(c) for c in x.coordinates)) for x in outs)  # fmt: skip
+        return Mechanism(model, specs, actuated, np.zeros(len(actuated)), held_joints=held, outputs=o)
 
-    ref = root_link(root)
-    pick = coords or _greedy_coordinates(task_mechanism(frame_id(model, ref), tuple(range(6))), q0, n_free)
-    extra, axes_note = "", None
-    if any(c in ANGULAR for c in pick):
-        # rpy of a CAD frame is often near pitch = +-90 deg (the rpy singularity) or roll = 180 deg (the wrap):
-        # express the task in the base's axes turned by the quarter turns nearest the output frame at home
-        plain.update(q0)
-        R = (plain.data.oMf[frame_id(model, ref)].inverse() * plain.data.oMf[frame_id(model, frame)]).rotation
-        P = _nearest_quarter_turns(R)
-        if not np.allclose(P, np.eye(3)):
-            axes = _unused_name(root, "task_axes")
-            rpy = pin.rpy.matrixToRpy(P)
-            extra = (f'  <link name="{axes}"/>\n  <joint name="{axes}_joint" type="fixed">\n    <origin xyz="0 0 0" '
-                     f'rpy="{" ".join(repr(float(v)) for v in rpy)}"/>\n    <parent link="{ref}"/>\n'
-                     f'    <child link="{axes}"/>\n  </joint>\n')  # fmt: skip
-            # the frame the URDF link will make; ``plain`` is not used after this (its pin.Data has one frame less)
-            model.addFrame(pin.Frame(axes, 0, 0, pin.SE3(P, np.zeros(3)), pin.FrameType.BODY))
-            turn = np.round(np.degrees(rpy), 1).tolist()
-            axes_note = (f"axes {axes!r}: the axes of {ref!r} turned by rpy {turn} deg (the quarter turns nearest "
-                         f"{frame!r} at home), so that roll, pitch and yaw start near 0, away from the rpy singularity "
-                         "at pitch +-90 deg")  # fmt: skip
-            ref = axes
-            pick = coords or _greedy_coordinates(task_mechanism(frame_id(model, ref), tuple(range(6))), q0, n_free)
-    coords = pick
-    inferred["task"] = rule if given_task else (
-        f"frame {frame!r}: {rule}; coordinates {' '.join(coords)}: each that the actuators move independently of "
-        "the ones before, one per independent actuator")  # fmt: skip
-    if axes_note:
-        inferred["task reference"] = axes_note
-
+    # redundant serial motors (a yaw joint under a full 6-DoF mechanism): held, outside the loops only
+    free = task_mechanism(outputs, motor_ids).mobility(q0).actuators_free
+    if len(free):
+        serial = [i for i, j in enumerate(motor_ids) if j not in loops]
+        redundant = [motors[i] for i in serial if any(abs(d[plain.act_v[i]]) > 1e-6 for d in free)]
+        for m in redundant:
+            held_values[m] = _scalar(start.get(m, 0.0))
+            inferred[f"held {m}"] = (
+                "an actuated joint outside every loop that the other actuators make redundant for the task: held at "
+                f"{held_values[m]:g} (--hold {m}=VALUE to change)"
+            )
+        if redundant:
+            motors, motor_ids, held = driven(held_values)
+            plain = Mechanism(model, specs, motor_ids, np.zeros(len(motor_ids)), held_joints=held)
     kinds = [joint_kind(model, j) for j in motor_ids]
-    limits = {m: given_strokes.get(m) or urdf_limits(joints, m) for m in src.motors}
+    limits = {m: _motor_limits(m, src, options, joints) for m in motors}
     centre, conditioning = q0, (0.0, 0.0)
     if any(v is None for v in limits.values()):
-        mech = task_mechanism(frame_id(model, ref), tuple(TASK_COORDINATES.index(c) for c in coords))
-        mech.update(q0)  # not ``plain``: its pin.Data predates the task-axes frame
-        out = mech.data.oMf[frame_id(model, frame)].translation
-        length = max(float(np.mean([np.linalg.norm(mech.data.oMf[c.frame_b].translation - out) for c in specs])),
-                     1e-3)  # fmt: skip
-        angular = angular_mask(coords)
-        movable = [i for i, m in enumerate(src.motors) if limits[m] is None]
+        mech = task_mechanism(outputs, motor_ids)
+        mech.update(q0)
+        outs = [mech.data.oMf[frame_id(model, o.frame)].translation for o in outputs]
+        length = max(float(np.mean([min(np.linalg.norm(mech.data.oMf[c.frame_b].translation - p) for p in outs)
+                                    for c in specs])), 1e-3)  # fmt: skip
+        angular = angular_mask([c for o in outputs for c in o.coordinates])
+        movable = [i for i, m in enumerate(motors) if limits[m] is None]
         centre, before, after = _better_centre(mech, q0, movable, kinds, angular, length)
         conditioning = (before, after)
     a0, a = plain.actuator_value(q0), plain.actuator_value(centre)
     stroke_lines = []
-    for i, m in enumerate(src.motors):
+    for i, m in enumerate(motors):
         limit = limits[m]
-        if m in given_strokes:
-            (lo, hi), how = given_strokes[m], "given"
+        if m in options.strokes:
+            (lo, hi), how = options.strokes[m], "given"
         elif limit is not None:
-            (lo, hi), how = limit, "the URDF joint limits"
+            (lo, hi), how = limit, "the source's joint limits"
         else:
             lo, hi, how = _default_stroke(float(a[i]), float(a0[i]), kinds[i], conditioning)
         inferred[f"stroke {m}"] = how
         stroke_lines.append((m, lo, hi, how))
-    block = _block_xml(src, frame, ref, coords, stroke_lines, groups, inferred, workspace)
-    return _with_block(src, extra + block), inferred
+    start_written = dict(home_q) if home_q is not None else {k: v for k, v in start.items() if k not in held_values}
+    block = _block_xml(src, outputs, stroke_lines, groups, inferred, held_values, start_written, workspace)
+    return _with_block(src, "".join(o.axes_link for o in outputs) + block), inferred
 
 
-def _check_names(
-    model: pin.Model, src: ImportSource, joints: dict[str, ET.Element], given_strokes: dict[str, tuple[float, float]]
-) -> None:
+def _scalar(value: JointValue) -> float:
+    return float(value if not isinstance(value, tuple) else value[0])
+
+
+def _held_motors(src: ImportSource, options: LoadOptions, inferred: dict[str, str]) -> dict[str, float]:
+    """Motors held rather than driven before anything is inferred: those the source fixes and the user's
+    (``--hold``)."""
+    held: dict[str, float] = {}
+    for m, v in src.fixed.items():
+        held[m] = v
+        inferred[f"held {m}"] = f"fixed by the source at {v:g}"
+    for m, v in options.hold.items():
+        held[m] = float(v)
+        inferred[f"held {m}"] = "given (--hold)"
+    return held
+
+
+def _serial_appendages(
+    model: pin.Model,
+    motors: Sequence[str],
+    loops: set[int],
+    specs: tuple[ClosureSpec, ...],
+    frames: Sequence[str],
+    start: Mapping[str, JointValue],
+    inferred: dict[str, str],
+) -> dict[str, float]:
+    """Motors outside every loop whose subtree carries no closure and no output (an antenna, a gripper beside
+    the mechanism): held at their start values."""
+    carried = {model.frames[f].parentJoint for c in specs for f in (c.frame_a, c.frame_b)}
+    carried |= {model.frames[frame_id(model, f)].parentJoint for f in frames}
+    held: dict[str, float] = {}
+    for m in motors:
+        j = model.getJointId(m)
+        subtree = {k for k in range(1, model.njoints) if j in model.supports[k]}
+        if j not in loops and not subtree & carried:
+            held[m] = _scalar(start.get(m, 0.0))
+            inferred[f"held {m}"] = (
+                "an actuated joint outside every loop that carries neither a closure nor an output (a serial "
+                f"appendage): held at {held[m]:g} (--hold {m}=VALUE to change)"
+            )
+    return held
+
+
+def _motor_limits(
+    m: str, src: ImportSource, options: LoadOptions, joints: dict[str, ET.Element]
+) -> tuple[float, float] | None:
+    if m in options.strokes:
+        return options.strokes[m]
+    if m in src.limits:
+        return src.limits[m]
+    return urdf_limits(joints, m)
+
+
+def _assemble(plain: Mechanism, q_start: np.ndarray, src: ImportSource, inferred: dict[str, str]) -> np.ndarray:
+    """The closures closed from the start configuration (least-squares Newton: the assembly nearest it); where
+    that fails, from :data:`RESTARTS` seeded perturbations of it, the one used reported.
+
+    Raises:
+        RobotDescriptionError: none closes: the closure left most open, and how to give a start configuration.
+    """
+    sol = plain.solve(q_start, max_iter=200)
+    if sol.residual < ASSEMBLY_TOL:
+        return sol.q
+    rng = np.random.default_rng(0)
+    best = sol
+    for k in range(RESTARTS):
+        dv = np.zeros(plain.model.nv)
+        dv[plain.free_v] = rng.normal(0.0, 0.3, len(plain.free_v))
+        trial = plain.solve(pin.integrate(plain.model, q_start, dv), max_iter=200)
+        if trial.residual < ASSEMBLY_TOL:
+            inferred["assembly"] = (f"Newton from the start configuration did not close the loops; restart {k + 1} "
+                                    f"of {RESTARTS} (seeded perturbations of 0.3 rad or m) did: check the branch, or "
+                                    "give the start (--home JOINT=VALUE)")  # fmt: skip
+            return trial.q
+        if trial.residual < best.residual:
+            best = trial
+    pairs = [f"[{a}, {b}] ({k})" for a, b, k in src.closures]
+    where = src.start_source or "the zero configuration"
+    raise RobotDescriptionError(
+        f"cannot assemble {src.source}: {worst_closure(plain, best.q, pairs)} after Newton from {where} and "
+        f"{RESTARTS} seeded restarts; give the configuration the mechanism is in (--home JOINT=VALUE, repeatable; "
+        "a <home joint= value=> in a pkpmp block; an MJCF keyframe named 'home'), or check the closure pairs and "
+        "their types"
+    )
+
+
+def _declared_outputs(model: pin.Model, root: ET.Element, src: ImportSource, moving: set[int]) -> list[str]:
+    """Links and frames whose name carries one of :data:`OUTPUT_WORDS` as a word, that move with the actuators
+    and are not closure frames: what the source declares as its outputs, one per moving body. Markers first
+    (links that end the tree: a ``foot`` frame fixed to ``foot_part``), then bodies in file order (a linkage
+    bar that CAD named after the part it drives comes after the marker of that part)."""
+    closure_frames = {f for c in src.closures for f in c[:2]}
+    has_child = {joint_link(j, "parent") for j in root.findall("joint")}
+    out: dict[int, str] = {}
+    for el in sorted(root.findall("link"), key=lambda el: el.get("name", "") in has_child):  # stable: markers first
+        name = el.get("name", "")
+        words = {w.rstrip("0123456789") for w in re.split(r"[^a-z0-9]+", name.lower())}  # tool0, foot_1: words
+        words |= {"end_effector"} if "end_effector" in name.lower() else set()
+        fid = frame_id(model, name)
+        if name in closure_frames or not words & set(OUTPUT_WORDS) or fid < 0:
+            continue
+        joint = model.frames[fid].parentJoint
+        if joint in moving and joint not in out:
+            out[joint] = name
+    return list(out.values())
+
+
+def _output_frames(
+    model: pin.Model, root: ET.Element, src: ImportSource, options: LoadOptions, plain: Mechanism, q0: np.ndarray
+) -> tuple[list[str], dict[str, tuple[str, ...]], str]:
+    """The output frames, the coordinates given for them, and the rule that chose them: the user's, else the
+    source's declared outputs (:data:`OUTPUT_WORDS`), else the module's rule."""
+    if options.tasks:
+        for f, _ in options.tasks:
+            find_frame(model, f, "task frame")
+        return [f for f, _ in options.tasks], {f: c for f, c in options.tasks if c}, "given"
+    moving = moving_joints(plain, q0)
+    frames = _declared_outputs(model, root, src, moving)
+    if frames:
+        return frames, {}, f"declared by name (one of {', '.join(OUTPUT_WORDS)} as a word)"
+    frame, rule = _task_frame_rule(model, root, src, moving)
+    return [frame], {}, rule
+
+
+def _outputs(
+    model: pin.Model,
+    root: ET.Element,
+    frames: Sequence[str],
+    given: Mapping[str, tuple[str, ...]],
+    rule: str,
+    plain: Mechanism,
+    q0: np.ndarray,
+    inferred: dict[str, str],
+) -> list[_Output]:
+    """The outputs on ``frames``: each one's reference (the root link, its axes turned by quarter turns where
+    the task has angles) and coordinates (``given``, else greedy across the outputs in order)."""
+    n_free = len(independent_actuators(plain, q0))
+    ref = root_link(root)
+    taken = {el.get("name") for el in (*root.findall("link"), *root.findall("joint"))}
+    outputs: list[_Output] = []
+    unused: list[str] = []
+    for f in frames:
+        if sum(len(o.coordinates) for o in outputs) >= n_free and rule != "given":
+            unused.append(f)
+            continue
+        coords = given.get(f)
+        probe = list(outputs) + [_Output(f, ref, coords or TASK_COORDINATES)]
+        pick = coords or _greedy(model, plain, q0, probe, n_free)
+        out = _Output(f, ref, pick)
+        if any(c in ANGULAR for c in pick):
+            out = _turned_axes(model, plain, q0, out, taken)
+            if coords is None:
+                pick = _greedy(model, plain, q0, [*outputs, replace(out, coordinates=TASK_COORDINATES)], n_free)
+                out = replace(out, coordinates=pick)
+        if not out.coordinates:
+            raise RobotDescriptionError(
+                f"output {f!r}: the actuators move none of its coordinates (the other outputs take every independent "
+                "actuator); give its coordinates (--task FRAME:COORDS)"
+            )
+        outputs.append(out)
+    for o in outputs:
+        what = "task" if len(outputs) == 1 else f"task {o.frame}"
+        inferred[what] = rule if rule == "given" and given.get(o.frame) else (
+            f"frame {o.frame!r}: {rule}; coordinates {' '.join(o.coordinates)}: each that the actuators move "
+            "independently of the ones before, one per independent actuator")  # fmt: skip
+        if o.note:
+            inferred["task reference" if len(outputs) == 1 else f"task reference {o.frame}"] = o.note
+    if unused:
+        inferred["task unused"] = (f"declared by name but not outputs, the ones before taking every independent "
+                                   f"actuator: {', '.join(unused)} (--task to choose)")  # fmt: skip
+    return outputs
+
+
+def _greedy(model: pin.Model, plain: Mechanism, q0: np.ndarray, outs: list[_Output], n: int) -> tuple[str, ...]:
+    """The last output's coordinates: of its candidates, each that the actuators move independently of the
+    coordinates before it (the earlier outputs' chosen ones first), up to ``n`` in all."""
+    specs = tuple(
+        Output(
+            frame_id(model, o.frame),
+            frame_id(model, o.reference),
+            tuple(TASK_COORDINATES.index(c) for c in o.coordinates),
+        )
+        for o in outs
+    )
+    mech = Mechanism(model, plain.closures, plain.actuated_joints, plain.offsets, held_joints=plain.held_joints,
+                     outputs=specs)  # fmt: skip
+    _, Jx = mech.jacobians(q0)
+    rows = Jx @ closure_null_space(mech, q0)
+    before = sum(len(o.coordinates) for o in outs[:-1])
+    chosen = independent_rows(rows, 1e-6, first=range(before))  # tolerance relative to the largest row
+    mine = [i - before for i in chosen if i >= before][: max(0, n - before)]
+    return tuple(outs[-1].coordinates[i] for i in mine)
+
+
+def _turned_axes(model: pin.Model, plain: Mechanism, q0: np.ndarray, out: _Output, taken: set[str | None]) -> _Output:
+    """The output expressed in its reference's axes turned by the quarter turns nearest the output frame at
+    home (a ``task_axes`` link added to the model and, as text, to the file), so that roll, pitch and yaw start
+    near 0: CAD frames often sit at pitch +-90 deg (the rpy singularity) or roll 180 deg (the wrap)."""
+    plain.update(q0)
+    d = plain.data
+    R = (d.oMf[frame_id(model, out.reference)].inverse() * d.oMf[frame_id(model, out.frame)]).rotation
+    P = _nearest_quarter_turns(R)
+    if np.allclose(P, np.eye(3)):
+        return out
+    axes, k = "task_axes", 1
+    while axes in taken or f"{axes}_joint" in taken:
+        k, axes = k + 1, f"task_axes{k}"
+    taken |= {axes, f"{axes}_joint"}
+    rpy = pin.rpy.matrixToRpy(P)
+    link = (f'  <link name="{axes}"/>\n  <joint name="{axes}_joint" type="fixed">\n    <origin xyz="0 0 0" '
+            f'rpy="{" ".join(repr(float(v)) for v in rpy)}"/>\n    <parent link="{out.reference}"/>\n'
+            f'    <child link="{axes}"/>\n  </joint>\n')  # fmt: skip
+    # the frame the URDF link will make (plain's pin.Data predates it: it is not used for frames after this)
+    model.addFrame(pin.Frame(axes, 0, 0, pin.SE3(P, np.zeros(3)), pin.FrameType.BODY))
+    turn = np.round(np.degrees(rpy), 1).tolist()
+    note = (f"axes {axes!r}: the axes of {out.reference!r} turned by rpy {turn} deg (the quarter turns nearest "
+            f"{out.frame!r} at home), so that roll, pitch and yaw start near 0, away from the rpy singularity at "
+            "pitch +-90 deg")  # fmt: skip
+    return _Output(out.frame, axes, out.coordinates, link, note)
+
+
+def _check_names(model: pin.Model, src: ImportSource, joints: dict[str, ET.Element], options: LoadOptions) -> None:
     if not src.closures:
         raise RobotDescriptionError(f"{src.source} declares no loop closure: pkpmp loads closed-loop mechanisms")
     for a, b, _ in src.closures:
@@ -347,11 +579,16 @@ def _check_names(
         if joint_kind(model, model.getJointId(m)) not in ("revolute", "prismatic"):
             raise RobotDescriptionError(f"actuated joint {m!r} is {joints[m].get('type')}; an actuator is a revolute "
                                         "or prismatic joint")  # fmt: skip
-    for name in given_strokes:
+    for name in options.strokes:
         if name not in src.motors:
             raise RobotDescriptionError(
                 f"stroke given for {name!r}, which is not an actuator ({', '.join(src.motors)})"
             )
+    for name in [*options.hold, *options.home]:
+        if name not in joints and not model.existJointName(name):
+            raise RobotDescriptionError("hold or home: " + did_you_mean("joint", name, joints, limit=20))
+    for f, _ in options.tasks:
+        find_frame(model, f, "task frame")
 
 
 def _nearest_quarter_turns(R: np.ndarray) -> np.ndarray:
@@ -376,39 +613,59 @@ def _unused_name(root: ET.Element, name: str) -> str:
 
 def _block_xml(
     src: ImportSource,
-    frame: str,
-    ref: str,
-    coords: tuple[str, ...],
+    outputs: list[_Output],
     strokes: list[tuple[str, float, float, str]],
     groups: list[tuple[str, str, str]],
     inferred: Mapping[str, str],
+    held: Mapping[str, float],
+    start: Mapping[str, JointValue],
     workspace: WorkspaceNotes | None = None,
 ) -> str:
     """The ``<pkpmp>`` block, each value preceded by a comment saying where it came from."""
     ind = "    "
-    lines = ['  <pkpmp version="2">', f"{ind}<!-- task: {xml_comment(inferred['task'])} -->"]
-    if "task reference" in inferred:
-        lines.append(f"{ind}<!-- task reference: {xml_comment(inferred['task reference'])} -->")
-    task = f'{ind}<task frame="{frame}" reference="{ref}" coordinates="{" ".join(coords)}"'
-    if workspace is None:
-        lines.append(task + "/>")
-    else:
+    lines = ['  <pkpmp version="2">']
+    offset = 0
+    for o in outputs:
+        key = "task" if len(outputs) == 1 else f"task {o.frame}"
+        lines.append(f"{ind}<!-- {key}: {xml_comment(inferred[key])} -->")
+        ref_key = "task reference" if len(outputs) == 1 else f"task reference {o.frame}"
+        if ref_key in inferred:
+            lines.append(f"{ind}<!-- task reference: {xml_comment(inferred[ref_key])} -->")
+        task = f'{ind}<task frame="{o.frame}" reference="{o.reference}" coordinates="{" ".join(o.coordinates)}"'
+        if workspace is None:
+            lines.append(task + "/>")
+            continue
         ws_lo, ws_hi, home, notes = workspace
         for what in ("workspace", "home"):
             lines.append(f"{ind}<!-- {what}: {xml_comment(notes.get(what, 'given'))} -->")
         lines.append(task + ">")
-        for c, a, b, h in zip(coords, ws_lo, ws_hi, home):
+        n = len(o.coordinates)
+        for c, a, b, h in zip(o.coordinates, ws_lo[offset : offset + n], ws_hi[offset : offset + n],
+                              home[offset : offset + n]):  # fmt: skip
             lines.append(f'{ind}  <coordinate name="{c}" min="{float(a)!r}" max="{float(b)!r}" home="{float(h)!r}"/>')
         lines.append(f"{ind}</task>")
+        offset += n
     for k, (a, b, kind) in enumerate(src.closures):
         lines.append(f'{ind}<closure name="loop{k + 1}" frame_a="{a}" frame_b="{b}" type="{kind}"/>')
     for m, lo, hi, how in strokes:
         lines.append(f"{ind}<!-- stroke of {m}: {xml_comment(how)} -->")
         lines.append(f'{ind}<actuator joint="{m}" min="{float(lo)!r}" max="{float(hi)!r}"/>')
+    for jn, v in held.items():
+        if f"held {jn}" in inferred:
+            lines.append(f"{ind}<!-- held {jn}: {xml_comment(inferred[f'held {jn}'])} -->")
+        if jn in src.motors or abs(v) > 0:  # a passive joint outside the loops is held at 0 by the loader
+            lines.append(f'{ind}<hold joint="{jn}" value="{float(v)!r}"/>')
     for g in groups:
         what = inferred.get(f"spherical {g[-1]}", "a ball joint of the source")
         lines.append(f"{ind}<!-- {xml_comment(what)} -->")
         lines.append(f'{ind}<spherical joints="{" ".join(g)}"/>')
+    if start:
+        lines.append(
+            f"{ind}<!-- the configuration assembly starts from: {xml_comment(inferred.get('start', 'given'))} -->"
+        )
+    for jn, value in start.items():
+        text = " ".join(repr(float(x)) for x in value) if isinstance(value, tuple) else repr(float(value))
+        lines.append(f'{ind}<home joint="{jn}" value="{text}"/>')
     lines.append("  </pkpmp>")
     return "\n".join(lines)
 

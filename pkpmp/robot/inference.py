@@ -24,7 +24,6 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 from pkpmp.mechanism.analysis import ASSEMBLY_TOL, closure_gaps, continuation, independent_actuators
-from pkpmp.mechanism.coordinates import TASK_COORDINATES
 from pkpmp.mechanism.linalg import null_space
 from pkpmp.mechanism.mechanism import Mechanism, Mobility
 from pkpmp.mechanism.sampling import box_corners, sample_box
@@ -151,6 +150,7 @@ def infer_workspace(
     stroke_upper: np.ndarray,
     known_lower: np.ndarray,
     known_upper: np.ndarray,
+    names: Sequence[str],
     n_samples: int = 300,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, str]:
@@ -203,7 +203,6 @@ def infer_workspace(
         box_lo = np.where(free, x_home + scale * (lo - x_home), lo)
         box_hi = np.where(free, x_home + scale * (hi - x_home), hi)
         if _box_reachable(mech, q_home, box_lo, box_hi, stroke_lower, stroke_upper, rng):
-            names = [TASK_COORDINATES[i] for i in mech.task_coordinates] or [str(i) for i in range(len(lo))]
             sized = ", ".join(n for n, f in zip(names, free) if f)
             how = (
                 f"sized from the strokes: the 10-90 % range of {sized} reached by forward kinematics of {len(reached)} "

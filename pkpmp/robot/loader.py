@@ -10,6 +10,7 @@ one line in :func:`format_of` / :func:`import_source`.
 from __future__ import annotations
 
 import importlib.resources
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Literal
 
@@ -20,7 +21,7 @@ from pkpmp.robot.closure_yaml import find_closures_yaml, read_urdf_yaml
 from pkpmp.robot.description import Robot
 from pkpmp.robot.importing import build_pkpmp_text
 from pkpmp.robot.mjcf import read_mjcf
-from pkpmp.robot.source import ImportSource, StrokeSpecs
+from pkpmp.robot.source import ImportSource, JointValue, LoadOptions, StrokeSpecs, load_options
 from pkpmp.robot.xmltree import parse_xml, read_text
 
 __all__ = ["DescriptionFormat", "example_names", "format_of", "import_source", "load_robot", "parse_robot"]
@@ -32,8 +33,11 @@ DescriptionFormat = Literal["pkpmp", "urdf", "mjcf"]
 def load_robot(
     path_or_name: str | Path,
     closures: str | Path | None = None,
-    task: str | None = None,
+    task: str | Iterable[str] | None = None,
     strokes: StrokeSpecs | None = None,
+    home: Mapping[str, JointValue] | Iterable[str] | None = None,
+    hold: Mapping[str, float] | Iterable[str] | None = None,
+    workspace: Mapping[str, tuple[float, float]] | Iterable[str] | None = None,
 ) -> Robot:
     """Load a robot: a pkpmp-format URDF, a description written for another tool, or a bundled robot by name.
 
@@ -42,7 +46,8 @@ def load_robot(
     - **URDF with a ``<pkpmp>`` block** (pkpmp's own format);
     - **URDF + closure YAML** (the Gepetto convention): a URDF without a block, its closures and motors in
       ``closures``, or else in ``<stem>.yaml`` / ``robot.yaml`` beside it;
-    - **MJCF** (``<mujoco>``) with ``<equality><connect>``/``<weld>`` closures and ``<actuator>`` motors;
+    - **MJCF** (``<mujoco>``) with ``<equality><connect>``/``<weld>`` closures and ``<actuator>`` motors, read as
+      MuJoCo reads it (root placement, keyframes, several ``<default>`` sections);
     - **SDF** is refused with what to do instead (this Pinocchio has no SDFormat support).
 
     What an imported description does not say is inferred (:mod:`pkpmp.robot.importing`) and reported by
@@ -52,10 +57,14 @@ def load_robot(
         path_or_name: a path to a description file, or one of ``pkpmp.robot.designs.bundled_names()``
             (e.g. ``"stewart_sim"``) or :func:`example_names`.
         closures: the closure YAML of a URDF without a ``<pkpmp>`` block.
-        task: ``"FRAME:COORDS"`` (e.g. ``"foot:x,y,z,roll,pitch"``) for an imported description, instead of
-            the inferred task.
-        strokes: ``{joint: (min, max)}`` or ``["JOINT=MIN:MAX", ...]`` [m or rad] for an imported description,
-            instead of its joint limits or the default.
+        task: the output(s): ``"FRAME:COORDS"`` (e.g. ``"foot:x,y,z,roll,pitch"``) or, for an imported
+            description, ``"FRAME"`` (its coordinates inferred); several: a stacked task.
+        strokes: ``{joint: (min, max)}`` or ``["JOINT=MIN:MAX", ...]`` [m or rad], instead of the description's.
+        home: the configuration assembly starts from: ``{joint: value}`` or ``["JOINT=VALUE", ...]`` [m or rad;
+            a spherical joint's roll, pitch, yaw], on top of the description's (a pkpmp ``<home>``, an MJCF
+            keyframe).
+        hold: joints held at a value: ``{joint: value}`` or ``["JOINT=VALUE", ...]`` [m or rad].
+        workspace: the workspace box: ``{coordinate: (min, max)}`` [m, rad] or ``["COORD=MIN:MAX", ...]`` [m, deg].
 
     Returns:
         The validated :class:`Robot`.
@@ -64,31 +73,33 @@ def load_robot(
         RobotDescriptionError: the file is missing or is not a description pkpmp reads, or the description
             is inconsistent; the message names the problem and what would be valid.
     """
+    options = load_options(closures, task, strokes, home, hold, workspace)
     if not isinstance(path_or_name, (str, Path)):
         raise RobotDescriptionError(
             f"a robot is a path to a .urdf file or a bundled name, got {type(path_or_name).__name__}"
         )
     p = Path(path_or_name)
-    importing = closures is not None or task is not None or strokes is not None
     if p.is_file():
         text = read_text(p, "robot description")
         kind = format_of(p, text)
-        if kind == "pkpmp" and not importing:
-            return parse_robot(text, source=str(p))
-        return _load_imported(p, text, kind, closures, task, strokes)
+        if kind == "pkpmp":
+            if options.closures is not None:
+                raise RobotDescriptionError(f"{p} has a <pkpmp> block: its closures are there; give no closure file")
+            return parse_robot(text, source=str(p), options=options)
+        return _load_imported(p, text, kind, options)
     if p.is_dir():
         raise RobotDescriptionError(f"{p} is a folder; give the path of a .urdf file in it or a bundled robot name")
     name = str(path_or_name)
-    if importing and (name in designs.BUNDLED or name in example_names()):
-        raise RobotDescriptionError(f"{name!r} is a pkpmp robot: closures, task and strokes are in its <pkpmp> block; "
-                                    "they are options for imported descriptions only")  # fmt: skip
+    if options.closures is not None and (name in designs.BUNDLED or name in example_names()):
+        raise RobotDescriptionError(f"{name!r} is a pkpmp robot: its closures are in its <pkpmp> block; a closure file "
+                                    "is for URDF files without one")  # fmt: skip
     if name in designs.BUNDLED:
         # The committed file, shipped inside the package (tests prove it equals the generator output).
         text = importlib.resources.files("pkpmp.urdf").joinpath(f"{name}.urdf").read_text()
-        return parse_robot(text, source=f"bundled:{name}")
+        return parse_robot(text, source=f"bundled:{name}", options=options)
     if name in example_names():
         text = importlib.resources.files("pkpmp.urdf").joinpath("examples").joinpath(f"{name}.urdf").read_text()
-        return parse_robot(text, source=f"example:{name}")
+        return parse_robot(text, source=f"example:{name}", options=options)
     raise RobotDescriptionError(
         f"no robot file {str(p)!r}; give a path to a .urdf or MJCF .xml file, a bundled robot ("
         + ", ".join(designs.bundled_names())
@@ -150,17 +161,11 @@ def import_source(p: Path, text: str, kind: DescriptionFormat, closures: str | P
     return read_urdf_yaml(p, text, yaml_path)
 
 
-def _load_imported(
-    p: Path,
-    text: str,
-    kind: DescriptionFormat,
-    closures: str | Path | None,
-    task: str | None,
-    strokes: StrokeSpecs | None,
-) -> Robot:
-    src = import_source(p, text, kind, closures)
-    full, inferred = build_pkpmp_text(src, task=task, strokes=strokes)
-    return parse_robot(full, source=src.source, inferred=inferred)
+def _load_imported(p: Path, text: str, kind: DescriptionFormat, options: LoadOptions) -> Robot:
+    src = import_source(p, text, kind, options.closures)
+    full, inferred = build_pkpmp_text(src, options)
+    # the importer has written the outputs, strokes, holds and start into the block: only the workspace remains
+    return parse_robot(full, source=src.source, inferred=inferred, options=LoadOptions(workspace=options.workspace))
 
 
 def example_names() -> tuple[str, ...]:

@@ -60,23 +60,36 @@ def _inline_includes(root: ET.Element, folder: Path, depth: int = 0) -> None:
 
 
 def _defaults(root: ET.Element) -> dict[str, dict[str, dict[str, str]]]:
-    """class -> element tag -> attributes, nested classes inheriting from their parent (``main`` at the top)."""
-    out: dict[str, dict[str, dict[str, str]]] = {}
+    """class -> element tag -> attributes, as MuJoCo reads ``<default>`` (``main`` at the top).
 
-    def walk(el: ET.Element, name: str, inherited: dict) -> None:
-        if name in out:
-            raise RobotDescriptionError(f"MJCF <default class={name!r}> is defined twice")
-        mine = {tag: dict(attrs) for tag, attrs in inherited.items()}
+    A section's own elements are read first, then its nested classes, each starting from a copy of its
+    parent as it is at that moment; several top-level sections all add to ``main`` in order (valid MJCF,
+    which onshape-to-robot writes), so a class of an earlier section does not see what a later one adds.
+
+    Raises:
+        RobotDescriptionError: a class defined twice (MuJoCo refuses it too).
+    """
+    out: dict[str, dict[str, dict[str, str]]] = {"main": {}}
+
+    def walk(el: ET.Element, name: str, inherited: dict[str, dict[str, str]] | None) -> None:
+        if inherited is not None:  # a nested class: new, from a copy of its parent
+            if name in out:
+                raise RobotDescriptionError(f"MJCF <default class={name!r}> is defined twice")
+            out[name] = {tag: dict(attrs) for tag, attrs in inherited.items()}
+        mine = out[name]
         for child in el:
-            if child.tag != "default":
+            if isinstance(child.tag, str) and child.tag != "default":
                 mine.setdefault(child.tag, {}).update(child.attrib)
-        out[name] = mine
         for child in el:
             if child.tag == "default":
                 walk(child, child.get("class", ""), mine)
 
     for top in root.findall("default"):
-        walk(top, top.get("class", "main"), {})
+        if top.get("class", "main") != "main":
+            raise RobotDescriptionError(
+                f"MJCF top-level <default class={top.get('class')!r}>: a top-level default is the class 'main'"
+            )
+        walk(top, "main", None)
     return out
 
 
@@ -120,9 +133,7 @@ def resolve_mjcf(path: Path, text: str) -> tuple[ET.Element, str]:
     """
     root = parse_xml(text, str(path), "mujoco", "an MJCF file")
     _inline_includes(root, path.parent)
-    defaults = _defaults(root)
-    defaults.setdefault("main", {})
-    _apply_defaults(root, defaults)
+    _apply_defaults(root, _defaults(root))
     return root, ET.tostring(root, encoding="unicode")
 
 
@@ -156,13 +167,185 @@ def _joint_ranges(root: ET.Element) -> dict[str, tuple[float, float]]:
     return out
 
 
+#: the ``<limit>`` written for an unlimited motor (URDF needs one): not a stroke, the importer knows it is none
+UNLIMITED = '<limit lower="-1e3" upper="1e3" effort="0" velocity="0"/>'
+#: the body pkpmp wraps MuJoCo's world in, so that Pinocchio places the root bodies as MuJoCo does
+WORLD_BODY = "pkpmp_world"
+_QPOS_SIZE = {"free": 7, "ball": 4, "hinge": 1, "slide": 1}
+
+
+def _joints_in_order(root: ET.Element) -> list[tuple[ET.Element, ET.Element, str]]:
+    """``(body, joint, type)`` of every joint in MuJoCo's order (the bodies depth first, a body's joints in order):
+    the order of ``qpos``."""
+    out = []
+
+    def visit(body: ET.Element) -> None:
+        for el in body:
+            if el.tag == "freejoint":
+                out.append((body, el, "free"))
+            elif el.tag == "joint":
+                out.append((body, el, el.get("type", "hinge")))
+        for child in body.findall("body"):
+            visit(child)
+
+    for wb in root.findall("worldbody"):
+        for body in wb.findall("body"):
+            visit(body)
+    return out
+
+
+def _numbers(el: ET.Element, attr: str, what: str) -> list[float]:
+    try:
+        values = [float(v) for v in el.get(attr, "").split()]
+    except ValueError as e:
+        raise RobotDescriptionError(f"MJCF {what}: {attr}={el.get(attr)!r} is not a list of numbers") from e
+    if not all(math.isfinite(v) for v in values):
+        raise RobotDescriptionError(f"MJCF {what}: {attr}={el.get(attr)!r} must be finite")
+    return values
+
+
+def _start_qpos(root: ET.Element, joints: list[tuple[ET.Element, ET.Element, str]]) -> tuple[list[float], str]:
+    """The configuration the mechanism is in before assembly, as MuJoCo's ``qpos``, and where it comes from:
+    the keyframe named ``home``, else the first keyframe, else ``qpos0`` (each joint at its ``ref``, each ball
+    and free joint as drawn): the pose the file is drawn in."""
+    scale = _angle_scale(root)
+    qpos0: list[float] = []
+    for body, j, kind in joints:
+        if kind == "free":
+            qpos0 += _numbers(body, "pos", "body") or [0.0, 0.0, 0.0]
+            qpos0 += _numbers(body, "quat", "body") or [1.0, 0.0, 0.0, 0.0]
+        elif kind == "ball":
+            qpos0 += [1.0, 0.0, 0.0, 0.0]
+        else:
+            ref = float(j.get("ref", "0"))
+            qpos0.append(ref * scale if kind == "hinge" else ref)
+    keys = [k for kf in root.findall("keyframe") for k in kf.findall("key")]
+    key = next((k for k in keys if k.get("name") == "home"), keys[0] if keys else None)
+    if key is None or key.get("qpos") is None:
+        return qpos0, "qpos0 (the joints' ref values: the configuration the file is drawn in)"
+    qpos = _numbers(key, "qpos", f"<key name={key.get('name', '')!r}>")
+    if len(qpos) != len(qpos0):
+        raise RobotDescriptionError(f"MJCF <key name={key.get('name', '')!r}>: qpos has {len(qpos)} values, the model "
+                                    f"{len(qpos0)} (its joints' positions in order)")  # fmt: skip
+    which = "'home'" if key.get("name") == "home" else f"{key.get('name', '')!r} (the first)"
+    return qpos, f"the MJCF keyframe {which}"
+
+
+def _for_pinocchio(root: ET.Element) -> tuple[ET.Element, dict[str, list[float]], str, dict[str, str]]:
+    """The resolved MJCF tree rewritten so that Pinocchio 4.1's parser reads it as MuJoCo does, the start
+    values of its joints (``name -> qpos slice``), where they come from, and notes for ``pkpmp check``.
+
+    - the world's bodies are wrapped in one body (:data:`WORLD_BODY`): Pinocchio drops the placement of a body
+      directly in ``<worldbody>`` (measured: a root body at ``pos="0.1 0 0.5"`` came out at the origin);
+    - a free joint is removed and its body placed where the start configuration puts it (pkpmp fixes a
+      floating base for kinematics);
+    - keyframes are removed (pkpmp reads them itself: Pinocchio refuses one whose size no longer matches);
+    - geoms kinematics does not need and Pinocchio cannot read (``sdf`` plugins, ``plugin`` children) are
+      removed; ``<equality><joint>`` is read by pkpmp (as a mimic joint), not by Pinocchio.
+    """
+    import copy
+
+    tree = copy.deepcopy(root)
+    joints = _joints_in_order(tree)
+    qpos, source = _start_qpos(tree, joints)
+    start: dict[str, list[float]] = {}
+    notes: dict[str, str] = {}
+    k = 0
+    for body, j, kind in joints:
+        size = _QPOS_SIZE.get(kind, 1)
+        values = qpos[k : k + size]
+        k += size
+        if kind == "free":
+            if source.startswith("the MJCF keyframe"):  # else qpos0: the body stays as drawn
+                for attr in ("pos", "quat", "euler", "axisangle", "xyaxes", "zaxis"):
+                    body.attrib.pop(attr, None)
+                body.set("pos", " ".join(repr(v) for v in values[:3]))
+                body.set("quat", " ".join(repr(v) for v in values[3:]))
+            body.remove(j)
+            notes[f"fixed {body.get('name', '?')}"] = (f"its free joint fixed at the pose of {source} (a parallel "
+                                                      "robot's base does not float)")  # fmt: skip
+        elif j.get("name"):
+            start[j.get("name", "")] = values
+    for kf in tree.findall("keyframe"):
+        tree.remove(kf)
+    for parent in list(tree.iter()):
+        for geom in [g for g in parent if g.tag == "geom"]:
+            if geom.get("type") == "sdf" or geom.find("plugin") is not None:
+                parent.remove(geom)
+    for eq in tree.findall("equality"):
+        for el in [e for e in eq if e.tag == "joint"]:
+            eq.remove(el)
+    for wb in tree.findall("worldbody"):
+        world = ET.Element("body", name=WORLD_BODY)
+        for child in list(wb):
+            wb.remove(child)
+            world.append(child)
+        wb.append(world)
+    return tree, start, source, notes
+
+
+def _mimics(root: ET.Element, start0: dict[str, float]) -> tuple[dict[str, tuple[str, float, float]], dict[str, float]]:
+    """``<equality><joint>``: linear couplings as mimic joints ``joint1 -> (joint2, multiplier, offset)`` and
+    joints fixed at a value (no ``joint2``). MuJoCo's constraint is ``y - y0 = c0 + c1 (x - x0)`` with ``y0``, ``x0``
+    the joints' ``qpos0`` values (their ``ref``), so ``y = c1 x + (c0 + y0 - c1 x0)``.
+
+    Raises:
+        RobotDescriptionError: a coupling that is not linear (``polycoef`` beyond the first two), or a joint
+            that is not there.
+    """
+    mimics: dict[str, tuple[str, float, float]] = {}
+    fixed: dict[str, float] = {}
+    for eq in root.findall("equality"):
+        for el in eq.findall("joint"):
+            if el.get("active", "true") == "false":
+                continue
+            a, b = el.get("joint1", ""), el.get("joint2")
+            coef = (_numbers(el, "polycoef", f"<equality><joint joint1={a!r}>") or [0.0, 1.0]) + [0.0] * 5
+            if a not in start0 or (b is not None and b not in start0):
+                missing = a if a not in start0 else b
+                raise RobotDescriptionError(f"MJCF <equality><joint>: no hinge or slide joint {missing!r}")
+            if any(abs(c) > 0 for c in coef[2:5]):
+                raise RobotDescriptionError(
+                    f"MJCF <equality><joint joint1={a!r}>: polycoef {coef[:5]} is not linear; pkpmp reads linear "
+                    "couplings (a mimic joint: polycoef c0 c1 0 0 0)"
+                )
+            if b is None:
+                fixed[a] = coef[0] + start0[a]
+            else:
+                mimics[a] = (b, coef[1], coef[0] + start0[a] - coef[1] * start0[b])
+    return mimics, fixed
+
+
+def _primaries_first(
+    urdf: str, mimics: dict[str, tuple[str, float, float]], motors: set[str]
+) -> dict[str, tuple[str, float, float]]:
+    """The couplings turned round where the follower comes first in the tree Pinocchio builds from the URDF
+    (its parser needs a mimic joint's primary built before it): ``y = m x + o`` as ``x = y / m - o / m``.
+
+    Raises:
+        RobotDescriptionError: a follower that comes first and cannot be turned round (its primary is a motor,
+            or ``m = 0``).
+    """
+    order = {n: j for j, n in enumerate(pin.buildModelFromXML(urdf).names)}
+    out: dict[str, tuple[str, float, float]] = {}
+    for a, (b, m, o) in mimics.items():
+        if order[b] < order[a]:
+            out[a] = (b, m, o)
+        elif b not in motors and m != 0.0:
+            out[b] = (a, 1.0 / m, -o / m)
+        else:
+            raise RobotDescriptionError(
+                f"MJCF <equality><joint joint1={a!r} joint2={b!r}>: Pinocchio builds {a!r} before {b!r} and a mimic "
+                f"joint needs its primary first; {b!r} {'is a motor' if b in motors else 'has multiplier 0'}, so the "
+                "coupling cannot be turned round: make the motor joint2's joint come first in the body tree"
+            )
+    return out
+
+
 def _check_supported(root: ET.Element) -> list[str]:
     """Refuse what pkpmp does not build on; return the actuated joints in actuator order."""
     for body in root.iter("body"):
         name = body.get("name", "?")
-        if body.find("freejoint") is not None or any(j.get("type") == "free" for j in body.findall("joint")):
-            raise RobotDescriptionError(f"MJCF body {name!r} has a free joint: a parallel robot is fixed to the world; "
-                                        "remove it (pkpmp refuses floating bases)")  # fmt: skip
         joints = body.findall("joint")
         if len(joints) > 1:
             raise RobotDescriptionError(f"MJCF body {name!r} has {len(joints)} joints: write each as a nested body "
@@ -173,9 +356,9 @@ def _check_supported(root: ET.Element) -> list[str]:
                                             "strokes and trajectories)")  # fmt: skip
     eq = root.find("equality")
     for el in eq if eq is not None else []:
-        if el.tag not in ("connect", "weld"):
+        if el.tag not in ("connect", "weld", "joint"):
             raise RobotDescriptionError(f"MJCF <equality><{el.tag}> is not supported: pkpmp reads loop closures as "
-                                        "<connect> (3-D) and <weld> (6-D)")  # fmt: skip
+                                        "<connect> (3-D) and <weld> (6-D), and linear <joint> couplings")  # fmt: skip
     motors: list[str] = []
     act = root.find("actuator")
     for el in act if act is not None else []:
@@ -212,6 +395,8 @@ def _urdf_of(
     constraints: list[tuple[Any, Literal["3d", "6d"]]],
     ranges: dict[str, tuple[float, float]],
     name: str,
+    motors: set[str],
+    mimics: dict[str, tuple[str, float, float]],
 ) -> tuple[str, list[ClosurePair], list[tuple[str, str, str]]]:
     """URDF text of a Pinocchio model, the closures ``(a, b, kind)`` and the spherical groups."""
     links: list[str] = []
@@ -247,17 +432,22 @@ def _urdf_of(
             axis = " ".join(repr(float(v)) for v in joint_axis_local(model, j))
             lim = ranges.get(jn)
             limit = f'<limit lower="{lim[0]!r}" upper="{lim[1]!r}" effort="0" velocity="0"/>' if lim else ""
-            urdf_kind = kind if lim or kind == "prismatic" else "continuous"
-            if kind == "prismatic" and not lim:
-                limit = '<limit lower="-1e3" upper="1e3" effort="0" velocity="0"/>'  # URDF needs one; no stroke
+            # an unlimited hinge is a continuous joint, unless it is a motor (an actuator coordinate is an angle)
+            urdf_kind = kind if lim or kind == "prismatic" or jn in motors else "continuous"
+            if not lim and urdf_kind != "continuous":
+                limit = UNLIMITED  # URDF needs one; the motor's stroke is the importer's default (ImportSource.limits)
+            mimic = ""
+            if jn in mimics:
+                primary, multiplier, offset = mimics[jn]
+                mimic = f'<mimic joint="{primary}" multiplier="{multiplier!r}" offset="{offset!r}"/>'
             joints.append(f'  <joint name="{jn}" type="{urdf_kind}">{_origin(M)}<parent link="{parent}"/>'
-                          f'<child link="{link}"/><axis xyz="{axis}"/>{limit}</joint>')  # fmt: skip
+                          f'<child link="{link}"/><axis xyz="{axis}"/>{limit}{mimic}</joint>')  # fmt: skip
         else:
             raise RobotDescriptionError(f"MJCF joint {jn!r} is {model.joints[j].shortname()}: pkpmp reads hinge, slide "
                                         "and ball joints")  # fmt: skip
         links.append(f'  <link name="{link}">{_inertial(model.inertias[j])}</link>')
     for f in model.frames:
-        if f.type not in (pin.FrameType.BODY, pin.FrameType.OP_FRAME) or f.name in ("universe", "world"):
+        if f.type not in (pin.FrameType.BODY, pin.FrameType.OP_FRAME) or f.name in ("universe", "world", WORLD_BODY):
             continue
         links.append(f'  <link name="{f.name}"/>')
         joints.append(f'  <joint name="{fresh(f.name + "_frame")}" type="fixed">{_origin(f.placement)}'
@@ -284,12 +474,15 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
         RobotDescriptionError: malformed MJCF, an unsupported feature, an undefined class, a file
             Pinocchio cannot parse (its message), no closure or no actuator.
     """
-    root, resolved = resolve_mjcf(path, text)
+    root, _ = resolve_mjcf(path, text)
     motors = _check_supported(root)
     ranges = _joint_ranges(root)
+    tree, start, start_source, notes = _for_pinocchio(root)
+    scalar_start = {n: v[0] for n, v in start.items() if len(v) == 1}
+    mimics, fixed = _mimics(root, scalar_start)
     with tempfile.TemporaryDirectory(prefix="pkpmp-mjcf-") as tmp:
         f = Path(tmp) / path.name
-        f.write_text(resolved)
+        f.write_text(ET.tostring(tree, encoding="unicode"))
         try:
             model, points, frames = pin.buildModelAndConstraintsFromMJCF(str(f))
         except Exception as e:  # Pinocchio raises bare RuntimeError / IndexError / ValueError
@@ -300,9 +493,29 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
     if not constraints:
         raise RobotDescriptionError(f"{path} has no <equality><connect> or <weld>: pkpmp loads closed-loop mechanisms")
     name = root.get("model") or path.stem
-    urdf, closures, groups = _urdf_of(model, constraints, ranges, name)
-    inferred = {"tree": "the MJCF bodies and joints written as URDF links and joints (ball joints as three "
-                "revolutes merged into one spherical joint; equality anchors as fixed links *_a, *_b)"}  # fmt: skip
+    urdf, closures, groups = _urdf_of(model, constraints, ranges, name, set(motors), {})
+    if mimics:
+        mimics = _primaries_first(urdf, mimics, set(motors))
+        urdf, closures, groups = _urdf_of(model, constraints, ranges, name, set(motors), mimics)
+    inferred = {
+        "tree": "the MJCF bodies and joints written as URDF links and joints (ball joints as three revolutes merged "
+        "into one spherical joint; equality anchors as fixed links *_a, *_b)",
+        **notes,
+    }
+    for a, (b, m, o) in mimics.items():
+        inferred[f"mimic {a}"] = f"<equality><joint>: {a} = {m:g} {b} + {o:g} (a mimic joint)"
+    home = {n: _home_value(v) for n, v in start.items() if n not in mimics}
     return ImportSource(name=name, source=str(path), urdf_text=urdf, closures=closures, motors=motors,
-                        sphericals=groups, inferred=inferred,
+                        sphericals=groups, inferred=inferred, limits={m: ranges.get(m) for m in motors},
+                        start=home, start_source=start_source, fixed=fixed,
                         header=f"imported by pkpmp from the MJCF file {path.name}")  # fmt: skip
+
+
+def _home_value(qpos: list[float]) -> float | tuple[float, float, float]:
+    """A joint's start value for pkpmp: a hinge or slide value, or a ball joint's quaternion (``w x y z``) as
+    roll, pitch, yaw [rad]."""
+    if len(qpos) == 1:
+        return float(qpos[0])
+    w, x, y, z = qpos
+    rpy = pin.rpy.matrixToRpy(pin.Quaternion(w, x, y, z).normalized().matrix())
+    return (float(rpy[0]), float(rpy[1]), float(rpy[2]))
