@@ -18,7 +18,7 @@ import signal
 import sys
 import warnings
 from types import FrameType
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from pkpmp.errors import ConfigError, PkpmpError
 
@@ -268,7 +268,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pkpmp.demo import run_demo
 
-    robot = _load(args) if args.closures or args.task or args.stroke else args.robot
+    robot = _load(args) if _has_load_options(args) else args.robot
     run_demo(robot, out=args.out, seed=args.seed, device=args.device, retrain=args.retrain, force=args.force)
     return 0
 
@@ -316,21 +316,45 @@ _FORCE_HELP = "replace existing files even if pkpmp did not write them (default:
 def _load(args: argparse.Namespace) -> Robot:
     from pkpmp.robot.loader import load_robot
 
-    return load_robot(args.robot, closures=args.closures, task=args.task, strokes=args.stroke)
+    return load_robot(args.robot, **_load_kwargs(args))
+
+
+def _load_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The description options of :func:`_robot_arguments`, as :func:`pkpmp.robot.loader.load_robot` takes them."""
+    return {"closures": args.closures, "task": args.task, "strokes": args.stroke, "home": args.home,
+            "hold": args.hold, "workspace": args.workspace, "closure_tolerance": args.closure_tolerance}  # fmt: skip
+
+
+def _has_load_options(args: argparse.Namespace) -> bool:
+    return any(v is not None for v in _load_kwargs(args).values())
 
 
 def _robot_arguments(p: argparse.ArgumentParser, positional: bool = True) -> None:
-    """ROBOT and the options of a description written for another tool (docs/robot-format.md)."""
+    """ROBOT and the options that say what a description does not, or change what it says
+    (docs/robot-format.md); every command that loads a robot takes them."""
     if positional:
         p.add_argument("robot", help="a .urdf (with a pkpmp block, or with a closure YAML) or MJCF .xml file, or a "
                        "bundled robot name (e.g. stewart_sim)")  # fmt: skip
     p.add_argument("--closures", metavar="YAML", help="closure file of a URDF without a pkpmp block (default: "
                    "STEM.yaml or robot.yaml beside it)")  # fmt: skip
-    p.add_argument("--task", metavar="FRAME:COORDS", help="imported description: the output frame and its task "
-                   "coordinates, e.g. foot:x,y,z,roll,pitch (default: inferred, see pkpmp check)")  # fmt: skip
-    p.add_argument("--stroke", action="append", metavar="JOINT=MIN:MAX", help="imported description: an actuator's "
-                   "stroke [m or rad], repeatable (default: the URDF limits, else +-0.25 rad / +-20 mm about the "
-                   "assembled value)")  # fmt: skip
+    p.add_argument("--task", action="append", metavar="FRAME[:COORDS]", help="an output frame and its task "
+                   "coordinates, e.g. foot:x,y,z,roll,pitch; repeatable (a stacked task of several outputs); "
+                   "FRAME alone infers the coordinates (imported descriptions); default: the description's, or "
+                   "inferred")  # fmt: skip
+    p.add_argument("--stroke", action="append", metavar="JOINT=MIN:MAX", help="an actuator's stroke [m or rad], "
+                   "repeatable (default: the description's limits, else +-0.25 rad / +-20 mm about the assembled "
+                   "value)")  # fmt: skip
+    p.add_argument("--home", action="append", metavar="JOINT=VALUE", help="a joint's value in the configuration "
+                   "assembly starts from [m or rad; a spherical joint J=ROLL,PITCH,YAW], repeatable: the branch the "
+                   "mechanism is assembled on (default: the block's <home>, an MJCF keyframe, qpos0)")  # fmt: skip
+    p.add_argument("--hold", action="append", metavar="JOINT=VALUE", help="hold a joint at a value [m or rad] "
+                   "instead of driving or inferring it, repeatable")  # fmt: skip
+    p.add_argument("--workspace", action="append", metavar="COORD=MIN:MAX", help="a task coordinate's workspace "
+                   "range [m; deg for angles, as --target-pose], repeatable (default: the description's, else "
+                   "sized from the strokes)")  # fmt: skip
+    p.add_argument("--closure-tolerance", metavar="M[:RAD]", help="largest closure gap at the start configuration "
+                   "that is made exact by moving the closure frame (a drawing rounded by CAD), e.g. 1e-4:1e-3 "
+                   "(default 1e-4 m, 1e-3 rad; 0 closes nothing)")  # fmt: skip
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -438,8 +462,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_import(args: argparse.Namespace) -> int:
     from pkpmp.importer import import_description
 
-    path, gap = import_description(args.source, args.out, closures=args.closures, task=args.task,
-                                   strokes=args.stroke, force=args.force)  # fmt: skip
+    path, gap = import_description(args.source, args.out, force=args.force, **_load_kwargs(args))
     print(f"wrote {path}: loads as the same robot as {args.source} (q_a and J_inv agree to {gap:.1e} at 20 seeded "
           "poses); the inferred values are in its <pkpmp> block, commented")  # fmt: skip
     return 0

@@ -35,6 +35,7 @@ def import_description(
     home: Mapping[str, JointValue] | Iterable[str] | None = None,
     hold: Mapping[str, float] | Iterable[str] | None = None,
     workspace: Mapping[str, tuple[float, float]] | Iterable[str] | None = None,
+    closure_tolerance: str | float | tuple[float, float] | None = None,
     force: bool = False,
 ) -> tuple[Path, float]:
     """``pkpmp import``: write a description written for another tool as an editable pkpmp-format URDF.

@@ -174,11 +174,11 @@ class CasadiFK:
         gaps = []
         for c in mech.closures:
             (Ra, pa), (Rb, pb) = oMf(c.frame_a), oMf(c.frame_b)
-            if c.kind == "3d":
-                gaps.append(Ra.T @ (pb - pa))
-            else:
+            gap = Ra.T @ (pb - pa)
+            if c.kind == "6d":
                 S = Ra.T @ Rb
-                gaps += [Ra.T @ (pb - pa), 0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1])]
+                gap = ca.vertcat(gap, 0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]))
+            gaps += [gap[i] for i in (c.keep or range(c.all_rows))]
         g_all = ca.vertcat(*gaps)
         g = ca.vertcat(*[g_all[int(i)] for i in rows])
         if g.shape[0] != x.shape[0]:

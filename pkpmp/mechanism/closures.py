@@ -5,6 +5,11 @@
   placements; its Jacobian is the exact derivative of that error);
 - a **6-D closure**: ``log6(oMa^-1 oMb) = 0`` (``FrameAnchorConstraintModel``'s position error).
 
+A closure may keep only some of its rows (``ClosureSpec.keep``, named by :data:`CLOSURE_ROWS`): an
+over-constrained loop drawn by CAD (a planar loop whose axes are parallel only to the drawing's rounding)
+has rows that are redundant by design but not numerically; keeping an independent subset gives the
+mechanism the mobility it was designed with.
+
 :func:`constraint_models` builds Pinocchio's constraint models (what :class:`~pkpmp.mechanism.mechanism.Mechanism`
 evaluates in one ``getConstraintsJacobian`` call); :func:`frame_closure_residual` computes the same
 equations from frame placements and frame Jacobians (models Pinocchio's constraint algorithms refuse:
@@ -20,7 +25,11 @@ from typing import Literal, overload
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["ClosureSpec", "constraint_models", "frame_closure_residual"]
+__all__ = ["CLOSURE_ROWS", "ClosureSpec", "constraint_models", "frame_closure_residual"]
+
+#: the rows of a closure's residual, in frame ``a``'s axes: the translation (a 3-D closure has only these) and,
+#: for a 6-D closure, the rotation (``log6``'s linear and angular parts)
+CLOSURE_ROWS = ("x", "y", "z", "rx", "ry", "rz")
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -29,15 +38,23 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 @dataclass(frozen=True)
 class ClosureSpec:
     """A closure between Pinocchio frames ``frame_a`` and ``frame_b``: ``"3d"`` (origins coincide)
-    or ``"6d"`` (frames coincide)."""
+    or ``"6d"`` (frames coincide); ``keep``: the indices (into :data:`CLOSURE_ROWS`) of the rows kept, in
+    order (empty: all)."""
 
     frame_a: int
     frame_b: int
     kind: Literal["3d", "6d"]
+    keep: tuple[int, ...] = ()
+
+    @property
+    def all_rows(self) -> int:
+        """Rows of the closure's kind: 3 or 6."""
+        return 3 if self.kind == "3d" else 6
 
     @property
     def rows(self) -> int:
-        return 3 if self.kind == "3d" else 6
+        """Rows kept."""
+        return len(self.keep) if self.keep else self.all_rows
 
 
 def constraint_models(
@@ -97,4 +114,8 @@ def frame_closure_residual(
                 Ja = pin.getFrameJacobian(m, d, c.frame_a, _LOCAL)
                 Jb = pin.getFrameJacobian(m, d, c.frame_b, _LOCAL)
                 jac.append(pin.Jlog6(aMb) @ (Jb - aMb.inverse().action @ Ja))
+        if c.keep:
+            res[-1] = res[-1][list(c.keep)]
+            if jacobian:
+                jac[-1] = jac[-1][list(c.keep)]
     return np.concatenate(res), (np.concatenate(jac) if jacobian else None)

@@ -179,8 +179,15 @@ class Mechanism:
             self._constraints, self._constraint_data, self._errors = constraint_models(model, self.closures)
             # the vectors' elements, listed once: iterating a bound std::vector makes a proxy per element
             self._calc = [(cm.calc, cd) for cm, cd in zip(self._constraints, self._constraint_data)]
-        self._weld_rows = [(k, sum(c.rows for c in self.closures[:k])) for k, c in enumerate(self.closures)
+        self._weld_rows = [(k, sum(c.all_rows for c in self.closures[:k])) for k, c in enumerate(self.closures)
                            if c.kind == "6d"]  # fmt: skip
+        # the rows kept of the stacked closure residual (None: all of them)
+        starts = np.cumsum([0] + [c.all_rows for c in self.closures])
+        self._kept_rows = (
+            np.concatenate([start + np.array(c.keep or range(c.all_rows)) for c, start in zip(self.closures, starts)])
+            if any(c.keep for c in self.closures)
+            else None
+        )
 
     # --- kinematics at a configuration -------------------------------------------------------------
     def update(self, q: np.ndarray, jacobians: bool = True) -> None:
@@ -210,13 +217,14 @@ class Mechanism:
         for calc, cd in self._calc:
             calc(m, d, cd)
         res = np.concatenate([e.constraint_position_error for e in self._errors])
+        keep = self._kept_rows
         if not jacobian:
-            return res, None
+            return (res if keep is None else res[keep]), None
         J = pin.getConstraintsJacobian(m, d, self._constraints, self._constraint_data)
         for k, row in self._weld_rows:  # the exact derivative of log6 (see the module docstring)
             aMb = self._errors[k].c1Mc2
             J[row : row + 6] = pin.Jlog6(aMb) @ aMb.inverse().action @ J[row : row + 6]
-        return res, J
+        return (res, J) if keep is None else (res[keep], J[keep])
 
     def _closure_residual_frames(self, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """The same equations from frame placements and frame Jacobians, for models Pinocchio's constraint
@@ -303,6 +311,7 @@ class Mechanism:
         tol: float = 1e-12,
         max_iter: int = 50,
         jacobian_hint: np.ndarray | None = None,
+        rcond: float | None = None,
     ) -> Solution:
         """Newton (Gauss-Newton, least-squares steps, step halving) on the closures, plus the task
         and/or the actuators held at given values (NaN: that actuator is free), from ``q0``.
@@ -312,7 +321,9 @@ class Mechanism:
         ``jacobian_hint``: a stacked Jacobian from a
         configuration near ``q0`` (the previous step of a trajectory) for the first step (a chord step:
         the residual there is tiny, so the Jacobian's own small error does not matter), which saves
-        evaluating the Jacobian at ``q0``.
+        evaluating the Jacobian at ``q0``. ``rcond``: steps by the pseudo-inverse truncated at ``rcond`` times
+        the largest singular value (least squares of a system that is inconsistent along nearly redundant
+        rows: a loop drawn by CAD); default: the full least-squares step.
         """
         kind: SystemKind | None = (
             "task" if task is not None and actuators is None else "actuators" if task is None else None
@@ -326,11 +337,11 @@ class Mechanism:
             r, J = self._system(q, task, actuators)
         norm = float(np.max(np.abs(r))) if len(r) else 0.0
         it = 0
-        fast = kind in self._patterns
+        fast = kind in self._patterns and rcond is None
         while np.isfinite(norm) and norm >= tol and it < max_iter:
             it += 1
             dv = np.zeros(self.model.nv)
-            dv[self.free_v] = self._step(J, -r, kind if fast else None)
+            dv[self.free_v] = self._step(J, -r, kind if fast else None, rcond)
             step = 1.0
             while True:
                 q_try = pin.integrate(self.model, q, step * dv)
@@ -342,6 +353,8 @@ class Mechanism:
             if not n_try < norm and fast:  # the reduced system misled the step: plain least squares from here
                 fast = False
                 continue
+            if fast and not n_try < 0.5 * norm:  # converging slowly: the square part chosen at set_pattern's
+                fast = False  # configuration is near-singular here (rods' idle spins): least squares from here
             q, r, J, norm = q_try, r_try, J_try, n_try
         if J is jacobian_hint:  # converged at q0 without a step: the Jacobian there, not the hint
             J = self._system(q, task, actuators)[1]
@@ -378,7 +391,7 @@ class Mechanism:
         """The reduced square system :meth:`set_pattern` found for ``kind``, or ``None``."""
         return self._patterns.get(kind)
 
-    def _step(self, A: np.ndarray, b: np.ndarray, kind: SystemKind | None) -> np.ndarray:
+    def _step(self, A: np.ndarray, b: np.ndarray, kind: SystemKind | None, rcond: float | None = None) -> np.ndarray:
         """A solution of ``A x = b`` (least squares, minimum norm; or the reduced square solve)."""
         if kind is not None:
             rows, cols, square = (p := self._patterns[kind]).rows, p.cols, p.square
@@ -390,7 +403,7 @@ class Mechanism:
                 return x
             except np.linalg.LinAlgError:
                 pass
-        return np.linalg.lstsq(A, b, rcond=None)[0]
+        return np.linalg.lstsq(A, b, rcond=rcond)[0]
 
     def J_inv_from(self, stacked: np.ndarray) -> np.ndarray:
         """``dq_a/dT (n_act, n_task)`` from the stacked closure + task Jacobian of a task solve

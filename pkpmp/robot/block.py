@@ -25,6 +25,7 @@ import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError, did_you_mean
 from pkpmp.mechanism.analysis import ASSEMBLY_TOL, loop_joints
+from pkpmp.mechanism.closures import CLOSURE_ROWS
 from pkpmp.mechanism.coordinates import (
     COORDINATE_AXIS,
     POSE_CHAIN_ORDER,
@@ -75,7 +76,7 @@ _POSE_JOINT = {c: ("P" if c in TRANSLATIONS else "R") + "XYZ"[COORDINATE_AXIS[c]
 BLOCK_ELEMENTS: dict[str, set[str]] = {
     "pose_chain": {"platform"},
     "task": {"frame", "reference", "coordinates"},
-    "closure": {"name", "tip", "anchor", "frame_a", "frame_b", "type"},
+    "closure": {"name", "tip", "anchor", "frame_a", "frame_b", "type", "rows"},
     "actuator": {"joint", "offset", "zero", "min", "max"},
     "hold": {"joint", "value"},
     "home": {"joint", "value"},
@@ -583,7 +584,15 @@ def _parse_general_closures(block: ET.Element, model: pin.Model) -> tuple[Closur
             find_frame(model, fr, f"closure {name!r} {role}")
         if a == b:
             raise RobotDescriptionError(f"closure {name!r} joins frame {a!r} to itself")
-        out.append(Closure(name, a, b, "3d" if kind == "3d" else "6d"))
+        valid = CLOSURE_ROWS[: 3 if kind == "3d" else 6]
+        rows = tuple(el.get("rows", "").split())
+        if el.get("rows") is not None and (not rows or any(r not in valid for r in rows)
+                                           or list(rows) != sorted(set(rows), key=valid.index)):  # fmt: skip
+            raise RobotDescriptionError(
+                f"closure {name!r}: rows={el.get('rows')!r}: give the rows kept, distinct and in the order "
+                f"{' '.join(valid)}"
+            )
+        out.append(Closure(name, a, b, "3d" if kind == "3d" else "6d", () if rows == valid else rows))
     return tuple(out)
 
 

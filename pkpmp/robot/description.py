@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
-from pkpmp.mechanism.closures import ClosureSpec
+from pkpmp.mechanism.closures import CLOSURE_ROWS, ClosureSpec
 from pkpmp.mechanism.coordinates import TASK_COORDINATES, angular_mask, is_angular, pose_vector
 from pkpmp.mechanism.joints import frame_id
 from pkpmp.mechanism.mechanism import Mechanism, Mobility, Output
@@ -53,14 +53,16 @@ class Closure:
     """A loop closure between two frames (links, joints or fixed frames of the tree).
 
     ``kind`` ``"3d"``: the frame origins coincide (a point constraint: a spherical joint, 3 equations);
-    ``"6d"``: the frames coincide (a weld, 6 equations). In a platform description ``frame_a`` is the
-    leg's tip and ``frame_b`` the platform anchor (``tip`` and ``anchor``).
+    ``"6d"``: the frames coincide (a weld, 6 equations). ``rows``: the equations kept, when not all
+    (:data:`~pkpmp.mechanism.closures.CLOSURE_ROWS`: an over-constrained loop drawn by CAD). In a platform
+    description ``frame_a`` is the leg's tip and ``frame_b`` the platform anchor (``tip`` and ``anchor``).
     """
 
     name: str
     frame_a: str
     frame_b: str
     kind: Literal["3d", "6d"] = "3d"
+    rows: tuple[str, ...] = ()  # the rows kept (names of CLOSURE_ROWS, in order); empty: all
 
     @property
     def tip(self) -> str:
@@ -391,6 +393,8 @@ class Robot:
             num([a.offset, a.lower, a.upper] + ([a.zero] if a.zero else []))
         for c in self.closures:  # a 3-D closure hashes as before the general model (checkpoints stay valid)
             h.update(f"closure:{c.name}:{c.tip}:{c.anchor}{'' if c.kind == '3d' else ':' + c.kind}".encode())
+            if c.rows:
+                h.update(f"rows:{','.join(c.rows)}".encode())
         if not self.pose_joint_ids:
             for o in self.outputs:  # one output hashes as before stacked tasks
                 h.update(f"task:{o.frame}:{o.reference}:{','.join(o.coordinates)}".encode())
@@ -472,7 +476,12 @@ def build_mechanism(
 ) -> Mechanism:
     """The :class:`~pkpmp.mechanism.Mechanism` of a description's parts (the loader's, before the
     :class:`Robot` exists, and :meth:`Robot.build_mechanism`)."""
-    specs = tuple(ClosureSpec(frame_id(model, c.frame_a), frame_id(model, c.frame_b), c.kind) for c in closures)
+    specs = tuple(
+        ClosureSpec(
+            frame_id(model, c.frame_a), frame_id(model, c.frame_b), c.kind, tuple(CLOSURE_ROWS.index(r) for r in c.rows)
+        )  # fmt: skip
+        for c in closures
+    )
     chain = outputs[0].joints if len(outputs) == 1 else ()
     return Mechanism(
         model,

@@ -36,6 +36,7 @@ import re
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 import pinocchio as pin
@@ -49,8 +50,8 @@ from pkpmp.mechanism.analysis import (
     loop_joints,
     moving_joints,
 )
-from pkpmp.mechanism.closures import ClosureSpec
-from pkpmp.mechanism.coordinates import ANGULAR, TASK_COORDINATES, angular_mask
+from pkpmp.mechanism.closures import CLOSURE_ROWS, ClosureSpec
+from pkpmp.mechanism.coordinates import ANGULAR, TASK_COORDINATES, TRANSLATIONS, angular_mask
 from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind
 from pkpmp.mechanism.linalg import independent_rows, inverse_condition_number
 from pkpmp.mechanism.mechanism import Mechanism, Output
@@ -58,7 +59,7 @@ from pkpmp.mechanism.spherical import merge_sphericals, spherical_candidates
 from pkpmp.robot.block import start_configuration
 from pkpmp.robot.description import HeldJoint
 from pkpmp.robot.inference import worst_closure
-from pkpmp.robot.source import NO_OPTIONS, ImportSource, JointValue, LoadOptions
+from pkpmp.robot.source import CAD_TOLERANCE, NO_OPTIONS, ImportSource, JointValue, LoadOptions
 from pkpmp.robot.xmltree import (
     build_urdf_model,
     check_tree,
@@ -103,10 +104,25 @@ def _auto_sphericals(model: pin.Model, src: ImportSource, used_frames: set[str])
 
 
 def _task_frame_rule(model: pin.Model, root: ET.Element, src: ImportSource, moving: set[int]) -> tuple[str, str]:
-    """The output frame by the module's rule, and the rule's statement for the report."""
+    """The output frame by the module's rule, and the rule's statement for the report: a platform (the moving
+    body on which two or more closures end), else the deepest marker (a link ending the tree on a fixed joint
+    that moves and is not a closure frame, not beyond a motor outside the loops: an antenna's tip is not the
+    output), else the body on which the most closures end."""
     parents = {joint_link(j, "child"): j for j in root.findall("joint")}
     has_child = {joint_link(j, "parent") for j in root.findall("joint")}
     closure_frames = {f for c in src.closures for f in c[:2]}
+    counts: dict[int, int] = {}
+    for a, b, _ in src.closures:
+        for f in (a, b):
+            j = model.frames[frame_id(model, f)].parentJoint
+            counts[j] = counts.get(j, 0) + 1
+    platform = max((j for j in counts if j in moving), key=lambda j: (counts[j], len(model.supports[j])), default=None)
+    if platform is not None and counts[platform] >= 2:
+        return _platform_body(model, parents, closure_frames, platform, src.body_names), (
+            f"the moving body on which the most closures end ({counts[platform]}): a platform"
+        )
+    loops = loop_joints(model, [(frame_id(model, a), frame_id(model, b)) for a, b, _ in src.closures])
+    serial_motors = {model.getJointId(m) for m in src.motors} - loops
     best: tuple[int, str] | None = None
     for el in root.findall("link"):
         name = el.get("name", "")
@@ -114,22 +130,26 @@ def _task_frame_rule(model: pin.Model, root: ET.Element, src: ImportSource, movi
         if name in has_child or name in closure_frames or j is None or j.get("type") != "fixed":
             continue
         fid = frame_id(model, name)
-        if fid < 0 or model.frames[fid].parentJoint not in moving:
+        joint = model.frames[fid].parentJoint if fid >= 0 else 0
+        if fid < 0 or joint not in moving or serial_motors.intersection(model.supports[joint]):
             continue
-        depth = len(model.supports[model.frames[fid].parentJoint])
+        depth = len(model.supports[joint])
         if best is None or depth > best[0]:
             best = (depth, name)
     if best is not None:
         return best[1], "the deepest link ending the tree on a fixed joint that moves and is not a closure frame"
-    counts: dict[int, int] = {}
-    for a, b, _ in src.closures:
-        for f in (a, b):
-            j = model.frames[frame_id(model, f)].parentJoint
-            counts[j] = counts.get(j, 0) + 1
-    joint = max((j for j in counts if j in moving), key=lambda j: (counts[j], len(model.supports[j])), default=None)
-    if joint is None:
+    if platform is None:
         raise RobotDescriptionError("no task frame can be inferred: no link moves with the actuators; give --task")
-    # of the links rigid with that joint, the one the closure frames hang from (a platform, not a ball's link)
+    return _platform_body(model, parents, closure_frames, platform, src.body_names), (
+        f"the link on which the most closures end ({counts[platform]})"
+    )
+
+
+def _platform_body(
+    model: pin.Model, parents: dict[str, ET.Element], closure_frames: set[str], joint: int, body_names: dict[str, str]
+) -> str:
+    """Of the links rigid with ``joint``, the one the closure frames hang from (a platform, not a ball's link), by
+    the source's name for it."""
     hangs: dict[str, int] = {}
     for f in closure_frames:
         j = parents.get(f)
@@ -137,7 +157,7 @@ def _task_frame_rule(model: pin.Model, root: ET.Element, src: ImportSource, movi
             hangs[joint_link(j, "parent")] = hangs.get(joint_link(j, "parent"), 0) + 1
     bodies = [f.name for f in model.frames if f.parentJoint == joint and f.type == pin.FrameType.BODY]
     body = max(bodies, key=lambda b: hangs.get(b, 0))
-    return body, f"the link on which the most closures end ({counts[joint]})"
+    return body_names.get(body, body)
 
 
 def _greedy_coordinates(mech: Mechanism, q: np.ndarray, n: int) -> tuple[str, ...]:
@@ -207,6 +227,9 @@ def _better_centre(mech: Mechanism, q0: np.ndarray, movable: list[int], kinds: S
 WorkspaceNotes = tuple[np.ndarray, np.ndarray, np.ndarray, Mapping[str, str]]
 #: names a declared output carries (case-insensitively, as a word): ``docs/robot-format.md``
 OUTPUT_WORDS = ("effector", "end_effector", "tcp", "tool", "foot", "toe", "platform", "ee")
+#: a task coordinate the actuators move less than this (relative to the largest) is not moved: a planar
+#: mechanism's out-of-plane coordinate drawn by CAD moves by the rounding only (the angle of CAD_TOLERANCE)
+GREEDY_TOL = CAD_TOLERANCE[1]
 #: seeded restarts of an assembly that does not close from the start configuration
 RESTARTS = 5
 
@@ -218,6 +241,16 @@ class _Output:
     coordinates: tuple[str, ...]
     axes_link: str = ""  # URDF text of a task_axes link, if one was added
     note: str = ""  # how the reference was chosen
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """A closure as the block will say it: frames, kind, the rows kept (names; empty: all)."""
+
+    frame_a: str
+    frame_b: str
+    kind: Literal["3d", "6d"]
+    rows: tuple[str, ...] = ()
 
 
 def build_pkpmp_text(
@@ -284,7 +317,16 @@ def build_pkpmp_text(
                                   tuple(HeldJoint(k, v) for k, v in held_values.items()))  # fmt: skip
     plain = Mechanism(model, specs, motor_ids, np.zeros(len(motor_ids)), held_joints=held)
     # motors outside the loops do not enter the closures: assembly leaves them at their start values
-    q0 = _assemble(plain, q_start, src, inferred)
+    tolerance = options.closure_tolerance or CAD_TOLERANCE
+    where = "the configuration given (--home)" if options.home else src.start_source or "the zero configuration"
+    q0, exact = _assemble(plain, q_start, src, where, inferred, tolerance)
+    loops_ = [_Loop(a, b, k) for a, b, k in src.closures]
+    cad_links = ""
+    if not exact:  # open within the tolerance: the closure frames moved onto their partners at q0
+        loops_, cad_links = _close_gaps(model, root, plain, q0, loops_, tolerance, inferred)
+    loops_ = _independent_closure_rows(model, plain, q0, loops_, tolerance[1], inferred)
+    specs = tuple(_spec(model, c) for c in loops_)
+    plain = Mechanism(model, specs, motor_ids, np.zeros(len(motor_ids)), held_joints=held)
     frames, given, rule = _output_frames(model, root, src, options, plain, q0)
     appendages = _serial_appendages(model, motors, loops, specs, frames, start, inferred)
     if appendages:
@@ -338,8 +380,8 @@ def build_pkpmp_text(
         inferred[f"stroke {m}"] = how
         stroke_lines.append((m, lo, hi, how))
     start_written = dict(home_q) if home_q is not None else {k: v for k, v in start.items() if k not in held_values}
-    block = _block_xml(src, outputs, stroke_lines, groups, inferred, held_values, start_written, workspace)
-    return _with_block(src, "".join(o.axes_link for o in outputs) + block), inferred
+    block = _block_xml(src, loops_, outputs, stroke_lines, groups, inferred, held_values, start_written, workspace)
+    return _with_block(src, cad_links + "".join(o.axes_link for o in outputs) + block), inferred
 
 
 def _scalar(value: JointValue) -> float:
@@ -395,16 +437,25 @@ def _motor_limits(
     return urdf_limits(joints, m)
 
 
-def _assemble(plain: Mechanism, q_start: np.ndarray, src: ImportSource, inferred: dict[str, str]) -> np.ndarray:
+def _assemble(
+    plain: Mechanism,
+    q_start: np.ndarray,
+    src: ImportSource,
+    where: str,
+    inferred: dict[str, str],
+    tolerance: tuple[float, float],
+) -> tuple[np.ndarray, bool]:
     """The closures closed from the start configuration (least-squares Newton: the assembly nearest it); where
-    that fails, from :data:`RESTARTS` seeded perturbations of it, the one used reported.
+    that fails, from :data:`RESTARTS` seeded perturbations of it, the one used reported. Returns the
+    configuration and whether it is exact; a least-squares one whose every closure is within ``tolerance``
+    (``(m, rad)``: a drawing rounded by CAD) is returned as not exact.
 
     Raises:
         RobotDescriptionError: none closes: the closure left most open, and how to give a start configuration.
     """
     sol = plain.solve(q_start, max_iter=200)
     if sol.residual < ASSEMBLY_TOL:
-        return sol.q
+        return sol.q, True
     rng = np.random.default_rng(0)
     best = sol
     for k in range(RESTARTS):
@@ -415,17 +466,134 @@ def _assemble(plain: Mechanism, q_start: np.ndarray, src: ImportSource, inferred
             inferred["assembly"] = (f"Newton from the start configuration did not close the loops; restart {k + 1} "
                                     f"of {RESTARTS} (seeded perturbations of 0.3 rad or m) did: check the branch, or "
                                     "give the start (--home JOINT=VALUE)")  # fmt: skip
-            return trial.q
+            return trial.q, True
         if trial.residual < best.residual:
             best = trial
+    if tolerance[1] > 0:  # a drawing rounded by CAD: least squares along what the rounding leaves consistent
+        near = plain.solve(q_start, max_iter=200, rcond=tolerance[1])
+        if _within(plain, near.q, tolerance):
+            return near.q, False
     pairs = [f"[{a}, {b}] ({k})" for a, b, k in src.closures]
-    where = src.start_source or "the zero configuration"
     raise RobotDescriptionError(
         f"cannot assemble {src.source}: {worst_closure(plain, best.q, pairs)} after Newton from {where} and "
-        f"{RESTARTS} seeded restarts; give the configuration the mechanism is in (--home JOINT=VALUE, repeatable; "
-        "a <home joint= value=> in a pkpmp block; an MJCF keyframe named 'home'), or check the closure pairs and "
-        "their types"
+        f"{RESTARTS} seeded restarts (closure tolerance {tolerance[0]:g} m, {tolerance[1]:g} rad); give the "
+        "configuration the mechanism is in (--home JOINT=VALUE, repeatable; a <home joint= value=> in a pkpmp block; "
+        "an MJCF keyframe named 'home'), a larger --closure-tolerance for a drawing rounded by CAD, or check the "
+        "closure pairs and their types"
     )
+
+
+def _gap(plain: Mechanism, c: ClosureSpec) -> tuple[float, float]:
+    """Distance [m] and angle [rad] between a closure's frames at the updated configuration (the angle: 0 for
+    a 3-D closure)."""
+    oMa, oMb = plain.data.oMf[c.frame_a], plain.data.oMf[c.frame_b]
+    dist = float(np.linalg.norm(oMb.translation - oMa.translation))
+    angle = float(np.linalg.norm(pin.log3(oMa.rotation.T @ oMb.rotation))) if c.kind == "6d" else 0.0
+    return dist, angle
+
+
+def _within(plain: Mechanism, q: np.ndarray, tolerance: tuple[float, float]) -> bool:
+    plain.update(q)
+    return all(d <= tolerance[0] and a <= tolerance[1] for d, a in (_gap(plain, c) for c in plain.closures))
+
+
+def _spec(model: pin.Model, c: _Loop) -> ClosureSpec:
+    keep = tuple(CLOSURE_ROWS.index(r) for r in c.rows)
+    return ClosureSpec(frame_id(model, c.frame_a), frame_id(model, c.frame_b), c.kind, keep)
+
+
+def _close_gaps(
+    model: pin.Model,
+    root: ET.Element,
+    plain: Mechanism,
+    q0: np.ndarray,
+    loops: list[_Loop],
+    tolerance: tuple[float, float],
+    inferred: dict[str, str],
+) -> tuple[list[_Loop], str]:
+    """Closures left open at ``q0`` within the tolerance made exact there: each open closure's ``frame_b``
+    replaced by a new fixed link on the same body, placed where ``frame_a`` is (a 3-D closure: at its
+    origin, ``frame_b``'s orientation kept). Returns the closures and the URDF text of the new links (the
+    frames are added to ``model`` too); each correction is reported."""
+    plain.update(q0)
+    d = plain.data
+    links = {el.get("name") for el in root.findall("link")}
+    child_of = {j.get("name"): joint_link(j, "child") for j in root.findall("joint")}
+    taken = links | set(child_of) | {f.name for f in model.frames}
+    out, text = [], ""
+    for k, (c, spec) in enumerate(zip(loops, plain.closures)):
+        dist, angle = _gap(plain, spec)
+        if max(dist, angle) < ASSEMBLY_TOL:
+            out.append(c)
+            continue
+        oMa, oMb = d.oMf[spec.frame_a], d.oMf[spec.frame_b]
+        target = oMa if c.kind == "6d" else pin.SE3(oMb.rotation, oMa.translation)
+        parent = c.frame_b if c.frame_b in links else child_of.get(c.frame_b, c.frame_b)
+        pid = frame_id(model, parent)
+        M = d.oMf[pid].inverse() * target
+        name, n = f"{c.frame_b}_cad", 1
+        while name in taken or f"{name}_joint" in taken:
+            n, name = n + 1, f"{c.frame_b}_cad{n + 1}"
+        taken |= {name, f"{name}_joint"}
+        rpy = " ".join(repr(float(v)) for v in pin.rpy.matrixToRpy(M.rotation))
+        xyz = " ".join(repr(float(v)) for v in M.translation)
+        text += (f'  <link name="{name}"/>\n  <joint name="{name}_joint" type="fixed">\n    <origin xyz="{xyz}" '
+                 f'rpy="{rpy}"/>\n    <parent link="{parent}"/>\n    <child link="{name}"/>\n  </joint>\n')  # fmt: skip
+        f = model.frames[pid]
+        model.addFrame(pin.Frame(name, f.parentJoint, pid, f.placement * M, pin.FrameType.BODY))
+        what = f"{dist:.3g} m" + (f", {angle:.3g} rad" if c.kind == "6d" else "")
+        inferred[f"closure loop{k + 1}"] = (
+            f"open by {what} at the start configuration, within the closure tolerance ({tolerance[0]:g} m, "
+            f"{tolerance[1]:g} rad: a drawing rounded by CAD): {c.frame_b!r} replaced by {name!r}, placed on "
+            f"{c.frame_a!r} (--closure-tolerance 0 to refuse instead)"
+        )
+        out.append(replace(c, frame_b=name))
+    return out, text
+
+
+def _independent_closure_rows(
+    model: pin.Model, plain: Mechanism, q0: np.ndarray, loops: list[_Loop], band: float, inferred: dict[str, str]
+) -> list[_Loop]:
+    """An over-constrained loop drawn by CAD (a planar loop whose axes are parallel to the drawing's rounding)
+    has closure rows that are redundant by design but not numerically: singular values of the closure
+    Jacobian (translation rows over the mechanism's size) between ``1e-7`` and ``band`` of the largest.
+    Then only an independent subset of rows is kept (greedy, relative tolerance ``band``), so that the
+    mechanism has the mobility it was designed with; reported. Exactly redundant rows (an exact planar loop)
+    are left alone: the solvers handle them."""
+    if band <= 0 or not plain.closures:
+        return loops
+    specs = tuple(_spec(model, c) for c in loops)
+    mech = Mechanism(model, specs, plain.actuated_joints, plain.offsets, held_joints=plain.held_joints)
+    Jc, _ = mech.jacobians(q0)
+    # rows in one unit: translations over the mechanism's size (a small robot's legitimate constraints are
+    # not mistaken for rounding), so singular values compare with the angle tolerance
+    size = max(1e-3, *(float(np.linalg.norm(mech.data.oMf[c.frame_a].translation)) for c in specs))
+    names = [CLOSURE_ROWS[i] for c in specs for i in (c.keep or range(c.all_rows))]
+    Jc = Jc / np.where([n in TRANSLATIONS for n in names], size, 1.0)[:, None]
+    sv = np.linalg.svd(Jc, compute_uv=False)
+    near = sv[(sv > 1e-7 * sv.max(initial=0.0)) & (sv <= band * sv.max(initial=0.0))]
+    if not len(near):
+        return loops
+    kept = set(independent_rows(Jc, band))
+    out, start = [], 0
+    for k, (c, spec) in enumerate(zip(loops, specs)):
+        names = [CLOSURE_ROWS[i] for i in (spec.keep or range(spec.all_rows))]
+        mine = tuple(n for i, n in enumerate(names) if start + i in kept)
+        start += spec.rows
+        if len(mine) == len(names):
+            out.append(c)
+            continue
+        if not mine:
+            raise RobotDescriptionError(
+                f"closure [{c.frame_a}, {c.frame_b}] is redundant: the other closures already impose it; remove it"
+            )
+        inferred[f"closure loop{k + 1} rows"] = (
+            f"rows {' '.join(mine)} kept of {' '.join(names)}: the others are redundant by design but not "
+            f"numerically (closure Jacobian singular values {', '.join(f'{v / sv.max():.2g}' for v in near)} of the "
+            f"largest, within the angle tolerance {band:g}): an over-constrained loop as drawn"
+        )
+        out.append(replace(c, rows=mine))
+    return out
 
 
 def _declared_outputs(model: pin.Model, root: ET.Element, src: ImportSource, moving: set[int]) -> list[str]:
@@ -531,7 +699,7 @@ def _greedy(model: pin.Model, plain: Mechanism, q0: np.ndarray, outs: list[_Outp
     _, Jx = mech.jacobians(q0)
     rows = Jx @ closure_null_space(mech, q0)
     before = sum(len(o.coordinates) for o in outs[:-1])
-    chosen = independent_rows(rows, 1e-6, first=range(before))  # tolerance relative to the largest row
+    chosen = independent_rows(rows, GREEDY_TOL, first=range(before))  # tolerance relative to the largest row
     mine = [i - before for i in chosen if i >= before][: max(0, n - before)]
     return tuple(outs[-1].coordinates[i] for i in mine)
 
@@ -613,6 +781,7 @@ def _unused_name(root: ET.Element, name: str) -> str:
 
 def _block_xml(
     src: ImportSource,
+    loops: list[_Loop],
     outputs: list[_Output],
     strokes: list[tuple[str, float, float, str]],
     groups: list[tuple[str, str, str]],
@@ -645,8 +814,13 @@ def _block_xml(
             lines.append(f'{ind}  <coordinate name="{c}" min="{float(a)!r}" max="{float(b)!r}" home="{float(h)!r}"/>')
         lines.append(f"{ind}</task>")
         offset += n
-    for k, (a, b, kind) in enumerate(src.closures):
-        lines.append(f'{ind}<closure name="loop{k + 1}" frame_a="{a}" frame_b="{b}" type="{kind}"/>')
+    for k, loop in enumerate(loops):
+        for key in (f"closure loop{k + 1}", f"closure loop{k + 1} rows"):
+            if key in inferred:
+                lines.append(f"{ind}<!-- loop{k + 1}: {xml_comment(inferred[key])} -->")
+        rows = f' rows="{" ".join(loop.rows)}"' if loop.rows else ""
+        lines.append(f'{ind}<closure name="loop{k + 1}" frame_a="{loop.frame_a}" frame_b="{loop.frame_b}" '
+                     f'type="{loop.kind}"{rows}/>')  # fmt: skip
     for m, lo, hi, how in strokes:
         lines.append(f"{ind}<!-- stroke of {m}: {xml_comment(how)} -->")
         lines.append(f'{ind}<actuator joint="{m}" min="{float(lo)!r}" max="{float(hi)!r}"/>')

@@ -38,6 +38,7 @@ def load_robot(
     home: Mapping[str, JointValue] | Iterable[str] | None = None,
     hold: Mapping[str, float] | Iterable[str] | None = None,
     workspace: Mapping[str, tuple[float, float]] | Iterable[str] | None = None,
+    closure_tolerance: str | float | tuple[float, float] | None = None,
 ) -> Robot:
     """Load a robot: a pkpmp-format URDF, a description written for another tool, or a bundled robot by name.
 
@@ -65,6 +66,8 @@ def load_robot(
             keyframe).
         hold: joints held at a value: ``{joint: value}`` or ``["JOINT=VALUE", ...]`` [m or rad].
         workspace: the workspace box: ``{coordinate: (min, max)}`` [m, rad] or ``["COORD=MIN:MAX", ...]`` [m, deg].
+        closure_tolerance: an imported description's largest closure gap made exact at load: ``"M[:RAD]"``, a
+            distance [m] or ``(m, rad)`` (default :data:`~pkpmp.robot.source.CAD_TOLERANCE`; ``0``: none).
 
     Returns:
         The validated :class:`Robot`.
@@ -73,7 +76,7 @@ def load_robot(
         RobotDescriptionError: the file is missing or is not a description pkpmp reads, or the description
             is inconsistent; the message names the problem and what would be valid.
     """
-    options = load_options(closures, task, strokes, home, hold, workspace)
+    options = load_options(closures, task, strokes, home, hold, workspace, closure_tolerance)
     if not isinstance(path_or_name, (str, Path)):
         raise RobotDescriptionError(
             f"a robot is a path to a .urdf file or a bundled name, got {type(path_or_name).__name__}"
@@ -85,6 +88,7 @@ def load_robot(
         if kind == "pkpmp":
             if options.closures is not None:
                 raise RobotDescriptionError(f"{p} has a <pkpmp> block: its closures are there; give no closure file")
+            _refuse_tolerance(str(p), options)
             return parse_robot(text, source=str(p), options=options)
         return _load_imported(p, text, kind, options)
     if p.is_dir():
@@ -93,6 +97,8 @@ def load_robot(
     if options.closures is not None and (name in designs.BUNDLED or name in example_names()):
         raise RobotDescriptionError(f"{name!r} is a pkpmp robot: its closures are in its <pkpmp> block; a closure file "
                                     "is for URDF files without one")  # fmt: skip
+    if name in designs.BUNDLED or name in example_names():
+        _refuse_tolerance(name, options)
     if name in designs.BUNDLED:
         # The committed file, shipped inside the package (tests prove it equals the generator output).
         text = importlib.resources.files("pkpmp.urdf").joinpath(f"{name}.urdf").read_text()
@@ -173,3 +179,11 @@ def example_names() -> tuple[str, ...]:
     other people, with a pkpmp block), loadable by name."""
     folder = importlib.resources.files("pkpmp.urdf").joinpath("examples")
     return tuple(sorted(f.name[:-5] for f in folder.iterdir() if f.name.endswith(".urdf")))
+
+
+def _refuse_tolerance(what: str, options: LoadOptions) -> None:
+    if options.closure_tolerance is not None:
+        raise RobotDescriptionError(
+            f"{what} is a pkpmp description: its closures are exact as written (pkpmp import writes the closure "
+            "frames it moved); --closure-tolerance is for descriptions pkpmp imports"
+        )

@@ -397,8 +397,9 @@ def _urdf_of(
     name: str,
     motors: set[str],
     mimics: dict[str, tuple[str, float, float]],
-) -> tuple[str, list[ClosurePair], list[tuple[str, str, str]]]:
-    """URDF text of a Pinocchio model, the closures ``(a, b, kind)`` and the spherical groups."""
+) -> tuple[str, list[ClosurePair], list[tuple[str, str, str]], dict[str, str]]:
+    """URDF text of a Pinocchio model, the closures ``(a, b, kind)``, the spherical groups, and the MJCF body
+    name of each link pkpmp named after its joint (``passive_7_link -> xl_330``)."""
     links: list[str] = []
     joints: list[str] = []
     groups: list[tuple[str, str, str]] = []
@@ -446,9 +447,12 @@ def _urdf_of(
             raise RobotDescriptionError(f"MJCF joint {jn!r} is {model.joints[j].shortname()}: pkpmp reads hinge, slide "
                                         "and ball joints")  # fmt: skip
         links.append(f'  <link name="{link}">{_inertial(model.inertias[j])}</link>')
+    body_names: dict[str, str] = {}
     for f in model.frames:
         if f.type not in (pin.FrameType.BODY, pin.FrameType.OP_FRAME) or f.name in ("universe", "world", WORLD_BODY):
             continue
+        if f.type == pin.FrameType.BODY and f.placement.isIdentity() and f.parentJoint > 0:
+            body_names.setdefault(link_of[f.parentJoint], f.name)
         links.append(f'  <link name="{f.name}"/>')
         joints.append(f'  <joint name="{fresh(f.name + "_frame")}" type="fixed">{_origin(f.placement)}'
                       f'<parent link="{link_of[f.parentJoint]}"/><child link="{f.name}"/></joint>')  # fmt: skip
@@ -464,7 +468,7 @@ def _urdf_of(
             ends.append(ln)
         closures.append((ends[0], ends[1], closure_kind))
     text = f'<robot name="{name}">\n' + "\n".join(links + joints) + "\n</robot>\n"
-    return text, closures, groups
+    return text, closures, groups, body_names
 
 
 def read_mjcf(path: Path, text: str) -> ImportSource:
@@ -493,10 +497,10 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
     if not constraints:
         raise RobotDescriptionError(f"{path} has no <equality><connect> or <weld>: pkpmp loads closed-loop mechanisms")
     name = root.get("model") or path.stem
-    urdf, closures, groups = _urdf_of(model, constraints, ranges, name, set(motors), {})
+    urdf, closures, groups, body_names = _urdf_of(model, constraints, ranges, name, set(motors), {})
     if mimics:
         mimics = _primaries_first(urdf, mimics, set(motors))
-        urdf, closures, groups = _urdf_of(model, constraints, ranges, name, set(motors), mimics)
+        urdf, closures, groups, body_names = _urdf_of(model, constraints, ranges, name, set(motors), mimics)
     inferred = {
         "tree": "the MJCF bodies and joints written as URDF links and joints (ball joints as three revolutes merged "
         "into one spherical joint; equality anchors as fixed links *_a, *_b)",
@@ -507,7 +511,7 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
     home = {n: _home_value(v) for n, v in start.items() if n not in mimics}
     return ImportSource(name=name, source=str(path), urdf_text=urdf, closures=closures, motors=motors,
                         sphericals=groups, inferred=inferred, limits={m: ranges.get(m) for m in motors},
-                        start=home, start_source=start_source, fixed=fixed,
+                        start=home, start_source=start_source, fixed=fixed, body_names=body_names,
                         header=f"imported by pkpmp from the MJCF file {path.name}")  # fmt: skip
 
 

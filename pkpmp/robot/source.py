@@ -58,6 +58,8 @@ class ImportSource:
         start: joint values of the configuration the source puts the mechanism in (MJCF: a keyframe or
             ``qpos0``), where assembly starts; ``start_source`` says where they come from.
         fixed: joints the source fixes at a value (MJCF ``<equality><joint>`` without a second joint).
+        body_names: the source's name of a body whose link the importer named otherwise (an MJCF body's
+            link is named after its joint): outputs inferred on that body carry the source's name.
     """
 
     name: str
@@ -72,6 +74,7 @@ class ImportSource:
     start: dict[str, JointValue] = field(default_factory=dict)
     start_source: str = ""
     fixed: dict[str, float] = field(default_factory=dict)
+    body_names: dict[str, str] = field(default_factory=dict)
 
 
 def parse_task(spec: str | None) -> tuple[str, tuple[str, ...]] | None:
@@ -142,6 +145,8 @@ class LoadOptions:
         hold: ``joint -> value`` of joints held (not moving: a serial joint outside the loops) [m or rad].
         workspace: ``coordinate -> (min, max)`` of the workspace box [m, rad] (a stacked task's coordinates
             are named ``FRAME.COORD``).
+        closure_tolerance: ``(m, rad)``: the largest closure gap of an imported description's start
+            configuration that is made exact by moving the closure frame (``None``: :data:`CAD_TOLERANCE`).
     """
 
     closures: str | Path | None = None
@@ -150,12 +155,12 @@ class LoadOptions:
     home: Mapping[str, JointValue] = field(default_factory=dict)
     hold: Mapping[str, float] = field(default_factory=dict)
     workspace: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    closure_tolerance: tuple[float, float] | None = None
 
-    @property
-    def for_import(self) -> bool:
-        """Whether any option but the workspace and home is given (they apply to a pkpmp file as well)."""
-        return bool(self.closures is not None or self.tasks or self.strokes or self.hold)
 
+#: the closure gap a CAD export leaves (rounded numbers, a mechanism closed by a solver to its tolerance) that an
+#: import makes exact by default: [m, rad]
+CAD_TOLERANCE = (1e-4, 1e-3)
 
 #: no options: the description as it is
 NO_OPTIONS = LoadOptions()
@@ -168,6 +173,7 @@ def load_options(
     home: Mapping[str, JointValue] | Iterable[str] | None = None,
     hold: Mapping[str, float] | Iterable[str] | None = None,
     workspace: Mapping[str, tuple[float, float]] | Iterable[str] | None = None,
+    closure_tolerance: str | float | tuple[float, float] | None = None,
 ) -> LoadOptions:
     """:class:`LoadOptions` from the API's and the command line's forms: strings ``FRAME[:COORDS]``,
     ``JOINT=MIN:MAX``, ``JOINT=VALUE`` (``J=ROLL,PITCH,YAW`` for a spherical joint), ``COORD=MIN:MAX`` (angles
@@ -184,7 +190,34 @@ def load_options(
         home=_parse_joint_values(home, "home", allow_rpy=True),
         hold={k: float(v) for k, v in _parse_joint_values(hold, "hold", allow_rpy=False).items()},  # type: ignore[arg-type]
         workspace=_parse_workspace(workspace),
+        closure_tolerance=parse_closure_tolerance(closure_tolerance),
     )
+
+
+def parse_closure_tolerance(spec: str | float | tuple[float, float] | None) -> tuple[float, float] | None:
+    """``"M"`` or ``"M:RAD"`` (the command line), a number [m] or ``(m, rad)`` -> ``(m, rad)``; the angle
+    defaults to :data:`CAD_TOLERANCE`'s scaled as the distance is (``0`` closes nothing).
+
+    Raises:
+        RobotDescriptionError: not of that form, negative or not finite.
+    """
+    if spec is None:
+        return None
+    try:
+        if isinstance(spec, str):
+            m, _, rad = spec.partition(":")
+            values = (float(m), float(rad) if rad else float(m) * CAD_TOLERANCE[1] / CAD_TOLERANCE[0])
+        elif isinstance(spec, (int, float)):
+            values = (float(spec), float(spec) * CAD_TOLERANCE[1] / CAD_TOLERANCE[0])
+        else:
+            values = (float(spec[0]), float(spec[1]))
+        if not all(np.isfinite(v) and v >= 0 for v in values):
+            raise ValueError
+    except (ValueError, TypeError, IndexError) as e:
+        raise RobotDescriptionError(
+            f"closure tolerance {spec!r}: give M or M:RAD, non-negative, e.g. 1e-4:1e-3 (0.1 mm, 1 mrad)"
+        ) from e
+    return values
 
 
 def parse_task_spec(spec: str) -> TaskSpec:
