@@ -20,6 +20,12 @@ from pkpmp.kinematics import PinocchioKinematics, sample_workspace  # noqa: E402
 torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the development corpus of descriptions by other authors (``../shared/external_robots``, beside the checkout
+#: on every development machine and in CI); tests read third-party files there, never from a copy
+EXTERNAL = next((p / "shared" / "external_robots" for p in ROOT.parents if (p / "shared" / "external_robots").is_dir()),
+                None)  # fmt: skip
+GEPETTO = EXTERNAL / "gepetto" if EXTERNAL is not None else ROOT / "missing-external-robots"
+needs_external = pytest.mark.skipif(EXTERNAL is None, reason="the corpus ../shared/external_robots is not here")
 ROBOTS = ("stewart_sim", "sps6_prototype", "delta_kr3_legs", "delta_rotary")
 N_POSES = 1000
 

@@ -9,10 +9,11 @@ from conftest import ROBOTS, ROOT
 from tolerances import FLOAT64
 
 from pkpmp import load_robot
+from pkpmp.errors import RobotDescriptionError
 from pkpmp.kinematics import ClosedFormKinematics, sample_workspace, stroke_violations
 from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.kinematics.legs import leg_geometry
-from pkpmp.robot import designs, parse_robot
+from pkpmp.robot import designs, examples, parse_robot
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -25,6 +26,22 @@ def test_committed_file_equals_generator_and_is_what_load_robot_reads(name):
     # load_robot("<name>") reads the shipped file (pkpmp.urdf), not the generator
     assert load_robot(name).urdf_xml == committed
     assert load_robot(name).geometry_hash == load_robot(ROOT / "urdf" / f"{name}.urdf").geometry_hash
+
+
+@pytest.mark.parametrize("name", list(examples.EXAMPLES))
+def test_committed_example_equals_generator_and_loads_by_name(name):
+    committed = (ROOT / "urdf" / "examples" / f"{name}.urdf").read_text()
+    assert committed == examples.example_urdf(name), (
+        f"urdf/examples/{name}.urdf differs from the generator: run "
+        "python -c \"from pkpmp.robot.examples import write_examples; write_examples('urdf/examples', force=True)\""
+    )
+    assert load_robot(name).urdf_xml == committed
+
+
+def test_the_removed_example_names_point_to_their_kind():
+    for old, new in examples.RENAMED.items():
+        with pytest.raises(RobotDescriptionError, match=rf"{old!r} was an example made from a Gepetto file .* {new!r}"):
+            load_robot(old)
 
 
 def _polar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

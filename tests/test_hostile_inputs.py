@@ -19,10 +19,12 @@ import collections
 import contextlib
 import hashlib
 import io
+import os
 import time
 from pathlib import Path
 
 import numpy as np
+import probes
 import pytest
 import torch
 from hypothesis import HealthCheck, Phase, given, settings
@@ -46,6 +48,12 @@ SETTINGS = settings(
 )
 #: (command, exit code) -> count, to check that both the accepted and the refused paths were exercised
 _COUNTS: collections.Counter = collections.Counter()
+#: command -> the tests that ran it
+_FUZZED: collections.defaultdict[str, set[str]] = collections.defaultdict(set)
+#: the command each fuzz test drives with generated numbers
+_FUZZ_TESTS = {"move": "test_move_with_hostile_numbers", "check": "test_check_with_hostile_numbers",
+               "train": "test_train_with_hostile_numbers", "evaluate": "test_evaluate_with_hostile_numbers",
+               "stream": "test_stream_with_hostile_faults"}  # fmt: skip
 TIME_LIMIT = 60.0  # seconds per command, generous for two loaded cores
 
 HOSTILE = ["nan", "inf", "-inf", "0", "-0", "-1", "1e308", "-1e308", "1e-308", "5e-324", "1e400", "abc", "", "1,5"]
@@ -148,6 +156,8 @@ def _run(args: list[str], files) -> tuple[int, str, str]:
     if rc == 2 and not text.startswith("usage:"):
         assert text.count("\n") == 1 and text.startswith("pkpmp: error: "), (args, text)
     _COUNTS[args[0], rc] += 1
+    test = os.environ.get("PYTEST_CURRENT_TEST", "").split("::")[-1].split(" ")[0]
+    _FUZZED[args[0]].add(test)
     return rc, out.getvalue(), text
 
 
@@ -165,6 +175,7 @@ def _small_budget(monkeypatch, tmp_path):
     monkeypatch.setenv("PKPMP_CACHE", str(tmp_path / "cache"))
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     opts=st.lists(st.sampled_from(sorted(MOVE_OPTIONS)).flatmap(_option_value), max_size=3),
@@ -192,6 +203,7 @@ def test_check_with_hostile_numbers(files, poses, seed):
     _run(["check", "delta_kr3_legs", f"--poses={poses}", f"--seed={seed}"], files)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     epochs=number(st.integers(1, 2), invalid_beyond=1_000_000),
@@ -242,6 +254,7 @@ def test_stream_with_hostile_faults(files, fault, sample, bitrate):
         assert "set-points" in stdout
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     line=st.integers(0, 10**4),
@@ -283,6 +296,7 @@ CORRUPTION = st.tuples(
 )
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(kind=st.sampled_from(["trajectory.npz", "trajectory.csv", "schema.pt", "measured.csv"]), corruption=CORRUPTION,
        suffix=st.sampled_from([".npz", ".csv", ".pt", ".txt", ""]))  # fmt: skip
@@ -312,15 +326,15 @@ DATA = Path(__file__).parent / "data"
 def test_imports_with_damaged_sources_and_hostile_options(files, kind, corruption, task, stroke):
     folder = files["root"] / "import_src"
     folder.mkdir(exist_ok=True)
-    five_bar = DATA / "gepetto" / "5bar_linkage"
+    urdf, yaml = probes.five_bar_urdf()  # pkpmp's own five-bar, as URDF + closure YAML
     src = {
-        "robot.yaml": five_bar / "robot.yaml",
-        "robot.urdf": five_bar / "robot.urdf",
-        "rps3.xml": DATA / "rps3" / "rps3.xml",
+        "robot.yaml": yaml.encode(),
+        "robot.urdf": urdf.encode(),
+        "rps3.xml": (DATA / "rps3" / "rps3.xml").read_bytes(),
     }
-    for name, path in src.items():
-        (folder / name).write_bytes(path.read_bytes())
-    (folder / kind).write_bytes(_corrupt(src[kind].read_bytes(), *corruption))
+    for name, data in src.items():
+        (folder / name).write_bytes(data)
+    (folder / kind).write_bytes(_corrupt(src[kind], *corruption))
     options = [*(["--task", task] if task else []), *(["--stroke", stroke] if stroke else [])]
     out = _fresh_out(files, "import") / "robot.urdf"
     source = folder / ("rps3.xml" if kind == "rps3.xml" else "robot.urdf")
@@ -413,10 +427,22 @@ def test_defaults_are_reachable():
     assert all(isinstance(r, Recipe) for r in RECIPES.values()) and PMPConfig().steps == 1500
 
 
-def test_zz_both_paths_were_exercised():
-    """Runs last: the strategies above must reach accepted commands as well as refused ones."""
+def _both_paths_were_exercised() -> None:
+    """The strategies above must reach accepted commands as well as refused ones, for every command that ran
+    (the fast suite runs some of them, the slow suite the others)."""
     if not _COUNTS:
         pytest.skip("run with the rest of this file")
-    for command in ("move", "check", "train", "evaluate", "stream"):
+    for command in [c for c, test in _FUZZ_TESTS.items() if test in _FUZZED[c]]:
         accepted = _COUNTS[command, 0] + _COUNTS[command, 1]
         assert accepted > 0 and _COUNTS[command, 2] > 0, (command, dict(_COUNTS))
+
+
+def test_zz_both_paths_were_exercised():
+    """Runs last in the fast suite."""
+    _both_paths_were_exercised()
+
+
+@pytest.mark.slow
+def test_zz_both_paths_were_exercised_by_the_slow_ones():
+    """Runs last in the slow suite."""
+    _both_paths_were_exercised()

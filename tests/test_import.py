@@ -1,6 +1,7 @@
 """Descriptions written for other tools: URDF + closure YAML (the ten Gepetto files), MJCF, ``pkpmp import``.
 
-References: the ten files as their authors wrote them (copied unchanged into tests/data/gepetto); a 3-RPS
+References: the ten files as their authors wrote them (read where they are, ``../shared/external_robots``,
+never copied into the project: the tests that need them skip, saying so, where the corpus is absent); a 3-RPS
 platform written twice by hand, as MJCF (read through Pinocchio's MJCF parser) and as URDF + YAML (through
 the URDF parser and a re-typed ball joint), whose q_a and J_inv must agree; the pkpmp-format file ``pkpmp
 import`` writes, which must load as the same robot as its source.
@@ -8,13 +9,13 @@ import`` writes, which must load as the same robot as its source.
 
 from __future__ import annotations
 
-import filecmp
 import functools
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import GEPETTO, needs_external
 
 import pkpmp
 from pkpmp import PMPConfig, run_pmp
@@ -26,8 +27,6 @@ from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.robot.loader import load_robot
 
 DATA = Path(__file__).parent / "data"
-GEPETTO = DATA / "gepetto"
-CORPUS = Path(__file__).resolve().parents[2] / "shared" / "external_robots" / "gepetto"
 RPS3 = DATA / "rps3"
 #: the Gepetto files that load as their YAML says (disney_like and kangaroo_like cannot: see below);
 #: digit_like takes seconds to size its workspace, so its cases run with the slow tests
@@ -45,15 +44,8 @@ def _loaded(name: str) -> pkpmp.Robot:  # digit_like takes seconds to size its w
     return load_robot(GEPETTO / name / "robot.urdf")
 
 
-@pytest.mark.skipif(not CORPUS.is_dir(), reason="the development corpus ../shared/external_robots is not here")
-def test_the_test_copies_are_the_files_as_published():
-    for d in sorted(CORPUS.iterdir()):
-        if d.is_dir():
-            for f in ("robot.urdf", "robot.yaml"):
-                assert filecmp.cmp(d / f, GEPETTO / d.name / f, shallow=False), d / f
-
-
 @pytest.mark.parametrize("name", LOADS)
+@needs_external
 def test_each_gepetto_file_loads_with_its_yaml_and_reports_what_it_inferred(name):
     robot = _gepetto(name)
     text = robot.summary()
@@ -62,6 +54,7 @@ def test_each_gepetto_file_loads_with_its_yaml_and_reports_what_it_inferred(name
     assert robot.mobility.task == robot.n_act == robot.n_pose
 
 
+@needs_external
 def test_pkpmp_check_finds_the_yaml_beside_the_urdf(capsys):
     assert main(["check", str(GEPETTO / "5bar_linkage" / "robot.urdf"), "--poses", "8"]) == 0
     out = capsys.readouterr().out
@@ -69,6 +62,7 @@ def test_pkpmp_check_finds_the_yaml_beside_the_urdf(capsys):
 
 
 @pytest.mark.parametrize("name", LOADS)
+@needs_external
 def test_their_kinematics_agree_three_ways(name):
     # Pinocchio's constraint Jacobians, central differences and CasADi FK (by continuation from home)
     robot = _gepetto(name)
@@ -77,6 +71,7 @@ def test_their_kinematics_agree_three_ways(name):
 
 
 @pytest.mark.slow
+@needs_external
 def test_a_drawing_near_a_singularity_gets_its_default_strokes_centred_away_from_it():
     robot = _gepetto("digit_like")  # its shin rods are drawn where J_inv is badly conditioned
     assert "moved by -0.1 rad where J_inv is better conditioned" in robot.inferred["stroke motor_shin1"]
@@ -86,6 +81,7 @@ def test_a_drawing_near_a_singularity_gets_its_default_strokes_centred_away_from
     assert cross_check(given, n_poses=10).agrees
 
 
+@needs_external
 def test_the_ones_that_cannot_be_driven_say_why():
     with pytest.raises(RobotDescriptionError, match=r"cannot assemble .* closure '\[closedloop7_B, "
                        r"closedloop7_A\] \(6d\)' stays 0\.07\d+ \(m or rad\) apart"):  # fmt: skip
@@ -94,7 +90,9 @@ def test_the_ones_that_cannot_be_driven_say_why():
         _gepetto("disney_like")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PARALLEL)
+@needs_external
 def test_the_parallel_ones_move_to_a_target(name, tmp_path):
     robot = _gepetto(name)
     target = robot.home_pose + 0.5 * (robot.workspace_upper - robot.home_pose)
@@ -113,6 +111,7 @@ def test_the_parallel_ones_move_to_a_target(name, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["5bar_linkage", "robot_delta"])
+@needs_external
 def test_the_five_bar_and_the_planar_delta_train(name):
     robot = _gepetto(name)
     recipe = pkpmp.learn.RECIPES["quick"].with_overrides(n_samples=3000, epochs=6)
@@ -131,7 +130,8 @@ def test_mjcf_and_urdf_yaml_of_the_same_robot_agree():
     assert cross_check(mjcf, n_poses=10).agrees
 
 
-@pytest.mark.parametrize("source", [GEPETTO / "5bar_linkage" / "robot.urdf", GEPETTO / "cassie_like" / "robot.urdf",
+@pytest.mark.parametrize("source", [pytest.param(GEPETTO / "5bar_linkage" / "robot.urdf", marks=needs_external),
+                                    pytest.param(GEPETTO / "cassie_like" / "robot.urdf", marks=needs_external),
                                     RPS3 / "rps3.xml"], ids=["five_bar", "cassie", "mjcf"])  # fmt: skip
 def test_import_writes_an_editable_file_that_loads_as_the_same_robot(source, tmp_path):
     out = tmp_path / "robot.urdf"
@@ -150,6 +150,7 @@ def _mjcf(tmp_path, text: str) -> Path:
     return p
 
 
+@needs_external
 def test_bad_imports_give_one_line_and_write_nothing(tmp_path, capsys):
     good = (RPS3 / "rps3.xml").read_text()
     yaml_text = (GEPETTO / "5bar_linkage" / "robot.yaml").read_text()
@@ -187,6 +188,7 @@ def test_bad_imports_give_one_line_and_write_nothing(tmp_path, capsys):
     assert "closest: closedloop0_B" in str(e.value) and len(str(e.value)) < 400
 
 
+@needs_external
 def test_sdf_and_missing_closures_are_refused_with_what_to_do(tmp_path):
     sdf = tmp_path / "robot.sdf"
     sdf.write_text('<sdf version="1.9"><model name="m"/></sdf>')

@@ -1,7 +1,7 @@
-"""Any closed-loop mechanism, end to end, on descriptions written by other people (``urdf/examples``,
-from the Gepetto collection): each loads, its kinematics agree three ways (Pinocchio's implicit
-function theorem, central differences of its assembly, CasADi FK), PMP moves it to a target that FK
-confirms, and a learned schema trains on it."""
+"""Any closed-loop mechanism, end to end, on the example mechanisms (``urdf/examples``, one of each kind a
+description brings: :mod:`pkpmp.robot.examples`): each loads, its kinematics agree three ways (Pinocchio's
+implicit function theorem, central differences of its assembly, CasADi FK), PMP moves it to a target that
+FK confirms, and a learned schema trains on it."""
 
 from __future__ import annotations
 
@@ -20,14 +20,14 @@ from pkpmp.learn.transform import output_points
 from pkpmp.robot import parse_robot
 from pkpmp.robot.loader import example_names
 
-EXAMPLES = ("robot_delta", "five_bar", "five_bar_3d", "wl16_like", "cassie_like")
+EXAMPLES = ("robot_delta", "five_bar", "five_bar_3d", "cad_hexapod", "serial_parallel_leg")
 #: what each is, as counted at home: (task coordinates, actuators, idle DoF)
 COUNTS = {
-    "robot_delta": (("y", "z"), 2, 3),
-    "five_bar": (("y", "z"), 2, 1),
+    "robot_delta": (("y", "z"), 2, 0),
+    "five_bar": (("y", "z"), 2, 0),
     "five_bar_3d": (("x", "z"), 2, 0),
-    "wl16_like": (("x", "y", "z", "roll", "pitch", "yaw"), 6, 6),
-    "cassie_like": (("x", "y", "z", "roll", "pitch"), 5, 2),
+    "cad_hexapod": (("x", "y", "z", "roll", "pitch", "yaw"), 6, 6),  # six legs spinning about their axes
+    "serial_parallel_leg": (("x", "y", "z", "pitch", "yaw"), 5, 2),  # two rods spinning
 }
 _ROBOTS: dict[str, pkpmp.Robot] = {}
 
@@ -47,7 +47,8 @@ def test_loads_with_inferred_home_workspace_and_mobility(name):
     robot = _robot(name)
     coords, n_act, idle = COUNTS[name]
     assert robot.pose_names == coords and robot.n_act == n_act and robot.mobility.idle == idle
-    assert robot.legs == () and "home" in robot.inferred and "workspace" in robot.inferred
+    assert robot.legs == () and "home" in robot.inferred
+    assert ("workspace" in robot.inferred) == (name != "cad_hexapod")  # the hexapod's block gives it
     assert (robot.workspace_lower < robot.home_pose).all() and (robot.home_pose < robot.workspace_upper).all()
     # home is assembled, inside the strokes
     mech = robot.build_mechanism()
@@ -114,23 +115,28 @@ def test_a_learned_schema_trains_on_labels_from_the_generic_path(name, kind):
 
 
 def test_the_pinn_transform_layer_places_the_output_points_where_pinocchio_does():
-    """wl16_like's task is the foot's full pose, so the layer is exact: the points it places from the task
-    pose are where Pinocchio's assembly puts those joint origins."""
+    """cad_hexapod's task is the platform's full pose, so the layer is exact: the points it places from the
+    task pose are where Pinocchio's assembly puts those frames and joint origins."""
     import pinocchio as pin
 
     from pkpmp.learn.transform import TransformLayer
 
-    robot = _robot("wl16_like")
+    robot = _robot("cad_hexapod")
     names, _ = output_points(robot)
     T = pkpmp.sample_workspace(robot, 6, seed=2)
     P = TransformLayer(robot)(torch.as_tensor(T)).numpy()
     asm = PinocchioKinematics(robot).assemble(T)
     m, d = robot.model, robot.model.createData()
-    ids = [m.getJointId(n.removeprefix("joint ")) for n in names]
+    assert any(n.startswith("joint ") for n in names) and not all(n.startswith("joint ") for n in names)
     for k in range(len(T)):
-        pin.forwardKinematics(m, d, asm.q[k])
-        for i, j in enumerate(ids):
-            np.testing.assert_allclose(P[k, i], (d.oMi[m.parents[j]] * m.jointPlacements[j]).translation, atol=1e-7)
+        pin.framesForwardKinematics(m, d, asm.q[k])
+        for i, n in enumerate(names):  # closure frames, and joint origins where a ball meets the platform
+            if n.startswith("joint "):
+                j = m.getJointId(n.removeprefix("joint "))
+                where = (d.oMi[m.parents[j]] * m.jointPlacements[j]).translation
+            else:
+                where = d.oMf[m.getFrameId(n)].translation
+            np.testing.assert_allclose(P[k, i], where, atol=1e-7)
 
 
 def test_bad_mechanisms_are_refused_with_what_is_free():
@@ -145,13 +151,14 @@ def test_bad_mechanisms_are_refused_with_what_is_free():
             text.replace('coordinates="y z"', 'coordinates="y"'),
             r"actuator\(s\) \['mot1', 'mot2'\] can move while the task",
         ),
-        # the idle spin actuated instead of a motor: the second motor's DoF is left free
+        # the passive crank of the first arm's parallelogram actuated instead of the second motor: it only
+        # follows the first motor, so the second arm's DoF is left free
         (
-            text.replace('joint="mot2"', 'joint="closedloop1_A"'),
+            _robot("robot_delta").urdf_xml.replace('joint="mot2"', 'joint="pivot1"'),
             r"the actuators do not determine the task: .* along joints",
         ),
         (text.replace('type="6d"', 'type="7d"'), r"type '7d' is not supported; give type=\"3d\""),
-        (text.replace('frame_b="closedloop1_B"', 'frame_b="nope"'), r"closure 'loop1' frame_b: unknown frame 'nope'"),
+        (text.replace('frame_b="tip2"', 'frame_b="nope"'), r"closure 'loop1' frame_b: unknown frame 'nope'"),
         (text.replace('coordinates="y z"', 'coordinates="z y"'), r"must be in the order \['y', 'z'\]"),
     ]
     for variant, match in cases:
@@ -168,7 +175,7 @@ def test_every_command_works_on_a_general_mechanism(tmp_path, capsys):
 
     rc, out = run("check", "five_bar", "--poses", "10")
     assert rc == 0 and "task       [y z] of frame 'effector'" in out.out and "inferred   workspace" in out.out
-    rc, out = run("move", "five_bar", "--target-pose", "0.03", "-0.91", "--out", tmp_path / "mv", "--bus")
+    rc, out = run("move", "five_bar", "--target-pose", "0.01", "-0.21", "--out", tmp_path / "mv", "--bus")
     assert rc == 0 and "status ok" in out.out and "same mode True" in out.out and "lost 0" in out.out
     rc, out = run("stream", "five_bar", tmp_path / "mv" / "trajectory.npz")
     assert rc == 0 and "lost 0, not sent 0" in out.out
@@ -194,19 +201,19 @@ def test_the_demo_runs_on_a_general_mechanism(tmp_path, monkeypatch):
     assert text.count("analytic  ") == 5 and (out / "robot_3d.png").is_file() and (out / "report.md").is_file()
 
 
-def test_cad_closed_form_is_detected_on_wl16_as_it_is():
-    """wl16_like's joint origins sit anywhere along their axes and its sliders point tip -> pivot: the
+def test_cad_closed_form_is_detected_on_the_cad_hexapod_as_it_is():
+    """cad_hexapod's joint origins sit anywhere along their axes and its sliders point tip -> pivot: the
     closed form is detected with a geometric tolerance and equals the Pinocchio path."""
     from pkpmp.kinematics import ClosedFormKinematics
 
-    robot = _robot("wl16_like")
+    robot = _robot("cad_hexapod")
     cf = geometric_schema(robot)
     assert isinstance(cf, ClosedFormKinematics) and all(g.length_sign == -1 for g in cf.geometry)
     T = torch.as_tensor(pkpmp.sample_workspace(robot, 50, seed=4))
     q_c, J_c = cf.q_a_and_J_inv(T)
     q_p, J_p = PinocchioKinematics(robot).q_a_and_J_inv(T)
-    torch.testing.assert_close(q_c, q_p, atol=1e-11, rtol=0)
-    torch.testing.assert_close(J_c, J_p, atol=1e-11, rtol=0)
+    torch.testing.assert_close(q_c, q_p, atol=1e-10, rtol=0)  # the Pinocchio schema solves to 1e-10 (SCHEMA_TOL)
+    torch.testing.assert_close(J_c, J_p, atol=1e-9, rtol=0)
 
 
 def test_a_leg_off_the_closed_form_falls_back_to_pinocchio_and_says_why():
@@ -215,20 +222,22 @@ def test_a_leg_off_the_closed_form_falls_back_to_pinocchio_and_says_why():
     from pkpmp.errors import KinematicsError
     from pkpmp.kinematics import ClosedFormKinematics
 
-    text = _robot("wl16_like").urdf_xml
-    joint = re.search(r'<joint name="foot_part_axis_1_4_rev1".*?</joint>', text, flags=re.S).group(0)
-    # its axis (y) moved 0.1 mm sideways in x and z: the three revolutes of that spherical joint no longer meet
-    shifted = joint.replace('<axis xyz="0 1 0" />', '<axis xyz="0 1 0" /><origin xyz="1e-4 0 1e-4" rpy="0 0 0" />')
-    assert shifted != joint
-    robot = parse_robot(text.replace(joint, shifted))  # it still loads: the Pinocchio path needs no closed form
-    with pytest.raises(KinematicsError, match=r"output-side joint axes miss each other by [\d.]+ um \(a closed"):
+    text = _robot("cad_hexapod").urdf_xml
+    # leg 4's slider tilted by 1 mrad: its line no longer passes through the two ball joints' centres
+    joint = re.search(r'<joint name="leg4_slider".*?</joint>', text, flags=re.S).group(0)
+    axis = re.search(r'<axis xyz="([^"]*)"', joint).group(1)
+    tilted = np.array([float(v) for v in axis.split()]) + [1e-3, 0.0, 0.0]
+    tilted = " ".join(repr(float(v)) for v in tilted / np.linalg.norm(tilted))
+    text = text.replace(joint, joint.replace(f'<axis xyz="{axis}"', f'<axis xyz="{tilted}"'))
+    robot = parse_robot(text)  # it still loads: the Pinocchio path needs no closed form
+    with pytest.raises(KinematicsError, match=r"the slider's line passes [\d.]+ um from the pivots \(tolerance"):
         ClosedFormKinematics(robot)
     assert isinstance(geometric_schema(robot), PinocchioKinematics)
 
 
 def _with_third_motor() -> pkpmp.Robot:
     text = _robot("five_bar").urdf_xml
-    return parse_robot(text.replace("  </pkpmp>", '    <actuator joint="free1" min="-3" max="3"/>\n  </pkpmp>'))
+    return parse_robot(text.replace("  </pkpmp>", '    <actuator joint="elbow1" min="-3" max="3"/>\n  </pkpmp>'))
 
 
 def test_redundant_actuation_drives_pmp_with_a_rectangular_J_inv():
@@ -263,7 +272,7 @@ def test_mimic_joints_are_honoured_not_loaded_as_independent_joints():
     text = _robot("five_bar").urdf_xml
     antenna = (
         '<link name="antenna1"/><link name="antenna2"/>'
-        '<joint name="antenna_a" type="revolute"><parent link="built"/><child link="antenna1"/><axis xyz="0 0 1"/>'
+        '<joint name="antenna_a" type="revolute"><parent link="base"/><child link="antenna1"/><axis xyz="0 0 1"/>'
         '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
         '<joint name="antenna_b" type="revolute"><parent link="antenna1"/><child link="antenna2"/><axis xyz="0 0 1"/>'
         '<origin xyz="0.1 0 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/>'
@@ -291,9 +300,9 @@ def _with_sphericals(name: str) -> tuple[pkpmp.Robot, pkpmp.Robot]:
 
 
 def test_spherical_joints_merge_revolute_triples_without_changing_the_kinematics():
-    """wl16_like's twelve ball joints as Pinocchio spherical joints (quaternions, no gimbal lock): the
+    """cad_hexapod's twelve ball joints as Pinocchio spherical joints (quaternions, no gimbal lock): the
     body schema is the revolute model's, and CasADi FK (which integrates the quaternion) inverts it."""
-    revolute, spherical = _with_sphericals("wl16_like")
+    revolute, spherical = _with_sphericals("cad_hexapod")
     assert len(spherical.sphericals) == 12 and spherical.model.nq == revolute.model.nq + 12
     assert spherical.model.nv == revolute.model.nv and spherical.mobility == revolute.mobility
     assert "12 revolute triples merged" in spherical.summary() and "note" not in spherical.summary()
@@ -318,14 +327,14 @@ def test_spherical_joints_merge_revolute_triples_without_changing_the_kinematics
 def test_bad_spherical_declarations_are_refused():
     import pinocchio as pin
 
-    text = _robot("wl16_like").urdf_xml
-    triple = "hip_part_motor_part_rev0 hip_part_motor_part_rev1 hip_part_motor_part_rev2"
+    text = _robot("cad_hexapod").urdf_xml
+    triple = "leg1_base_rx leg1_base_ry leg1_base_rz"
 
     def declare(joints: str, src: str = text) -> str:
         return src.replace("  </pkpmp>", f'    <spherical joints="{joints}"/>\n  </pkpmp>')
 
     # a frame on a link inside the triple has no place after the merge
-    m = _robot("wl16_like").model
+    m = _robot("cad_hexapod").model
     first_link = next(f.name for f in m.frames if f.type == pin.FrameType.BODY and f.parentJoint == m.getJointId(
         triple.split()[0]))  # fmt: skip
     on_ball = (
@@ -334,10 +343,10 @@ def test_bad_spherical_declarations_are_refused():
     on_ball = declare(triple, text.replace("  <pkpmp version", on_ball + "</joint>\n  <pkpmp version"))
     cases = [
         (declare("nope a b"), r"unknown joint 'nope'"),
-        (declare("hip_part_motor_part_rev0 hip_part_motor_part_rev0 x"), "name three different revolute joints"),
-        (declare("hip_part_motor_part_rev1 hip_part_motor_part_rev0 hip_part_motor_part_rev2"), "must form a chain"),
-        (declare("motor_1 " + triple.split(" ", 1)[1]), r"'motor_1' is an actuator or held"),
-        (on_ball.replace('<task frame="foot"', '<task frame="on_ball"'), r"'on_ball' is on a link inside a <spher"),
+        (declare("leg1_base_rx leg1_base_rx x"), "name three different revolute joints"),
+        (declare("leg1_base_ry leg1_base_rx leg1_base_rz"), "must form a chain"),
+        (declare("leg1_slider " + triple.split(" ", 1)[1]), r"'leg1_slider' is an actuator or held"),
+        (on_ball.replace('<task frame="platform_centre"', '<task frame="on_ball"'), r"'on_ball' is on a link inside"),
     ]
     for variant, match in cases:
         with pytest.raises(RobotDescriptionError, match=match):
@@ -390,13 +399,13 @@ def test_a_spherical_joint_places_the_links_after_it_like_the_three_revolutes():
 def test_continuous_joints_load_as_angles_on_every_path():
     """Passive joints written ``continuous`` (Pinocchio: ``(cos, sin)``, nq = 2) give the kinematics of the
     revolute file on the Pinocchio path and CasADi FK alike; a continuous joint outside the loops is held
-    at its stated angle; a continuous actuator is refused (it needs a stroke)."""
+    at its stated angle; a continuous actuator is read as a revolute and needs a stroke."""
     revolute = _robot("five_bar")
     text = revolute.urdf_xml
-    for j in ("free1", "closedloop1_A"):
+    for j in ("elbow1", "pivot"):
         text = text.replace(f'<joint name="{j}" type="revolute">', f'<joint name="{j}" type="continuous">')
     wheel = (
-        '<link name="wheel"/><joint name="wheel_spin" type="continuous"><parent link="built"/><child link="wheel"/>'
+        '<link name="wheel"/><joint name="wheel_spin" type="continuous"><parent link="base"/><child link="wheel"/>'
         '<axis xyz="0 0 1"/></joint>\n  <pkpmp version'
     )
     text = text.replace("  <pkpmp version", wheel).replace(
@@ -418,8 +427,13 @@ def test_continuous_joints_load_as_angles_on_every_path():
     assert fk.ok.all()
     np.testing.assert_allclose(fk.pose, T.numpy(), atol=1e-10, rtol=0)
     assert cross_check(robot, n_poses=8, seed=1).agrees
-    with pytest.raises(RobotDescriptionError, match="a continuous joint needs a stroke"):
-        parse_robot(text.replace('<joint name="mot1" type="revolute">', '<joint name="mot1" type="continuous">'))
+    # a continuous motor is an angle with the block's stroke; without one it is refused, naming --stroke
+    motor = parse_robot(text.replace('<joint name="mot1" type="revolute">', '<joint name="mot1" type="continuous">'))
+    assert motor.model.joints[motor.model.getJointId("mot1")].nq == 1  # read as a revolute
+    np.testing.assert_allclose(motor.home_pose, robot.home_pose, atol=1e-12)
+    bare = re.sub(r'<actuator joint="mot1"[^>]*/>', '<actuator joint="mot1"/>', text)
+    with pytest.raises(RobotDescriptionError, match=r"actuator 'mot1' has no stroke: .* or --stroke mot1=MIN:MAX"):
+        parse_robot(bare.replace('<joint name="mot1" type="revolute">', '<joint name="mot1" type="continuous">'))
 
 
 def test_a_typo_in_the_block_is_refused_not_ignored():
@@ -428,14 +442,17 @@ def test_a_typo_in_the_block_is_refused_not_ignored():
         (text.replace('<actuator joint="mot2"', '<acuator joint="mot2"'), r"unknown element <acuator>; valid: "),
         (text.replace('<actuator joint="mot2"', '<actuator jiont="mot2"'), r"<actuator>: unknown attribute 'jiont'"),
         (text.replace("<task frame", "<task fame"), r"<task>: unknown attribute 'fame'; valid: coordinates, frame"),
-        (text.replace("  </pkpmp>", '    <hold joint="free1" vaule="0.2"/>\n  </pkpmp>'), r"unknown attribute 'vaule'"),
+        (
+            text.replace("  </pkpmp>", '    <hold joint="elbow1" vaule="0.2"/>\n  </pkpmp>'),
+            r"unknown attribute 'vaule'",
+        ),
     ]
     for variant, match in cases:
         with pytest.raises(RobotDescriptionError, match=match):
             parse_robot(variant)
 
 
-@pytest.mark.parametrize("name", ["five_bar_3d", "wl16_like", "stewart_sim"])
+@pytest.mark.parametrize("name", ["five_bar_3d", "cad_hexapod", "stewart_sim"])
 def test_closure_equations_from_constraint_models_and_from_frames_agree(name):
     """The closures by Pinocchio's constraint models (the fast path) and by frame Jacobians (models with
     mimic joints): the same residual, the same exact Jacobian, away from assembly too."""

@@ -229,8 +229,14 @@ def test_run_pmp_reads_any_numbers_and_refuses_the_rest(stewart):
     robot, cf, home, q = stewart
     cfg = PMPConfig(duration=0.2)
     ref = run_pmp(cf, q, home, cfg).final_pose
-    for target in (q.half(), q.tolist(), q.numpy()):  # float16 is read as float64, losslessly
+    for target in (q.tolist(), q.numpy()):
         torch.testing.assert_close(run_pmp(cf, target, home.numpy(), cfg).final_pose, ref, atol=1e-3, rtol=0)
+    for half in (torch.float16, torch.bfloat16):  # promoted, with a warning stating half the spacing there
+        x = q.to(half).abs().max()
+        resolution = float(torch.nextafter(x, torch.tensor(float("inf"), dtype=half)) - x) / 2
+        with pytest.warns(PkpmpWarning, match=f"is {str(half)[6:]}: its values carry only {resolution:.3g} "):
+            got = run_pmp(cf, q.to(half), home.numpy(), cfg).final_pose
+        torch.testing.assert_close(got, run_pmp(cf, q.to(half).double(), home.numpy(), cfg).final_pose)
     with pytest.raises(ConfigError, match="at least one target"):
         run_pmp(cf, q[None][:0], home, cfg)
     with pytest.raises(ConfigError, match=r"q0 must be \(6,\) or \(1, 6\); got \(3,\)"):

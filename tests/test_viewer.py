@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import GEPETTO, needs_external
 
 from pkpmp.cli import main
 from pkpmp.errors import InputFileError, PkpmpWarning
@@ -156,19 +157,14 @@ def test_bad_inputs_are_one_line(trajectory, tmp_path, capsys):
     assert main(["view", "stewart_sim", str(junk), "--html", str(tmp_path / "v.html")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err and not (tmp_path / "v.html").exists()
-    with warnings.catch_warnings(record=True) as seen:  # a description with meshes: one warning, simple shapes
-        warnings.simplefilter("always")
-        html, _ = viewer_page(load_robot("five_bar"))
-    said = [str(w.message) for w in seen if issubclass(w.category, PkpmpWarning)]
-    assert len(said) == 1 and "visual mesh files not found (first: package:///" in said[0], said
-    assert "http://" not in html.split("<script>")[0] and "fetch(" not in html.split("var viewer")[1]
 
 
+@needs_external
 def test_meshes_that_exist_are_drawn_and_imported_robots_work(tmp_path):
     import base64
     import re
 
-    src = Path(__file__).parent / "data" / "gepetto" / "5bar_linkage"
+    src = GEPETTO / "5bar_linkage"  # a description with visual meshes, none of whose files is here
     (tmp_path / "robot.urdf").write_text((src / "robot.urdf").read_text())
     (tmp_path / "robot.yaml").write_text((src / "robot.yaml").read_text())
     facet = "facet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 0.05 0 0\nvertex 0 0.05 0\nendloop\nendfacet\n"
@@ -180,4 +176,5 @@ def test_meshes_that_exist_are_drawn_and_imported_robots_work(tmp_path):
     commands = [base64.b64decode(c) for c in re.findall(r'"([A-Za-z0-9+/=]{40,})"', html.split("var commands")[1])]
     assert sum(b"_meshfile" in c for c in commands) == 1  # the mesh that exists is drawn
     said = [str(w.message) for w in seen if issubclass(w.category, PkpmpWarning)]
-    assert len(said) == 1 and " visual mesh files not found" in said[0]  # the others: one warning
+    assert len(said) == 1 and " visual mesh files not found (first: package:///" in said[0]  # the others: one
+    assert "http://" not in html.split("<script>")[0] and "fetch(" not in html.split("var viewer")[1]

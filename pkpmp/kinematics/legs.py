@@ -32,9 +32,11 @@ __all__ = ["CAD_TOL", "LegGeometry", "detect_length_legs", "leg_geometry"]
 
 _TOL = 1e-9
 #: how far apart the axes of a "concurrent" set of joints may pass, and a slider's line from the pivots [m]:
-#: CAD exports place joint origins anywhere along their axes (36 mm apart in one file) while the axes meet
-#: within a fraction of a micrometre
-CAD_TOL = 1e-6
+#: CAD exports place joint origins anywhere along their axes (36 mm apart in one file), which the closed form
+#: allows; the axes themselves must meet to float64 round-off, because the closed form's error is the miss:
+#: a file whose axes meet within 0.3 um (rounded to six digits) gave q_a 7e-8 m from the exact Pinocchio
+#: assembly, and takes the Pinocchio path
+CAD_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -219,7 +221,7 @@ def detect_length_legs(robot: Robot) -> tuple[LegGeometry, ...]:
             if gap > CAD_TOL:
                 raise KinematicsError(
                     f"leg of {a.joint!r}: the {where} joint axes miss each other by {gap * 1e6:.3g} um (a closed "
-                    f"form needs them to meet within {CAD_TOL * 1e6:g} um)"
+                    f"form needs them to meet within {CAD_TOL * 1e6:g} um: it would be off by about the miss)"
                 )
         axis = d.oMi[jid].rotation @ joint_axis_local(m, jid)
         off_line = max(float(np.linalg.norm(np.cross(x - d.oMi[jid].translation, axis))) for x in (B, P))

@@ -149,7 +149,24 @@ def load_schema(path: str | Path, robot: Robot) -> LearnedSchema:
             f"{path}: the stored weights do not fit a {arch['kind']} network with hidden layers {arch['hidden']} "
             f"for {robot.name} (first differences: {diff})"
         )
+    if bad := [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]:
+        raise InputFileError(
+            f"{path}: {len(bad)} stored tensor(s) hold NaN or infinity (first: {bad[0]}); the checkpoint is damaged "
+            "or its training diverged: retrain"
+        )
     model = build_model(robot, arch["kind"], hidden=tuple(arch["hidden"]))
+    # The normalisation buffers are computed from the robot (strokes, workspace, output points): stored ones
+    # that disagree would silently replace this robot's strokes or workspace with someone else's.
+    for name, built in model.state_dict().items():
+        if name.startswith("net.") or name not in state:
+            continue
+        stored = state[name]
+        if stored.shape != built.shape or not torch.allclose(stored.double(), built.double(), rtol=1e-5, atol=1e-7):
+            gap = float((stored.double() - built.double()).abs().max()) if stored.shape == built.shape else float("inf")
+            raise InputFileError(
+                f"{path}: the stored normalisation {name!r} disagrees with {robot.name}'s (largest difference "
+                f"{gap:.3g}): the checkpoint was edited or made for other strokes or another workspace; retrain"
+            )
     try:
         model.load_state_dict(state)
     except RuntimeError as e:

@@ -198,6 +198,12 @@ class TransformLayer(torch.nn.Module):
             self.anchor_names = [leg.closure.anchor for leg in robot.legs]
             self._task_index = None
         else:  # any mechanism: the task coordinates, the others held at home, drive a convention chain
+            if len(robot.outputs) > 1:
+                raise ConfigError(
+                    f"the PINN's transform layer places one rigid output body; {robot.name}'s task stacks "
+                    f"{len(robot.outputs)} outputs ({', '.join(o.frame for o in robot.outputs)}): train an ANN "
+                    "(--model ann), or give one output (--task FRAME)"
+                )
             pose_joint_names = list(_FULL_POSE_JOINTS)
             self.platform_link = "platform"
             self.anchor_names = [f"pkpmp_point{k}" for k in range(len(output_points(robot)[0]))]

@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -36,7 +37,7 @@ from typing import Any, Literal, TypeAlias
 import numpy as np
 import torch
 
-from pkpmp.errors import ConfigError, LimitError
+from pkpmp.errors import ConfigError, LimitError, PkpmpWarning
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, inverse_condition_number
 from pkpmp.kinematics.schema import BodySchema, PoseKernel, PoseKernelSchema
@@ -400,19 +401,37 @@ def stable_gain_limit(
 
 
 def _as_float_tensor(x: object, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
-    """A user array as a float tensor: integers and float16/bfloat16 become float64 (lossless);
-    float32 and float64 are kept (a float32 run is a choice); ``like`` fixes dtype and device."""
+    """A user array as a float tensor: integers and float16/bfloat16 become float64 (half precision with a
+    warning stating the resolution it carried); float32 and float64 are kept (a float32 run is a choice);
+    ``like`` fixes dtype and device."""
     try:  # lists and Python floats go through numpy, whose default is float64 (torch's is float32)
         t = x if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x))
     except (TypeError, ValueError, RuntimeError) as e:
         raise ConfigError(f"{name} must be an array of numbers; got {type(x).__name__}") from e
     if t.is_complex() or t.dtype == torch.bool:
         raise ConfigError(f"{name} must be real numbers; got dtype {t.dtype}")
+    if t.dtype in (torch.float16, torch.bfloat16):
+        _warn_half_precision(t, name)
     if like is not None:
         return t.to(dtype=like.dtype, device=like.device)
     if t.dtype not in (torch.float32, torch.float64):
         t = t.to(torch.float64)
     return t
+
+
+def _warn_half_precision(t: torch.Tensor, name: str) -> None:
+    """Warn that half-precision values were promoted, with the resolution they carried: half the spacing of
+    representable numbers at their largest magnitude (m or rad). ``stacklevel`` names the caller of
+    :func:`run_pmp` (through ``plan_pmp`` and its helpers)."""
+    big = float(t.detach().abs().double().max()) if t.numel() else 0.0
+    step = 0.5 * torch.finfo(t.dtype).eps * 2.0 ** math.floor(math.log2(big)) if big > 0 else 0.0
+    warnings.warn(
+        f"{name} is {str(t.dtype).replace('torch.', '')}: its values carry only {step:.3g} (m or rad) of resolution "
+        f"at their largest magnitude {big:.3g}; promoted to float64 as they are (give float32 or float64 for "
+        "the precision the run has)",
+        PkpmpWarning,
+        stacklevel=6,
+    )
 
 
 def run_pmp(

@@ -49,6 +49,7 @@ from pkpmp.robot.description import (
 from pkpmp.robot.inference import assemble_home, check_mobility, infer_workspace
 from pkpmp.robot.source import NO_OPTIONS, JointValue, LoadOptions
 from pkpmp.robot.xmltree import (
+    UNLIMITED_LIMIT,
     build_urdf_model,
     check_tree,
     find_frame,
@@ -190,6 +191,7 @@ def read_block(text: str, source: str, options: LoadOptions = NO_OPTIONS) -> Par
             "(docs/robot-format.md); a newer pkpmp wrote this file, or the version is a typo"
         )
     _check_block_schema(block)
+    text, root, joints = _revolute_actuators(text, root, block, joints, source)
     model = build_urdf_model(text, source)
     name = root.get("name") or Path(source).stem
     task_el = block.find("task")
@@ -462,7 +464,7 @@ def _parse_closures(block: ET.Element, model: pin.Model, links: set[str]) -> tup
 
 def _parse_actuators(block: ET.Element, model: pin.Model, joints: dict[str, ET.Element]) -> tuple[Actuator, ...]:
     """A pose-chain robot's actuators: as in the general model, and a leg length is positive."""
-    out, _ = _parse_general_actuators(block, model, joints)
+    out, _ = _parse_general_actuators(block, model, joints, {})
     for a in out:
         if a.kind == "prismatic" and a.lower <= 0:
             raise RobotDescriptionError(f"actuator {a.joint!r}: leg-length stroke min {a.lower} m must be positive")
@@ -596,8 +598,28 @@ def _parse_general_closures(block: ET.Element, model: pin.Model) -> tuple[Closur
     return tuple(out)
 
 
+def _revolute_actuators(
+    text: str, root: ET.Element, block: ET.Element, joints: dict[str, ET.Element], source: str
+) -> tuple[str, ET.Element, dict[str, ET.Element]]:
+    """The text with every ``continuous`` actuator joint written as a revolute without limits
+    (:data:`~pkpmp.robot.xmltree.UNLIMITED_LIMIT`): an actuator coordinate is an angle, not Pinocchio's
+    ``(cos, sin)``; its stroke comes from the block or ``--stroke``."""
+    names = {el.get("joint") for el in block.findall("actuator")}
+    turned = [j for j in root.findall("joint") if j.get("name") in names and j.get("type") == "continuous"]
+    if not turned:
+        return text, root, joints
+    for j in turned:
+        j.set("type", "revolute")
+        for old in j.findall("limit"):
+            j.remove(old)
+        j.append(ET.fromstring(UNLIMITED_LIMIT))
+    text = ET.tostring(root, encoding="unicode")
+    root = parse_xml(text, source, "robot", "a URDF file")
+    return text, root, check_tree(root)[1]
+
+
 def _parse_general_actuators(
-    block: ET.Element, model: pin.Model, joints: dict[str, ET.Element]
+    block: ET.Element, model: pin.Model, joints: dict[str, ET.Element], strokes: Mapping[str, tuple[float, float]]
 ) -> tuple[tuple[Actuator, ...], dict[str, str]]:
     out: list[Actuator] = []
     inferred: dict[str, str] = {}
@@ -621,12 +643,14 @@ def _parse_general_actuators(
         zero = number_attribute(el, "zero", what) if el.get("zero") is not None else 0.0
         if el.get("min") is not None or el.get("max") is not None:
             lo, hi = number_attribute(el, "min", what), number_attribute(el, "max", what)
+        elif jn in strokes:
+            lo, hi = strokes[jn]
         else:
             lim = urdf_limits(joints, jn)
             if lim is None:
                 raise RobotDescriptionError(
-                    f"{what} has no stroke: give min and max in the pkpmp block (its URDF joint has no usable "
-                    "<limit lower upper>)"
+                    f"{what} has no stroke: give min and max in the pkpmp block or --stroke {jn}=MIN:MAX (its URDF "
+                    "joint has no usable <limit lower upper>: a continuous joint has none)"
                 )
             lo, hi = lim[0] + offset + zero, lim[1] + offset + zero
             inferred[f"stroke {jn}"] = "the URDF joint limits"
@@ -723,7 +747,7 @@ def _mechanism_parts(
         raise RobotDescriptionError("task home: give a home for every output's coordinates, or for none")
     task_home = None if homes[0] is None else np.concatenate([h for h in homes if h is not None])
     closures = _parse_general_closures(block, model)
-    actuators, inferred = _parse_general_actuators(block, model, joints)
+    actuators, inferred = _parse_general_actuators(block, model, joints, options.strokes)
     n_task = len(ws_lo)
     if len(actuators) < n_task:
         raise RobotDescriptionError(

@@ -52,7 +52,7 @@ from pkpmp.mechanism.analysis import (
 )
 from pkpmp.mechanism.closures import CLOSURE_ROWS, ClosureSpec
 from pkpmp.mechanism.coordinates import ANGULAR, TASK_COORDINATES, TRANSLATIONS, angular_mask
-from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind
+from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind, joint_values
 from pkpmp.mechanism.linalg import independent_rows, inverse_condition_number
 from pkpmp.mechanism.mechanism import Mechanism, Output
 from pkpmp.mechanism.spherical import merge_sphericals, spherical_candidates
@@ -61,6 +61,7 @@ from pkpmp.robot.description import HeldJoint
 from pkpmp.robot.inference import worst_closure
 from pkpmp.robot.source import CAD_TOLERANCE, NO_OPTIONS, ImportSource, JointValue, LoadOptions
 from pkpmp.robot.xmltree import (
+    UNLIMITED_LIMIT,
     build_urdf_model,
     check_tree,
     find_frame,
@@ -277,6 +278,7 @@ def build_pkpmp_text(
     root = parse_xml(src.urdf_text, src.source, "robot", "a URDF file")
     if root.find("pkpmp") is not None:
         raise RobotDescriptionError(f"{src.source} already has a <pkpmp> block; load it without a closure file")
+    src, root = _revolute_motors(src, root)
     _, joints = check_tree(root)
     inferred = dict(src.inferred)
     model = build_urdf_model(src.urdf_text, src.source)
@@ -379,9 +381,31 @@ def build_pkpmp_text(
             lo, hi, how = _default_stroke(float(a[i]), float(a0[i]), kinds[i], conditioning)
         inferred[f"stroke {m}"] = how
         stroke_lines.append((m, lo, hi, how))
-    start_written = dict(home_q) if home_q is not None else {k: v for k, v in start.items() if k not in held_values}
+    # the block starts where this assembly ended (the branch it chose, restarts included): loading the text
+    # lands on the same assembly; pkpmp import writes the assembled home instead
+    assembled = joint_values(model, q0)
+    start_written = dict(home_q) if home_q is not None else {k: v for k, v in assembled.items() if k not in held_values}
     block = _block_xml(src, loops_, outputs, stroke_lines, groups, inferred, held_values, start_written, workspace)
     return _with_block(src, cad_links + "".join(o.axes_link for o in outputs) + block), inferred
+
+
+def _revolute_motors(src: ImportSource, root: ET.Element) -> tuple[ImportSource, ET.Element]:
+    """URDF ``continuous`` motors written as revolute joints (an actuator coordinate is an angle, not Pinocchio's
+    ``(cos, sin)``) with :data:`UNLIMITED_LIMIT`: their stroke is the default or ``--stroke``, reported."""
+    turned = [j for j in root.findall("joint") if j.get("name") in src.motors and j.get("type") == "continuous"]
+    if not turned:
+        return src, root
+    inferred, limits = dict(src.inferred), dict(src.limits)
+    for j in turned:
+        j.set("type", "revolute")
+        for old in j.findall("limit"):
+            j.remove(old)
+        j.append(ET.fromstring(UNLIMITED_LIMIT))
+        limits[j.get("name", "")] = None
+        inferred[f"motor {j.get('name')}"] = ("a continuous joint in the source: read as a revolute motor (its "
+                                              "coordinate an angle) without limits")  # fmt: skip
+    text = ET.tostring(root, encoding="unicode")
+    return replace(src, urdf_text=text, inferred=inferred, limits=limits), parse_xml(text, src.source, "robot", "")
 
 
 def _scalar(value: JointValue) -> float:
@@ -461,7 +485,7 @@ def _assemble(
     for k in range(RESTARTS):
         dv = np.zeros(plain.model.nv)
         dv[plain.free_v] = rng.normal(0.0, 0.3, len(plain.free_v))
-        trial = plain.solve(pin.integrate(plain.model, q_start, dv), max_iter=200)
+        trial = plain.solve(pin.integrate(plain.model, q_start, dv), max_iter=60)  # Newton converges in < 20
         if trial.residual < ASSEMBLY_TOL:
             inferred["assembly"] = (f"Newton from the start configuration did not close the loops; restart {k + 1} "
                                     f"of {RESTARTS} (seeded perturbations of 0.3 rad or m) did: check the branch, or "

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.robot import designs
+from pkpmp.robot import designs, examples
 from pkpmp.robot.block import parse_robot
 from pkpmp.robot.closure_yaml import find_closures_yaml, read_urdf_yaml
 from pkpmp.robot.description import Robot
@@ -97,6 +97,8 @@ def load_robot(
     if options.closures is not None and (name in designs.BUNDLED or name in example_names()):
         raise RobotDescriptionError(f"{name!r} is a pkpmp robot: its closures are in its <pkpmp> block; a closure file "
                                     "is for URDF files without one")  # fmt: skip
+    if name in examples.RENAMED:
+        raise RobotDescriptionError(examples.renamed_message(name))
     if name in designs.BUNDLED or name in example_names():
         _refuse_tolerance(name, options)
     if name in designs.BUNDLED:
@@ -175,10 +177,9 @@ def _load_imported(p: Path, text: str, kind: DescriptionFormat, options: LoadOpt
 
 
 def example_names() -> tuple[str, ...]:
-    """The example mechanisms shipped with pkpmp (``urdf/examples``: closed-loop descriptions written by
-    other people, with a pkpmp block), loadable by name."""
-    folder = importlib.resources.files("pkpmp.urdf").joinpath("examples")
-    return tuple(sorted(f.name[:-5] for f in folder.iterdir() if f.name.endswith(".urdf")))
+    """The example mechanisms shipped with pkpmp (``urdf/examples``, written by :mod:`pkpmp.robot.examples`),
+    loadable by name, in the generator's order."""
+    return tuple(examples.EXAMPLES)
 
 
 def _refuse_tolerance(what: str, options: LoadOptions) -> None:

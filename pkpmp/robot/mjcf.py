@@ -33,7 +33,7 @@ import pinocchio as pin
 from pkpmp.errors import RobotDescriptionError
 from pkpmp.mechanism.joints import joint_axis_local, joint_kind
 from pkpmp.robot.source import ClosurePair, ImportSource
-from pkpmp.robot.xmltree import parse_xml
+from pkpmp.robot.xmltree import UNLIMITED_LIMIT, parse_xml
 
 __all__ = ["read_mjcf", "resolve_mjcf"]
 
@@ -167,8 +167,6 @@ def _joint_ranges(root: ET.Element) -> dict[str, tuple[float, float]]:
     return out
 
 
-#: the ``<limit>`` written for an unlimited motor (URDF needs one): not a stroke, the importer knows it is none
-UNLIMITED = '<limit lower="-1e3" upper="1e3" effort="0" velocity="0"/>'
 #: the body pkpmp wraps MuJoCo's world in, so that Pinocchio places the root bodies as MuJoCo does
 WORLD_BODY = "pkpmp_world"
 _QPOS_SIZE = {"free": 7, "ball": 4, "hinge": 1, "slide": 1}
@@ -287,7 +285,7 @@ def _for_pinocchio(root: ET.Element) -> tuple[ET.Element, dict[str, list[float]]
 def _mimics(root: ET.Element, start0: dict[str, float]) -> tuple[dict[str, tuple[str, float, float]], dict[str, float]]:
     """``<equality><joint>``: linear couplings as mimic joints ``joint1 -> (joint2, multiplier, offset)`` and
     joints fixed at a value (no ``joint2``). MuJoCo's constraint is ``y - y0 = c0 + c1 (x - x0)`` with ``y0``, ``x0``
-    the joints' ``qpos0`` values (their ``ref``), so ``y = c1 x + (c0 + y0 - c1 x0)``.
+    the joints' ``qpos0`` values (their ``ref``: ``start0``, not a keyframe's), so ``y = c1 x + (c0 + y0 - c1 x0)``.
 
     Raises:
         RobotDescriptionError: a coupling that is not linear (``polycoef`` beyond the first two), or a joint
@@ -436,7 +434,7 @@ def _urdf_of(
             # an unlimited hinge is a continuous joint, unless it is a motor (an actuator coordinate is an angle)
             urdf_kind = kind if lim or kind == "prismatic" or jn in motors else "continuous"
             if not lim and urdf_kind != "continuous":
-                limit = UNLIMITED  # URDF needs one; the motor's stroke is the importer's default (ImportSource.limits)
+                limit = UNLIMITED_LIMIT  # URDF needs one; the stroke: the importer default (ImportSource.limits)
             mimic = ""
             if jn in mimics:
                 primary, multiplier, offset = mimics[jn]
@@ -482,8 +480,10 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
     motors = _check_supported(root)
     ranges = _joint_ranges(root)
     tree, start, start_source, notes = _for_pinocchio(root)
-    scalar_start = {n: v[0] for n, v in start.items() if len(v) == 1}
-    mimics, fixed = _mimics(root, scalar_start)
+    scale = _angle_scale(root)
+    refs = {j.get("name", ""): float(j.get("ref", "0")) * (scale if kind == "hinge" else 1.0)
+            for _, j, kind in _joints_in_order(root) if kind in ("hinge", "slide")}  # fmt: skip
+    mimics, fixed = _mimics(root, refs)
     with tempfile.TemporaryDirectory(prefix="pkpmp-mjcf-") as tmp:
         f = Path(tmp) / path.name
         f.write_text(ET.tostring(tree, encoding="unicode"))

@@ -26,6 +26,7 @@ from pkpmp.mechanism.joints import frame_id
 
 __all__ = [
     "MAX_DESCRIPTION_BYTES",
+    "UNLIMITED_LIMIT",
     "build_urdf_model",
     "check_tree",
     "find_frame",
@@ -37,6 +38,10 @@ __all__ = [
     "root_link",
     "urdf_limits",
 ]
+
+#: the ``<limit>`` pkpmp writes for an unlimited motor (URDF needs one on a revolute joint): not a stroke, and
+#: :func:`urdf_limits` does not read it as one
+UNLIMITED_LIMIT = '<limit lower="-1e3" upper="1e3" effort="0" velocity="0"/>'
 
 #: the largest description file pkpmp reads [bytes]
 MAX_DESCRIPTION_BYTES = 64 * 1024**2
@@ -156,6 +161,8 @@ def urdf_limits(joints: dict[str, ET.Element], name: str) -> tuple[float, float]
         lo, hi = float(lower), float(upper)
     except ValueError:
         return None
+    if (lo, hi) == (-1e3, 1e3) and lim.get("effort") == "0" and lim.get("velocity") == "0":
+        return None  # UNLIMITED_LIMIT
     return (lo, hi) if np.isfinite(lo) and np.isfinite(hi) and hi > lo else None
 
 

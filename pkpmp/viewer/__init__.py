@@ -77,14 +77,15 @@ def _trajectory_frames(robot: Robot, path: Path, sample: int) -> tuple[np.ndarra
         raise InputFileError(f"{path.name}: {int((~asm.converged).sum())} poses of the trajectory do not assemble")
     model = robot.model
     data = model.createData()
-    fid = robot.frame_id(robot.task.frame)
+    fids = [robot.frame_id(o.frame) for o in robot.outputs]
 
     def output_points(qs: np.ndarray) -> np.ndarray:
+        """``(len(qs), n_outputs, 3)``: every output frame's origin [m]."""
         out = []
         for q in qs:
             pin.framesForwardKinematics(model, data, q)
-            out.append(data.oMf[fid].translation.copy())
-        return np.array(out)
+            out.append([data.oMf[fid].translation.copy() for fid in fids])
+        return np.array(out).reshape(len(qs), len(fids), 3)
 
     cond = extra.get("conditioning")
     if cond is None or cond.shape != (len(traj.time),):

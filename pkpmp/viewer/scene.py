@@ -88,8 +88,9 @@ def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict[str, Any] 
     home), in ``vis.window.commands`` (:func:`animate` adds an animation to it).
 
     Args:
-        path: optional ``{"output": (N, 3), "conditioning": (N,), "reference": (M, 3), "target": (3,)}``
-            in the base frame [m], drawn as described in the module docstring.
+        path: optional ``{"output": (N, k, 3), "conditioning": (N,), "reference": (M, k, 3), "target": (k, 3)}``
+            for the ``k`` outputs (``(N, 3)``... for one), in the base frame [m], drawn as described in the module
+            docstring.
     """
     model = robot.model
     q = robot.home_q if q is None else q
@@ -102,7 +103,7 @@ def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict[str, Any] 
     r = 0.012 * size
     virtual = set(robot.pose_joint_ids)
     actuated = set(robot.actuator_joint_ids)
-    task_fid = robot.frame_id(robot.task.frame)
+    task_fids = [robot.frame_id(o.frame) for o in robot.outputs]
     closure_fids = {robot.frame_id(n) for c in robot.closures for n in (c.frame_a, c.frame_b)}
     root = vis["pkpmp"]
     root.set_transform(tf.translation_matrix(-centre))
@@ -112,7 +113,7 @@ def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict[str, Any] 
         node.set_transform(frames[j].homogeneous)
         ends = [model.jointPlacements[c].translation for c in range(1, model.njoints) if model.parents[c] == j]
         ends += [f.placement.translation for fid, f in enumerate(model.frames)
-                 if f.parentJoint == j and (fid in closure_fids or fid == task_fid)]  # fmt: skip
+                 if f.parentJoint == j and (fid in closure_fids or fid in task_fids)]  # fmt: skip
         if j not in virtual:
             kind = joint_kind(model, j)
             color = _ORANGE if j in actuated else _GREY
@@ -120,7 +121,7 @@ def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict[str, Any] 
                 node["joint"].set_object(g.Box([3.0 * r, 3.0 * r, 3.0 * r]), g.MeshLambertMaterial(color=color))
             else:
                 node["joint"].set_object(g.Sphere(1.8 * r), g.MeshLambertMaterial(color=color))
-        link_from_origin = j not in virtual or j == model.frames[task_fid].parentJoint
+        link_from_origin = j not in virtual or any(j == model.frames[t].parentJoint for t in task_fids)
         for k, end in enumerate(ends):
             if link_from_origin:
                 _cylinder(node[f"link{k}"], np.zeros(3), np.asarray(end), r, _DARK)
@@ -140,10 +141,11 @@ def robot_scene(robot: Robot, q: np.ndarray | None = None, path: dict[str, Any] 
         node = root["robot"][f"j{f.parentJoint}"][f"closure_{f.name}"]
         node.set_object(g.Sphere(1.3 * r), g.MeshLambertMaterial(color=_RED))
         node.set_transform(f.placement.homogeneous)
-    f = model.frames[task_fid]
-    out = root["robot"][f"j{f.parentJoint}"]["output"]
-    out.set_transform(f.placement.homogeneous)
-    _triad(out, 0.12 * size)
+    for k, fid in enumerate(task_fids):
+        f = model.frames[fid]
+        out = root["robot"][f"j{f.parentJoint}"]["output" if k == 0 else f"output{k}"]
+        out.set_transform(f.placement.homogeneous)
+        _triad(out, 0.12 * size)
     if path is not None:
         _draw_path(root["path"], path, r)
     vis["/Cameras/default"].set_transform(tf.translation_matrix([0.0, 0.0, 0.0]))
@@ -196,22 +198,29 @@ def _visual_meshes(robot: Robot) -> tuple[list, list[str]]:
 
 def _draw_path(node: Any, path: dict[str, Any], r: float) -> None:
     out = np.asarray(path["output"], dtype=float)
-    if len(out) >= 2:
-        c = np.asarray(path.get("conditioning", np.ones(len(out))), dtype=float)
-        c = np.clip(c / max(float(np.nanmax(c)), 1e-12), 0.0, 1.0)
-        seg = np.repeat(out, 2, axis=0)[1:-1].T  # consecutive pairs
-        col = np.repeat(np.column_stack([1 - c, c, 0.2 * np.ones_like(c)]), 2, axis=0)[1:-1].T
-        node["output"].set_object(g.LineSegments(g.PointsGeometry(seg, color=col),
-                                                 g.LineBasicMaterial(vertexColors=True, linewidth=4)))  # fmt: skip
+    out = out[:, None] if out.ndim == 2 else out  # (N, k, 3): k outputs
+    c = np.asarray(path.get("conditioning", np.ones(len(out))), dtype=float)
+    c = np.clip(c / max(float(np.nanmax(c)), 1e-12), 0.0, 1.0)
+    col = np.repeat(np.column_stack([1 - c, c, 0.2 * np.ones_like(c)]), 2, axis=0)[1:-1].T
     ref = path.get("reference")
-    if ref is not None and len(ref) >= 2:
-        ref = np.asarray(ref, dtype=float)
-        seg = np.repeat(ref, 2, axis=0)[1:-1].T
-        node["reference"].set_object(g.LineSegments(g.PointsGeometry(seg), g.LineBasicMaterial(color=0x888888)))
-    if path.get("target") is not None:
-        node["target"].set_object(g.Sphere(2.2 * r), g.MeshLambertMaterial(color=_BLUE, opacity=0.7,
-                                                                             transparent=True))  # fmt: skip
-        node["target"].set_transform(tf.translation_matrix(np.asarray(path["target"], dtype=float)))
+    ref = None if ref is None else np.asarray(ref, dtype=float)
+    ref = ref[:, None] if ref is not None and ref.ndim == 2 else ref
+    target = path.get("target")
+    target = None if target is None else np.asarray(target, dtype=float).reshape(-1, 3)
+    for k in range(out.shape[1]):
+        suffix = "" if k == 0 else str(k)
+        if len(out) >= 2:
+            seg = np.repeat(out[:, k], 2, axis=0)[1:-1].T  # consecutive pairs
+            node[f"output{suffix}"].set_object(g.LineSegments(g.PointsGeometry(seg, color=col),
+                                               g.LineBasicMaterial(vertexColors=True, linewidth=4)))  # fmt: skip
+        if ref is not None and len(ref) >= 2:
+            seg = np.repeat(ref[:, k], 2, axis=0)[1:-1].T
+            node[f"reference{suffix}"].set_object(g.LineSegments(g.PointsGeometry(seg),
+                                                  g.LineBasicMaterial(color=0x888888)))  # fmt: skip
+        if target is not None:
+            node[f"target{suffix}"].set_object(g.Sphere(2.2 * r), g.MeshLambertMaterial(color=_BLUE, opacity=0.7,
+                                                                                        transparent=True))  # fmt: skip
+            node[f"target{suffix}"].set_transform(tf.translation_matrix(target[k]))
 
 
 def animate(robot: Robot, vis: Any, configurations: np.ndarray, fps: float = 30.0) -> None:
