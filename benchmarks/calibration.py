@@ -123,7 +123,7 @@ def main() -> None:
             n = args.poses_non_geometric if ng else args.poses
             print(f"== {label}, {n} poses ==")
             results[label] = scenario(name, ng, n, args.epochs, learned=name == "stewart_sim")
-    for name in ("delta_rotary", "wl16_like"):  # a rotary Delta; a CAD hexapod of the general model (imported)
+    for name in ("delta_rotary", "cad_hexapod"):  # a rotary Delta; a CAD-drawn hexapod of the general model
         print(f"== {name} geometric, {args.poses} poses ==")
         try:
             results[f"{name} geometric"] = scenario(name, False, args.poses, args.epochs, learned=False)
