@@ -23,7 +23,7 @@ import pinocchio as pin
 import torch
 
 from pkpmp.bus import stream_result
-from pkpmp.errors import PkpmpError
+from pkpmp.errors import LimitError, PkpmpError
 from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, workspace_violations
@@ -190,8 +190,10 @@ def run_demo(
             if sname == "PINN":
                 plot_motion(res, robot, out / f"motion_{stem}.png", force=force)
                 if res.status[0] == "ok":
-                    log = stream_result(robot, res, channel=f"demo-{stem}")
-                    bus = log.counts()
+                    try:
+                        bus = stream_result(robot, res, channel=f"demo-{stem}").counts()
+                    except LimitError as e:  # the drives refuse it (too fast): said, not streamed
+                        print_fn(f"bus refused {sname} to {name}: {e}")
                 motion_poses[f"final {name}"] = res.final_pose[0].cpu().numpy()
             rows.append(
                 DemoRow(

@@ -84,7 +84,8 @@ def assemble_home(
         what = "the actuators to mid-stroke" if task_home is None else f"the task to home {np.round(goal, 6).tolist()}"
         raise RobotDescriptionError(
             f"cannot move {what} from the assembled configuration ({worst_closure(mech, failed.q, closure_names)}, "
-            f"residual {failed.residual:.3g}); give strokes (or a home) around the configuration the file is drawn in"
+            f"residual {failed.residual:.3g}); give strokes (--stroke JOINT=MIN:MAX, <actuator min max>) around the "
+            "configuration the file is drawn in, or the configuration to start from (--home JOINT=VALUE, <home>)"
         )
     return q
 
@@ -131,7 +132,7 @@ def check_mobility(
         raise RobotDescriptionError(
             f"the actuators do not determine the task: with every actuator held the mechanism can still move "
             f"{len(info.task_free)} DoF, along joints {_joint_names(mech, info.task_free[0])}; actuate one "
-            "of them, add a closure, or hold it (<hold joint=... value=...>)"
+            "of them, add a closure, or hold it (--hold JOINT=VALUE, <hold joint=... value=...>)"
         )
     if len(info.actuators_free):
         d = info.actuators_free[0]
@@ -177,7 +178,8 @@ def infer_workspace(
     if len(reached) < 10:
         raise RobotDescriptionError(
             f"the workspace cannot be sized: forward kinematics from {n_samples} actuator values inside the strokes "
-            f"assembled only {len(reached)}; give the workspace (<coordinate name=... min=... max=...>)"
+            f"assembled only {len(reached)}; give the workspace (--workspace COORD=MIN:MAX, <coordinate name=... "
+            "min=... max=...>)"
         )
     X = np.array(reached)
     lo = np.where(np.isnan(known_lower), np.percentile(X, 10, axis=0), known_lower)
@@ -210,7 +212,10 @@ def infer_workspace(
                 "strokes (first order, then checked by assembling poses of the box)"
             )
             return box_lo, box_hi, how
-    raise RobotDescriptionError("no workspace box around home assembles inside the strokes; give the workspace")
+    raise RobotDescriptionError(
+        "no workspace box around home assembles inside the strokes; give the workspace (--workspace COORD=MIN:MAX, "
+        "<coordinate name=... min=... max=...>)"
+    )
 
 
 def _box_reachable(
