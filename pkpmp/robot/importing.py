@@ -493,7 +493,8 @@ def _assemble(
             return trial.q, True
         if trial.residual < best.residual:
             best = trial
-    if tolerance[1] > 0:  # a drawing rounded by CAD: least squares along what the rounding leaves consistent
+    if tolerance[1] > 0 and best.residual < 10 * max(tolerance):  # a drawing rounded by CAD: least squares
+        # along what the rounding leaves consistent (not tried for a mechanism left centimetres open)
         near = plain.solve(q_start, max_iter=200, rcond=tolerance[1])
         if _within(plain, near.q, tolerance):
             return near.q, False
