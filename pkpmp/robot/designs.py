@@ -38,8 +38,7 @@ from pkpmp.mechanism.coordinates import (
 )
 from pkpmp.mechanism.legs import rotary_angle
 from pkpmp.mechanism.sampling import box_corners, sample_box
-from pkpmp.outputs import atomic_write
-from pkpmp.robot.urdf_writer import UrdfWriter, number_text
+from pkpmp.robot.urdf_writer import UrdfWriter, number_text, write_generated
 
 __all__ = [
     "LinearLegDesign",
@@ -424,10 +423,4 @@ def write_bundled(folder: str | Path, force: bool = False) -> list[Path]:
     Raises:
         OutputError: a file exists that pkpmp did not write (without ``force``).
     """
-    paths = []
-    for name in BUNDLED:
-        p = Path(folder) / f"{name}.urdf"
-        with atomic_write(p, "w", force=force) as f:
-            f.write(bundled_urdf(name))
-        paths.append(p)
-    return paths
+    return write_generated(folder, BUNDLED, bundled_urdf, force)

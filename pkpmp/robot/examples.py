@@ -31,8 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from pkpmp.errors import RobotDescriptionError
-from pkpmp.outputs import atomic_write
-from pkpmp.robot.urdf_writer import UrdfWriter, number_text
+from pkpmp.robot.urdf_writer import UrdfWriter, number_text, write_generated
 
 __all__ = ["EXAMPLES", "RENAMED", "example_urdf", "renamed_message", "write_examples"]
 
@@ -358,10 +357,4 @@ def write_examples(folder: str | Path, force: bool = False) -> list[Path]:
     Raises:
         OutputError: a file exists that pkpmp did not write (without ``force``).
     """
-    paths = []
-    for name in EXAMPLES:
-        p = Path(folder) / f"{name}.urdf"
-        with atomic_write(p, "w", force=force) as f:
-            f.write(example_urdf(name))
-        paths.append(p)
-    return paths
+    return write_generated(folder, EXAMPLES, example_urdf, force)

@@ -3,9 +3,12 @@ text, elements in a fixed order (the committed ``urdf/`` files are compared with
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from pathlib import Path
 
-__all__ = ["UrdfWriter", "number_text", "vector_text"]
+from pkpmp.outputs import atomic_write
+
+__all__ = ["UrdfWriter", "number_text", "vector_text", "write_generated"]
 
 
 def number_text(v: float) -> str:
@@ -69,3 +72,18 @@ class UrdfWriter:
 
     def text(self) -> str:
         return "\n".join(self.lines + ["</robot>", ""])
+
+
+def write_generated(folder: str | Path, names: Iterable[str], text_of: Callable[[str], str], force: bool) -> list[Path]:
+    """Write ``text_of(name)`` as ``<folder>/<name>.urdf`` for each name (atomically); returns the paths.
+
+    Raises:
+        OutputError: a file exists that pkpmp did not write (without ``force``).
+    """
+    paths = []
+    for name in names:
+        p = Path(folder) / f"{name}.urdf"
+        with atomic_write(p, "w", force=force) as f:
+            f.write(text_of(name))
+        paths.append(p)
+    return paths
