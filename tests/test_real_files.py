@@ -64,6 +64,22 @@ def test_mjcf_frames_and_sites_are_where_mujoco_puts_them(tmp_path, probe):
     np.testing.assert_allclose(robot.home_pose, site[[0, 2]], atol=1e-9)  # task [x z] in MuJoCo's world
 
 
+def test_the_3rps_mjcf_of_the_import_tests_is_where_mujoco_puts_it():
+    """tests/data/rps3/rps3.xml (degrees, classes, a ball joint, connects): every body and site at seeded
+    configurations, and MuJoCo's constraints at pkpmp's home."""
+    path = pathlib.Path(__file__).parent / "data" / "rps3" / "rps3.xml"
+    robot = load_robot(path)
+    m, _ = mr.load(path.read_text())
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        errors = mr.frame_errors(robot.model, m, mr.seeded_qpos(m, rng))
+        assert len(errors) >= 8 and max(errors.values()) < 1e-9, errors
+    d = mr.mujoco.MjData(m)
+    d.qpos[:] = mr.qpos_of(robot.model, m, robot.home_q)
+    mr.mujoco.mj_forward(m, d)
+    assert np.abs(d.efc_pos[d.efc_type == mr.mujoco.mjtConstraint.mjCNSTR_EQUALITY]).max() < 1e-9
+
+
 def test_the_root_body_placement_puts_poses_in_mujocos_world(tmp_path):
     at = load_robot(_write(tmp_path, "a.xml", probes.five_bar_mjcf(keyframe=True)))
     moved = load_robot(_write(tmp_path, "b.xml", probes.five_bar_mjcf(root_pos="0.1 0 0.5", keyframe=True)))
