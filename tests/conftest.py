@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,8 +22,10 @@ torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the development corpus of descriptions by other authors (``../shared/external_robots``, beside the checkout
-#: on every development machine and in CI); tests read third-party files there, never from a copy
-EXTERNAL = next((p / "shared" / "external_robots" for p in ROOT.parents if (p / "shared" / "external_robots").is_dir()),
+#: on every development machine and in CI, or where ``PKPMP_EXTERNAL_ROBOTS`` says); tests read third-party
+#: files there, never from a copy
+_CANDIDATES = [Path(os.environ["PKPMP_EXTERNAL_ROBOTS"])] if os.environ.get("PKPMP_EXTERNAL_ROBOTS") else []
+EXTERNAL = next((p for p in [*_CANDIDATES, *(q / "shared" / "external_robots" for q in ROOT.parents)] if p.is_dir()),
                 None)  # fmt: skip
 GEPETTO = EXTERNAL / "gepetto" if EXTERNAL is not None else ROOT / "missing-external-robots"
 needs_external = pytest.mark.skipif(EXTERNAL is None, reason="the corpus ../shared/external_robots is not here")
