@@ -64,6 +64,7 @@ def test_the_identification_jacobian_is_the_derivative_of_the_assembled_model():
         np.testing.assert_allclose(J[:, k], fd, atol=1e-7, rtol=0, err_msg=params[k].name)
 
 
+@pytest.mark.slow
 def test_a_stewart_platform_gets_the_classic_42_parameters_and_reaches_the_noise_floor():
     robot, truth, poses, q, cal = _case("stewart_sim")
     families = [p.family for p in cal.parameters]

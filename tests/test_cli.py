@@ -69,6 +69,7 @@ def test_move_good_and_bad(tmp_path, capsys):
     assert "largest stable gain for this dt is K < " in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_table2_analytic_only(tmp_path, capsys):
     assert main(["reproduce", "table2", "--analytic-only", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out

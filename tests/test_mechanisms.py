@@ -166,6 +166,7 @@ def test_bad_mechanisms_are_refused_with_what_is_free():
             parse_robot(variant)
 
 
+@pytest.mark.slow
 def test_every_command_works_on_a_general_mechanism(tmp_path, capsys):
     from pkpmp.cli import main
 

@@ -107,6 +107,7 @@ def trajectory(tmp_path_factory) -> Path:
     return out / "trajectory.npz"
 
 
+@pytest.mark.slow
 @browser
 def test_the_offline_page_draws_the_robot_and_moves_it(trajectory, tmp_path, browser_own_hosts):
     page = tmp_path / "view.html"
