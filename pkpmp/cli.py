@@ -45,6 +45,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
                    "assemble; shrink the workspace box")  # fmt: skip
     else:
         verdict = "METHODS DISAGREE: see the lines above"
+    from pkpmp.kinematics.safety import safety_model, workspace_worst
+
+    safety = safety_model(robot)
+    print(safety.summary())
+    for kind, (c, margin, _pose, n) in workspace_worst(safety).items():
+        print(f"  worst {kind:<11s} over {n} workspace poses: {c.describe(margin)}")
     print("result     " + verdict)
     return 0 if report.agrees else 1
 
@@ -150,7 +156,21 @@ def _cmd_move(args: argparse.Namespace) -> int:
         if not fk.ok:
             raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
     schema = _schema_from_arg(robot, args.schema)
-    res = run_pmp(schema, torch.as_tensor(q_t), torch.as_tensor(robot.home_pose), cfg)
+    safety = None
+    if args.no_limits:
+        print("limits: off (--no-limits): passive joints, collisions, singularities and drive limits are not checked")
+    else:
+        from pkpmp.kinematics.safety import safety_model
+
+        safety = safety_model(robot)
+        if args.target_pose is not None:
+            beyond = safety.first_violation(torch.as_tensor(T)[None, None])[0]
+            if beyond is not None:
+                print(
+                    f"limits: the target is beyond a limit ({beyond.constraint.describe(beyond.margin)}); the motion "
+                    "stops at the nearest safe pose (status limited)"
+                )
+    res = run_pmp(schema, torch.as_tensor(q_t), torch.as_tensor(robot.home_pose), cfg, safety=safety)
     m = compute_metrics(res, analytic, schema=None if args.schema == "analytic" else schema, tracking_window=args.tau)
     x = fk_cross_check(robot, res)
     write_csv(res, robot, csv_path, force=args.force)
@@ -168,6 +188,11 @@ def _cmd_move(args: argparse.Namespace) -> int:
         f"J_inv conditioning along the path (sigma_min/sigma_max, 0 = singular): worst "
         f"{res.conditioning[:, 0].min():.4f}; per step {res.step_time * 1e6:.0f} us"
     )
+    if safety is not None:
+        with torch.no_grad():
+            margins = safety.margins(res.pose[:, 0].double()).numpy()
+        c, margin = safety.worst(margins.min(0))
+        print(f"limits: {len(safety.constraints)} constraints held at every step; nearest: {c.describe(margin)}")
     if args.bus:
         from pkpmp.bus import stream_result
 
@@ -223,7 +248,10 @@ def _add_bus_options(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_stream(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from pkpmp.bus import Fault, StreamInterrupted, stream_trajectory
+    from pkpmp.errors import LimitError
     from pkpmp.outputs import check_writable
     from pkpmp.pmp.export import read_trajectory
 
@@ -241,6 +269,12 @@ def _cmd_stream(args: argparse.Namespace) -> int:
             log.write_candump(args.log, force=args.force)
             print(f"frames written to {args.log} (candump format; decode with pkpmp/bus/pkpmp.dbc)")
 
+    from pkpmp.bus import validate_trajectory
+    from pkpmp.kinematics.safety import path_violation
+
+    validate_trajectory(robot, traj.q_a, traj.dt, np.inf)  # finite, in stroke (the speed: the streamer's limit)
+    if (why := path_violation(robot, traj.q_a, traj.dt)) is not None:
+        raise LimitError(f"trajectory refused before the first set-point: {why} (pkpmp check lists the limits)")
     hz = 1.0 / traj.dt
     print(
         f"streaming {len(traj.q_a)} steps x {robot.n_act} axes at {hz:.4g} Hz ({args.clock} clock; "
@@ -254,6 +288,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
             traj.dt,
             faults=faults,
             recover=args.recover,
+            check_limits=False,  # checked above, before the first line
             **bus,
         )
     except StreamInterrupted as e:
@@ -433,6 +468,25 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_workspace(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pkpmp.outputs import plan_outputs
+    from pkpmp.validation import integer
+    from pkpmp.workspace import analyse_workspace, write_workspace
+
+    png, npz = plan_outputs(args.out, ("workspace.png", "workspace.npz"), force=args.force)
+    samples = None if args.samples is None else integer("--samples", args.samples, lo=1, hi=10_000_000)
+    grid = None if args.grid is None else integer("--grid", args.grid, lo=2, hi=401)
+    robot = _load(args)
+    analysis = analyse_workspace(robot, samples=samples, grid=grid, seed=args.seed)
+    for line in analysis.lines():
+        print(line)
+    write_workspace(analysis, png, npz, force=args.force)
+    print(f"wrote {Path(args.out)}/workspace.png, workspace.npz")
+    return 0
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     import time
 
@@ -561,6 +615,12 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--duration", type=float, default=6.0, help="horizon [s] (default 6)")
     m.add_argument("--mapping", choices=["admittance", "transpose", "dls"], default="admittance")
     m.add_argument("--bus", action="store_true", help="also stream the set-points to the fake-hardware bus")
+    m.add_argument(
+        "--no-limits",
+        action="store_true",
+        help="ignore the robot's passive-joint, collision, singularity and drive limits (as the paper does); "
+        "default: every step respects them and a target beyond one ends 'limited'",
+    )
     _add_bus_options(m)
     m.add_argument("--out", default="pkpmp_move", help="output folder (default ./pkpmp_move)")
     m.add_argument("--force", action="store_true", help=_FORCE_HELP)
@@ -618,6 +678,22 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--seed", type=int, default=0)
     cal.add_argument("--force", action="store_true", help=_FORCE_HELP)
     cal.set_defaults(func=_cmd_calibrate)
+
+    ws = sub.add_parser(
+        "workspace",
+        help="map where the robot may safely go and which limit stops it elsewhere",
+        description="Sample the task space beyond the workspace box and classify every pose by the robot's limits "
+        "(strokes, passive joints, ball-joint cones, collisions, singularities, efforts); report the safe fraction, "
+        "the safe volume at the home orientation, the safe roll-pitch area at the home position and the limiting "
+        "constraints; write workspace.png (slices coloured by the limiting constraint) and workspace.npz.",
+    )
+    _robot_arguments(ws)
+    ws.add_argument("--samples", type=int, help="random poses (default 20000 closed form, 500 Pinocchio path)")
+    ws.add_argument("--grid", type=int, help="points per axis of the slices (default 31 / 9)")
+    ws.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    ws.add_argument("--out", default="pkpmp_workspace", help="output folder (default ./pkpmp_workspace)")
+    ws.add_argument("--force", action="store_true", help=_FORCE_HELP)
+    ws.set_defaults(func=_cmd_workspace)
 
     vw = sub.add_parser(
         "view",

@@ -18,6 +18,7 @@ from pkpmp.kinematics import PinocchioKinematics
 from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.robot import parse_robot
 from pkpmp.robot.block import BLOCK_ELEMENTS, COORDINATE_ATTRIBUTES
+from pkpmp.robot.limits import LIMIT_ELEMENTS
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = (ROOT / "docs" / "robot-format.md").read_text()
@@ -54,9 +55,11 @@ def test_the_schema_sketch_names_what_the_loader_accepts():
     sketch = ET.fromstring(BLOCKS[0])
     assert sketch.tag == "pkpmp"
     seen: dict[str, set[str]] = {}
-    for el in sketch.iter():
-        if el is not sketch and el.tag != "coordinate":
-            seen.setdefault(el.tag, set()).update(el.attrib)
+    for el in sketch:
+        seen.setdefault(el.tag, set()).update(el.attrib)
+    for el in sketch.iter("limits"):  # the limits' own elements (docs/limits.md)
+        for child in el:
+            assert set(child.attrib) <= LIMIT_ELEMENTS[child.tag], child.tag
     # every general-model element appears with attributes the loader knows (pose_chain has its own section)
     assert set(seen) == set(BLOCK_ELEMENTS) - {"pose_chain"}
     for tag, attrs in seen.items():

@@ -9,7 +9,7 @@
     <child link="pose_x_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="pose_y_link"/>
   <joint name="pose_y" type="prismatic">
@@ -17,7 +17,7 @@
     <child link="pose_y_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="platform"/>
   <joint name="pose_z" type="prismatic">
@@ -25,7 +25,7 @@
     <child link="platform"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="platform_anchor1"/>
   <joint name="platform_anchor1_fixed" type="fixed">
@@ -48,21 +48,21 @@
     <child link="leg1_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_u2" type="revolute">
     <parent link="leg1_cardan"/>
     <child link="leg1_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_actuator" type="prismatic">
     <parent link="leg1_cylinder"/>
     <child link="leg1_rod"/>
     <origin xyz="0 0 0.52" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.12" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.12" effort="500" velocity="1"/>
   </joint>
   <joint name="leg1_tip_fixed" type="fixed">
     <parent link="leg1_rod"/>
@@ -90,21 +90,21 @@
     <child link="leg2_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_u2" type="revolute">
     <parent link="leg2_cardan"/>
     <child link="leg2_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_actuator" type="prismatic">
     <parent link="leg2_cylinder"/>
     <child link="leg2_rod"/>
     <origin xyz="0 0 0.52" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.12" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.12" effort="500" velocity="1"/>
   </joint>
   <joint name="leg2_tip_fixed" type="fixed">
     <parent link="leg2_rod"/>
@@ -132,21 +132,21 @@
     <child link="leg3_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_u2" type="revolute">
     <parent link="leg3_cardan"/>
     <child link="leg3_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_actuator" type="prismatic">
     <parent link="leg3_cylinder"/>
     <child link="leg3_rod"/>
     <origin xyz="0 0 0.52" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.12" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.12" effort="500" velocity="1"/>
   </joint>
   <joint name="leg3_tip_fixed" type="fixed">
     <parent link="leg3_rod"/>
@@ -165,5 +165,11 @@
     <actuator joint="leg1_actuator" offset="0.52" min="0.52" max="0.64"/>
     <actuator joint="leg2_actuator" offset="0.52" min="0.52" max="0.64"/>
     <actuator joint="leg3_actuator" offset="0.52" min="0.52" max="0.64"/>
+    <limits source="assumed for a KR 3-sized linear Delta: legs D30 mm, 1 m/s, 20 m/s^2, 500 N; cardan joints +-30 deg; ball joints 45 deg; its rated 3 kg payload">
+      <ball cone="0.7853981633974483" source="assumed for a KR 3-sized linear Delta: legs D30 mm, 1 m/s, 20 m/s^2, 500 N; cardan joints +-30 deg; ball joints 45 deg; its rated 3 kg payload"/>
+      <collision radius="0.015" plate="0.01" clearance="0.005" source="assumed for a KR 3-sized linear Delta: legs D30 mm, 1 m/s, 20 m/s^2, 500 N; cardan joints +-30 deg; ball joints 45 deg; its rated 3 kg payload"/>
+      <drive velocity="1" acceleration="20" effort="500" source="assumed for a KR 3-sized linear Delta: legs D30 mm, 1 m/s, 20 m/s^2, 500 N; cardan joints +-30 deg; ball joints 45 deg; its rated 3 kg payload"/>
+      <payload mass="3" com="0 0 -0.02" source="assumed for a KR 3-sized linear Delta: legs D30 mm, 1 m/s, 20 m/s^2, 500 N; cardan joints +-30 deg; ball joints 45 deg; its rated 3 kg payload"/>
+    </limits>
   </pkpmp>
 </robot>

@@ -9,7 +9,7 @@
     <child link="pose_x_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="pose_y_link"/>
   <joint name="pose_y" type="prismatic">
@@ -17,7 +17,7 @@
     <child link="pose_y_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="platform"/>
   <joint name="pose_z" type="prismatic">
@@ -25,7 +25,7 @@
     <child link="platform"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="platform_anchor1"/>
   <joint name="platform_anchor1_fixed" type="fixed">
@@ -42,21 +42,21 @@
     <child link="arm1"/>
     <origin xyz="0 0.2 0" rpy="2.013468397087373 0 3.141592653589793"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.8856720702924763" upper="1.0973279297075238" effort="1000" velocity="10"/>
+    <limit lower="-0.8856720702924763" upper="1.0973279297075238" effort="40" velocity="10"/>
   </joint>
   <joint name="elbow1_u1" type="revolute">
     <parent link="arm1"/>
     <child link="elbow1_cardan"/>
     <origin xyz="0 0 0.35" rpy="1.7503306781710954 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3" upper="3" effort="1000" velocity="10"/>
+    <limit lower="-1.0471975511965976" upper="1.0471975511965976" effort="0" velocity="0"/>
   </joint>
   <joint name="elbow1_u2" type="revolute">
     <parent link="elbow1_cardan"/>
     <child link="forearm1"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-1.0471975511965976" upper="1.0471975511965976" effort="0" velocity="0"/>
   </joint>
   <joint name="forearm1_tip_fixed" type="fixed">
     <parent link="forearm1"/>
@@ -78,21 +78,21 @@
     <child link="arm2"/>
     <origin xyz="-0.17320508075688773 -0.10000000000000003 0" rpy="2.013468397087373 0 -1.0471975511965974"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.8856720702924763" upper="1.0973279297075238" effort="1000" velocity="10"/>
+    <limit lower="-0.8856720702924763" upper="1.0973279297075238" effort="40" velocity="10"/>
   </joint>
   <joint name="elbow2_u1" type="revolute">
     <parent link="arm2"/>
     <child link="elbow2_cardan"/>
     <origin xyz="0 0 0.35" rpy="1.7503306781710954 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3" upper="3" effort="1000" velocity="10"/>
+    <limit lower="-1.0471975511965976" upper="1.0471975511965976" effort="0" velocity="0"/>
   </joint>
   <joint name="elbow2_u2" type="revolute">
     <parent link="elbow2_cardan"/>
     <child link="forearm2"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-1.0471975511965976" upper="1.0471975511965976" effort="0" velocity="0"/>
   </joint>
   <joint name="forearm2_tip_fixed" type="fixed">
     <parent link="forearm2"/>
@@ -114,21 +114,21 @@
     <child link="arm3"/>
     <origin xyz="0.17320508075688767 -0.10000000000000009 0" rpy="2.0134683970873732 0 1.0471975511965972"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.8856720702924765" upper="1.0973279297075236" effort="1000" velocity="10"/>
+    <limit lower="-0.8856720702924765" upper="1.0973279297075236" effort="40" velocity="10"/>
   </joint>
   <joint name="elbow3_u1" type="revolute">
     <parent link="arm3"/>
     <child link="elbow3_cardan"/>
     <origin xyz="0 0 0.35" rpy="1.7503306781710952 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3" upper="3" effort="1000" velocity="10"/>
+    <limit lower="-1.0471975511965976" upper="1.0471975511965976" effort="0" velocity="0"/>
   </joint>
   <joint name="elbow3_u2" type="revolute">
     <parent link="elbow3_cardan"/>
     <child link="forearm3"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-1.0471975511965976" upper="1.0471975511965976" effort="0" velocity="0"/>
   </joint>
   <joint name="forearm3_tip_fixed" type="fixed">
     <parent link="forearm3"/>
@@ -147,5 +147,11 @@
     <actuator joint="motor1" offset="0.44267207029247624" min="-0.443" max="1.54"/>
     <actuator joint="motor2" offset="0.44267207029247624" min="-0.443" max="1.54"/>
     <actuator joint="motor3" offset="0.44267207029247646" min="-0.443" max="1.54"/>
+    <limits source="assumed for a KR 3-sized rotary Delta: arms D40 mm, motors 10 rad/s, 200 rad/s^2, 40 N m; elbow cardans +-60 deg; ball joints 45 deg; its rated 3 kg payload">
+      <ball cone="0.7853981633974483" source="assumed for a KR 3-sized rotary Delta: arms D40 mm, motors 10 rad/s, 200 rad/s^2, 40 N m; elbow cardans +-60 deg; ball joints 45 deg; its rated 3 kg payload"/>
+      <collision radius="0.02" plate="0.01" clearance="0.005" source="assumed for a KR 3-sized rotary Delta: arms D40 mm, motors 10 rad/s, 200 rad/s^2, 40 N m; elbow cardans +-60 deg; ball joints 45 deg; its rated 3 kg payload"/>
+      <drive velocity="10" acceleration="200" effort="40" source="assumed for a KR 3-sized rotary Delta: arms D40 mm, motors 10 rad/s, 200 rad/s^2, 40 N m; elbow cardans +-60 deg; ball joints 45 deg; its rated 3 kg payload"/>
+      <payload mass="3" com="0 0 -0.02" source="assumed for a KR 3-sized rotary Delta: arms D40 mm, motors 10 rad/s, 200 rad/s^2, 40 N m; elbow cardans +-60 deg; ball joints 45 deg; its rated 3 kg payload"/>
+    </limits>
   </pkpmp>
 </robot>

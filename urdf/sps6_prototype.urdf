@@ -9,7 +9,7 @@
     <child link="pose_x_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="pose_y_link"/>
   <joint name="pose_y" type="prismatic">
@@ -17,7 +17,7 @@
     <child link="pose_y_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="pose_z_link"/>
   <joint name="pose_z" type="prismatic">
@@ -25,7 +25,7 @@
     <child link="pose_z_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-10" upper="10" effort="1000" velocity="10"/>
+    <limit lower="-10" upper="10" effort="0" velocity="0"/>
   </joint>
   <link name="pose_yaw_link"/>
   <joint name="pose_yaw" type="revolute">
@@ -33,7 +33,7 @@
     <child link="pose_yaw_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="pose_pitch_link"/>
   <joint name="pose_pitch" type="revolute">
@@ -41,7 +41,7 @@
     <child link="pose_pitch_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="platform"/>
   <joint name="pose_roll" type="revolute">
@@ -49,7 +49,7 @@
     <child link="platform"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="platform_anchor1"/>
   <joint name="platform_anchor1_fixed" type="fixed">
@@ -72,21 +72,21 @@
     <child link="leg1_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_u2" type="revolute">
     <parent link="leg1_cardan"/>
     <child link="leg1_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_actuator" type="prismatic">
     <parent link="leg1_cylinder"/>
     <child link="leg1_rod"/>
     <origin xyz="0 0 0.81" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.8599999999999999" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.8599999999999999" effort="5000" velocity="0.3"/>
   </joint>
   <joint name="leg1_tip_fixed" type="fixed">
     <parent link="leg1_rod"/>
@@ -114,21 +114,21 @@
     <child link="leg2_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_u2" type="revolute">
     <parent link="leg2_cardan"/>
     <child link="leg2_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_actuator" type="prismatic">
     <parent link="leg2_cylinder"/>
     <child link="leg2_rod"/>
     <origin xyz="0 0 0.81" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.8599999999999999" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.8599999999999999" effort="5000" velocity="0.3"/>
   </joint>
   <joint name="leg2_tip_fixed" type="fixed">
     <parent link="leg2_rod"/>
@@ -156,21 +156,21 @@
     <child link="leg3_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_u2" type="revolute">
     <parent link="leg3_cardan"/>
     <child link="leg3_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_actuator" type="prismatic">
     <parent link="leg3_cylinder"/>
     <child link="leg3_rod"/>
     <origin xyz="0 0 0.81" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.8599999999999999" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.8599999999999999" effort="5000" velocity="0.3"/>
   </joint>
   <joint name="leg3_tip_fixed" type="fixed">
     <parent link="leg3_rod"/>
@@ -198,21 +198,21 @@
     <child link="leg4_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_u2" type="revolute">
     <parent link="leg4_cardan"/>
     <child link="leg4_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_actuator" type="prismatic">
     <parent link="leg4_cylinder"/>
     <child link="leg4_rod"/>
     <origin xyz="0 0 0.81" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.8599999999999999" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.8599999999999999" effort="5000" velocity="0.3"/>
   </joint>
   <joint name="leg4_tip_fixed" type="fixed">
     <parent link="leg4_rod"/>
@@ -240,21 +240,21 @@
     <child link="leg5_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_u2" type="revolute">
     <parent link="leg5_cardan"/>
     <child link="leg5_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_actuator" type="prismatic">
     <parent link="leg5_cylinder"/>
     <child link="leg5_rod"/>
     <origin xyz="0 0 0.81" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.8599999999999999" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.8599999999999999" effort="5000" velocity="0.3"/>
   </joint>
   <joint name="leg5_tip_fixed" type="fixed">
     <parent link="leg5_rod"/>
@@ -282,21 +282,21 @@
     <child link="leg6_cardan"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_u2" type="revolute">
     <parent link="leg6_cardan"/>
     <child link="leg6_cylinder"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.5" upper="1.5" effort="1000" velocity="10"/>
+    <limit lower="-0.5235987755982988" upper="0.5235987755982988" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_actuator" type="prismatic">
     <parent link="leg6_cylinder"/>
     <child link="leg6_rod"/>
     <origin xyz="0 0 0.81" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.8599999999999999" effort="1000" velocity="10"/>
+    <limit lower="0" upper="0.8599999999999999" effort="5000" velocity="0.3"/>
   </joint>
   <joint name="leg6_tip_fixed" type="fixed">
     <parent link="leg6_rod"/>
@@ -324,5 +324,11 @@
     <actuator joint="leg4_actuator" offset="0.81" min="0.81" max="1.67"/>
     <actuator joint="leg5_actuator" offset="0.81" min="0.81" max="1.67"/>
     <actuator joint="leg6_actuator" offset="0.81" min="0.81" max="1.67"/>
+    <limits source="assumed for a prototype of this size: legs D50 mm, 0.3 m/s, 3 m/s^2, 5 kN; cardan joints +-30 deg; ball joints 45 deg (Table II target 5 reaches 38.7 deg); a 50 kg payload">
+      <ball cone="0.7853981633974483" source="assumed for a prototype of this size: legs D50 mm, 0.3 m/s, 3 m/s^2, 5 kN; cardan joints +-30 deg; ball joints 45 deg (Table II target 5 reaches 38.7 deg); a 50 kg payload"/>
+      <collision radius="0.025" plate="0.02" clearance="0.01" source="assumed for a prototype of this size: legs D50 mm, 0.3 m/s, 3 m/s^2, 5 kN; cardan joints +-30 deg; ball joints 45 deg (Table II target 5 reaches 38.7 deg); a 50 kg payload"/>
+      <drive velocity="0.3" acceleration="3" effort="5000" source="assumed for a prototype of this size: legs D50 mm, 0.3 m/s, 3 m/s^2, 5 kN; cardan joints +-30 deg; ball joints 45 deg (Table II target 5 reaches 38.7 deg); a 50 kg payload"/>
+      <payload mass="50" com="0 0 0.1" source="assumed for a prototype of this size: legs D50 mm, 0.3 m/s, 3 m/s^2, 5 kN; cardan joints +-30 deg; ball joints 45 deg (Table II target 5 reaches 38.7 deg); a 50 kg payload"/>
+    </limits>
   </pkpmp>
 </robot>

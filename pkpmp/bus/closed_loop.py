@@ -24,6 +24,7 @@ from pkpmp.bus.faults import Fault
 from pkpmp.bus.streamer import NOT_SENT, Streamer, StreamInterrupted, StreamLog, account, validate_trajectory
 from pkpmp.bus.timing import check_bus_load
 from pkpmp.errors import ConfigError, LimitError
+from pkpmp.kinematics.safety import path_violation, safety_model
 from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
 from pkpmp.robot.description import Robot
@@ -39,7 +40,9 @@ def run_pmp_on_bus(
 
     Each step is one :meth:`~pkpmp.bus.streamer.Streamer.cycle`, the same period and checks as a
     stream (reply watchdog, statusword, EMCY, heartbeat, reboot, host following limit); a set-point
-    that is non-finite, out of stroke or faster than the drives allow is never sent.
+    that is non-finite, out of stroke or faster than the drives allow is never sent. The run respects the
+    robot's limits (its fields and step control, :func:`~pkpmp.pmp.run_pmp` with ``safety``) unless the
+    streamer was built with ``check_limits=False``.
     """
     robot = schema.robot
     n = robot.n_act
@@ -78,7 +81,8 @@ def run_pmp_on_bus(
 
     cfg = replace(cfg, feedback="measured")
     try:
-        res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start))
+        safety = safety_model(robot) if streamer.check_limits else None
+        res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start), safety=safety)
     except BaseException as e:  # Ctrl-C or an error mid-run: the drives are stopped before anything else
         k = max(last["k"], 0)
         streamer.stop_after(log, k, len(streamer.frames), interrupted=isinstance(e, KeyboardInterrupt))
@@ -126,14 +130,21 @@ def stream_trajectory(
     eds: EdsSpec | None = None,
     node_ids: Iterable[int] | None = None,
     bitrate: float = 1e6,
+    check_limits: bool = True,
 ) -> StreamLog:
     """Stream a set-point trajectory ``(steps, n_act)``; on the virtual bus, to fake drives started here
-    (described by ``eds``, default the shipped generic servo, with ``node_ids``, default 1..n).
+    (described by ``eds``, default the shipped generic servo, with ``node_ids``, default 1..n). A trajectory that
+    breaks one of the robot's limits is refused before anything is created (``check_limits=False``: the caller
+    has checked it, :func:`~pkpmp.kinematics.safety.path_violation`).
 
     With a real ``interface`` (e.g. ``socketcan``) no fake drives are created: the real drives answer,
     configured through their ``eds`` (one file for all, or one per node).
     """
     eds = DRIVE_EDS if eds is None else eds
+    if check_limits:
+        validate_trajectory(robot, q, dt, np.inf)  # shape, finite, strokes: before the path's forward kinematics
+        if (why := path_violation(robot, q, dt)) is not None:
+            raise LimitError(f"trajectory refused before the first set-point: {why} (pkpmp check lists the limits)")
     if faults and drives is None and interface != "virtual":
         raise ConfigError(
             f"fault injection needs the fake drives (interface 'virtual'); on {interface!r} the real drives answer "
@@ -169,6 +180,7 @@ def stream_trajectory(
         eds=eds,
         node_ids=node_ids,
         bitrate=bitrate,
+        check_limits=False,  # checked above
     )
     try:
         return streamer.stream(q, dt, recover=recover)

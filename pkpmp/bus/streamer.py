@@ -42,6 +42,7 @@ from pkpmp.bus.master import CanopenMaster, Exchange, StreamError, state_name
 from pkpmp.bus.timing import check_bus_load
 from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.limits import check_stroke
+from pkpmp.kinematics.safety import path_violation
 from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
 from pkpmp.validation import integer, number
@@ -261,6 +262,9 @@ class Streamer:
         boot_timeout: how long the start-up waits for the boot-up messages [s].
         drive_following_window: following error window written to every drive (0x6065) [m or rad].
         bitrate: the bus bit rate [bit/s]: a real interface refuses a rate over 80 % of it.
+        check_limits: refuse a trajectory that breaks one of the robot's limits (passive joints, collisions,
+            singularities, drive velocity and acceleration; :func:`~pkpmp.kinematics.safety.path_violation`)
+            before the first set-point; off only for a robot whose limits are checked elsewhere.
     """
 
     def __init__(
@@ -280,6 +284,7 @@ class Streamer:
         boot_timeout: float = 5.0,
         drive_following_window: float = 0.01,
         bitrate: float = 1e6,
+        check_limits: bool = True,
     ):
         if clock not in ("lockstep", "wall"):
             raise ConfigError(f"clock must be 'lockstep' or 'wall', got {clock!r}")
@@ -288,6 +293,7 @@ class Streamer:
         if clock == "lockstep" and drives is None:
             raise ConfigError("the lockstep clock needs the drives object to process after each SYNC")
         self.robot, self.clock = robot, clock
+        self.check_limits = bool(check_limits)
         self.n = robot.n_act
         self.max_velocity = number("max_velocity", max_velocity, lo=0.0, lo_open=True, hi=1e3)
         self.reply_watchdog = integer("reply_watchdog", reply_watchdog, lo=1, hi=1_000_000)
@@ -452,6 +458,8 @@ class Streamer:
                 set-point row for step ``k + 1``.
         """
         validate_trajectory(self.robot, q, dt, self.max_velocity)
+        if self.check_limits and (why := path_violation(self.robot, q, dt)) is not None:
+            raise LimitError(f"trajectory refused before the first set-point: {why} (pkpmp check lists the limits)")
         q = np.array(q, dtype=float)
         steps, n = q.shape
         log = StreamLog(

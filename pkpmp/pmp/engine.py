@@ -40,6 +40,7 @@ import torch
 from pkpmp.errors import ConfigError, LimitError, PkpmpWarning
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, inverse_condition_number
+from pkpmp.kinematics.safety import SafetyModel
 from pkpmp.kinematics.schema import BodySchema, PoseKernel, PoseKernelSchema
 from pkpmp.pmp.references import (
     constant_reference,
@@ -110,6 +111,10 @@ class PMPConfig:
         divergence_factor: a sample whose actuator error exceeds this many times the largest
             excursion its motion asks for (start error or reference excursion, plus 10 mm) is
             stopped as diverging.
+        field_gain: strength of the limits' repulsive fields (a run with ``safety``), ``kappa = field_gain
+            * max(K)`` [m^2/s]: the pose force is ``-kappa grad U`` of the barrier potential ``U``
+            (:meth:`~pkpmp.kinematics.safety.SafetyModel.potential`); the step control keeps every margin
+            >= 0 whatever the gain.
 
     Every value is checked when the config is built (:class:`~pkpmp.errors.ConfigError` names the
     field, the value and the valid range): ``dt`` in (0, 1] s, ``duration`` and ``tau`` in
@@ -134,6 +139,7 @@ class PMPConfig:
     feedback: Literal["model", "integrated", "measured"] = "model"
     check_stability: bool = True
     divergence_factor: float = 10.0
+    field_gain: float = 1e-4
 
     def __post_init__(self) -> None:
         def choice(name: str, value: object, valid: tuple[str, ...]) -> None:
@@ -173,6 +179,7 @@ class PMPConfig:
         object.__setattr__(
             self, "divergence_factor", number("divergence_factor", self.divergence_factor, lo=0.0, lo_open=True, hi=1e6)
         )
+        object.__setattr__(self, "field_gain", number("field_gain", self.field_gain, lo=0.0, hi=1e3, unit="m^2"))
         if not isinstance(self.check_stability, bool):
             raise ConfigError(f"check_stability must be True or False; got {self.check_stability!r}")
 
@@ -197,6 +204,9 @@ class PMPResult:
         valid_steps: ``(B,)`` number of valid steps (``steps`` when ok).
         step_time: mean wall-clock time of one step (of the whole batch) [s].
         schema: the body schema that drove the run.
+        safety: the limits the run respected (``None``: limits off); with them a status may be
+            ``"limited: <constraint> <value> <op> limit <limit>"``: the target lies beyond a limit and the run
+            ended at the safe pose nearest it that the fields reach.
     """
 
     time: torch.Tensor
@@ -210,6 +220,7 @@ class PMPResult:
     valid_steps: np.ndarray
     step_time: float
     schema: BodySchema = field(repr=False, compare=False)
+    safety: SafetyModel | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def conditioning(self) -> np.ndarray:
@@ -443,6 +454,7 @@ def run_pmp(
     reference: tuple[ArrayLike, ArrayLike] | None = None,
     q0: ArrayLike | None = None,
     target_pose: ArrayLike | None = None,
+    safety: SafetyModel | None = None,
 ) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
@@ -468,15 +480,20 @@ def run_pmp(
             schema's ``q_a(pose0)``. With measured feedback the loop then runs on measured actuator
             coordinates and uses the schema for ``J_inv`` only (the paper's setup: the learned network
             supplies the Jacobian, the spring acts on the real leg lengths).
+        safety: the robot's limits (:func:`~pkpmp.kinematics.safety.safety_model`): repulsive fields near
+            each limit and a step control that keeps every margin >= 0 at every step; a target beyond a limit
+            ends ``limited`` at the nearest safe pose the fields reach. ``None`` (the default): limits off, as
+            in the paper. The run then takes the batched loop.
 
     Raises:
         ConfigError: wrong shapes, an empty batch, a config that does not fit the robot, a run that
             exceeds the memory budget (:class:`~pkpmp.errors.BudgetError`).
-        LimitError: non-finite or out-of-stroke targets or start poses.
+        LimitError: non-finite or out-of-stroke targets or start poses; with ``safety``, a start pose that
+            violates a limit.
         UnstableGainError: explicit Euler unstable at the start pose (``check_stability``); the
             message gives the largest stable gain for this ``dt``.
     """
-    return run_plan(plan_pmp(schema, q_target, pose0, cfg, measure, reference, q0, target_pose))
+    return run_plan(plan_pmp(schema, q_target, pose0, cfg, measure, reference, q0, target_pose, safety))
 
 
 def plan_pmp(
@@ -488,6 +505,7 @@ def plan_pmp(
     reference: tuple[ArrayLike, ArrayLike] | None = None,
     q0: ArrayLike | None = None,
     target_pose: ArrayLike | None = None,
+    safety: SafetyModel | None = None,
 ) -> PMPPlan:
     """Everything a PMP run needs, validated and on the run's device and dtype: the first half of
     :func:`run_pmp` (same arguments, same errors), which :func:`run_plan` then executes.
@@ -517,6 +535,13 @@ def plan_pmp(
         raise LimitError("start poses must be finite")
     if cfg.feedback == "measured" and measure is None:
         raise ConfigError("feedback='measured' needs a measure(k, pose) callback")
+    if safety is not None:
+        if not isinstance(safety, SafetyModel) or safety.robot is not robot:
+            raise ConfigError(f"safety must be the SafetyModel of {robot.name} (pkpmp.kinematics.safety.safety_model)")
+        with torch.no_grad():
+            start_violation = safety.first_violation(starts.double()[None])
+        if bad := next((v for v in start_violation if v is not None), None):
+            raise LimitError(f"the start pose violates a limit: {bad.describe().split(': ', 1)[1]}")
     K = _vec(cfg.K, n_act, targets, "K")
     D = _vec(cfg.D, n_act, targets, "D")
     bq = _vec(cfg.B_Q, n_pose, targets, "B_Q")
@@ -554,6 +579,7 @@ def plan_pmp(
         pose0=starts,
         q0=q_start,
         J0=J0,
+        safety=safety,
     )
 
 
@@ -564,14 +590,14 @@ def run_plan(plan: PMPPlan) -> PMPResult:
     schema, q0 = plan.schema, plan.q0
     with torch.no_grad():
         one_robot = q0.shape[0] == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64
-        if one_robot and isinstance(schema, PoseKernelSchema):
+        if one_robot and isinstance(schema, PoseKernelSchema) and plan.safety is None:
             pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, schema.pose_kernel())
         else:
             pose, qs, force, rate, status, valid, step_time = _loop_batched(plan)
         steps = plan.cfg.steps
         force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
     return PMPResult(plan.time, pose, qs, plan.q_ref, force, rate, plan.q_target, tuple(status), valid, step_time,
-                     schema)  # fmt: skip
+                     schema, plan.safety)  # fmt: skip
 
 
 def _targets_and_starts(
@@ -711,6 +737,7 @@ class PMPPlan:
     pose0: torch.Tensor  # (B, n_pose) start poses
     q0: torch.Tensor  # (B, n_act) start actuator state
     J0: torch.Tensor  # (B, n_act, n_pose) J_inv at the start
+    safety: SafetyModel | None = None  # the limits: fields and step control (None: off)
 
     @property
     def damped(self) -> bool:
@@ -758,6 +785,12 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
     status = ["ok" if a else _BAD_START for a in alive.tolist()]
     flags = (plan.exact_inverse, plan.damped)
     all_alive = bool(alive.all())
+    safety = plan.safety
+    if safety is not None:
+        margins = safety.margins(T).to(T.dtype)
+        kappa = cfg.field_gain * float(K.max())
+        speeds = np.array([d.velocity for d in safety.robot.limits.drives])
+        v_max = torch.as_tensor(speeds, dtype=T.dtype, device=T.device) if np.isfinite(speeds).any() else None
     t_start = time.perf_counter()
     for k in range(steps):
         e = q_ref[k] - q
@@ -765,7 +798,19 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
         # solve_ex never raises: a singular or non-finite J gives NaN for that sample only, and the guard
         # stops it.
         dT, F = _pose_rate(_TorchOps, flags, cfg, S, D, J, F, A)
+        if safety is not None and (near := _near_limits(safety, T, margins, alive)) is not None:
+            F_field = _field_force(safety, kappa, J, near, F)
+            dT_field, F_field = _pose_rate(_TorchOps, flags, cfg, S, D, J, F_field, A)
+            beta = _field_share(safety, dT_field, cfg.dt, near)
+            dT, F = dT + beta[:, None] * dT_field, F + beta[:, None] * F_field
+            dT = _project_step(safety, dT, cfg.dt, near)
+        if safety is not None and v_max is not None:
+            # the drives' velocity limits: the step is scaled so that no actuator moves faster
+            speed = (_matvec(J, dT).abs() / v_max).amax(-1)
+            dT = torch.where((speed > 1)[:, None], dT / speed.clamp_min(1)[:, None], dT)
         T_new = T + dT * cfg.dt
+        if safety is not None:
+            T_new, dT, margins_new = _step_control(safety, T, dT, cfg.dt, T_new, margins, alive)
         if cfg.feedback == "model":
             q_new, J_new = schema.q_a_and_J_inv(T_new)
         elif cfg.feedback == "integrated":
@@ -801,12 +846,144 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
             J = torch.where(keep.unsqueeze(-1), J_new, J)
             F = torch.where(keep, F, torch.zeros_like(F))
             dT = torch.where(keep, dT, torch.zeros_like(dT))
+            if safety is not None:
+                margins = torch.where(keep, margins_new, margins)
         else:
             T, q, J = T_new, q_new, J_new
+            if safety is not None:
+                margins = margins_new
         pose[k + 1], qs[k + 1] = T, q
         force[k], rate[k] = F, dT
     step_time = (time.perf_counter() - t_start) / max(steps, 1)
+    if safety is not None:
+        _limited_status(safety, status, margins, (q_target - q).abs().amax(-1))
     return pose, qs, force, rate, status, valid, step_time
+
+
+#: an actuator error [m or rad] above which a run that ends against a limit has not reached its target
+LIMITED_TOL = 1e-6
+#: where a motion against a limit comes to rest, as a fraction of the constraint's activation distance
+#: (0.05 deg from a ball joint's cone, 0.1 mm from a clearance): far enough that one step's curvature cannot
+#: cross the limit (which would cost step halvings), near enough to be "at" it
+STOP_DISTANCE = 0.01
+
+
+#: the samples near a limit: their indices, margins ``(a, k)`` and margin Jacobians ``(a, k, n_pose)``
+Near: TypeAlias = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def _near_limits(safety: SafetyModel, T: torch.Tensor, margins: torch.Tensor, alive: torch.Tensor) -> Near | None:
+    """The samples within the activation distance of some limit, with their margins' Jacobians; ``None``
+    when no sample is (the step is then the plain PMP step, bit for bit)."""
+    active = safety.active(margins) & alive & torch.isfinite(margins).all(-1)
+    if not bool(active.any()):
+        return None
+    idx = torch.nonzero(active).flatten()
+    m, G = safety.margins_and_jacobian(T[idx].double())
+    return idx, m.to(T.dtype), G.to(T.dtype)
+
+
+def _field_force(safety: SafetyModel, kappa: float, J: torch.Tensor, near: Near, like: torch.Tensor) -> torch.Tensor:
+    """``(B, n_act)`` the actuator force of the limits' repulsive fields: the pose force ``f = -kappa grad U`` of
+    the barrier potential, as the actuator force ``F_f`` with ``J_inv^T F_f = f`` (so the run's mapping takes it
+    to the pose rate like the spring's); zero for samples far from every limit."""
+    idx, m, G = near
+    f = -kappa * safety.barrier_gradient(m, G)
+    Jt = J[idx].transpose(-1, -2)
+    if Jt.shape[-1] == Jt.shape[-2]:
+        F = _nan_where_failed(*torch.linalg.solve_ex(Jt, f.unsqueeze(-1))).squeeze(-1)
+    else:
+        F = torch.linalg.lstsq(Jt, f.unsqueeze(-1)).solution.squeeze(-1)
+    out = torch.zeros_like(like)
+    out[idx] = torch.where(torch.isfinite(F), F, torch.zeros_like(F))
+    return out
+
+
+def _field_share(safety: SafetyModel, dT_field: torch.Tensor, dt: float, near: Near) -> torch.Tensor:
+    """``(B,)`` the share of the field's pose rate taken this step: all of it unless it would push some margin past
+    its activation distance in one step (an unbounded barrier under explicit Euler), then just enough to reach it."""
+    idx, m, G = near
+    beta = torch.ones(dT_field.shape[0], dtype=dT_field.dtype, device=dT_field.device)
+    d = torch.as_tensor(safety.activation, dtype=m.dtype, device=m.device)
+    rise = dt * (G @ dT_field[idx].unsqueeze(-1)).squeeze(-1)  # (a, k) margin change the field alone makes
+    room = (d - m).clamp_min(0)
+    share = torch.where((rise > 0) & (m < d), room / rise.clamp_min(1e-300), torch.ones_like(rise))
+    beta[idx] = share.amin(-1).clamp(0, 1)
+    return beta
+
+
+def _project_step(safety: SafetyModel, dT: torch.Tensor, dt: float, near: Near, sweeps: int = 3) -> torch.Tensor:
+    """The pose rate with, for each constraint within its activation distance, the part that would eat more
+    than half the margin left above the stop distance ``m_s`` (:data:`STOP_DISTANCE` of the activation distance)
+    in one step removed (linearised: ``m + dt grad m . dT >= m_s + (m - m_s) / 2``; below ``m_s``: ``>= m``), so
+    the motion slides along the limit instead of hitting it and comes to rest ``m_s`` from it. Projected in the
+    metric of the task coordinates with
+    angles scaled by the robot's characteristic length; a few Gauss-Seidel sweeps over the active constraints."""
+    idx, m, G = near
+    robot = safety.robot
+    w = torch.as_tensor(
+        np.where(robot.angular_coordinates, 1.0 / robot.characteristic_length**2, 1.0), dtype=dT.dtype, device=dT.device
+    )
+    d = torch.as_tensor(safety.activation, dtype=m.dtype, device=m.device)
+    active = m < d
+    stop = STOP_DISTANCE * d
+    floor = torch.where(m > stop, stop + (m - stop) / 2, m)
+    rows = torch.nonzero(active.any(0)).flatten().tolist()
+    step = dT[idx].clone()
+    for _ in range(sweeps):
+        for j in rows:
+            g = G[:, j]
+            short = floor[:, j] - (m[:, j] + dt * (g * step).sum(-1))
+            norm = dt * (g * g * w).sum(-1)
+            fix = active[:, j] & (short > 0) & (norm > 0)
+            c = torch.where(fix, short / norm.clamp_min(1e-300), torch.zeros_like(short))
+            step = step + c[:, None] * w * g
+    out = dT.clone()
+    out[idx] = step
+    return out
+
+
+def _step_control(
+    safety: SafetyModel,
+    T: torch.Tensor,
+    dT: torch.Tensor,
+    dt: float,
+    T_new: torch.Tensor,
+    margins: torch.Tensor,
+    alive: torch.Tensor,
+    halvings: int = 12,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Keep every margin >= 0: a step that would cross a limit is halved until it does not (at most
+    ``halvings`` times), then not taken. Returns the new poses, the rates actually applied and their margins.
+    A non-finite step is left to the divergence guard."""
+    m_new = safety.margins(T_new)
+    bad = ~(m_new >= 0).all(-1) & alive & torch.isfinite(T_new).all(-1)
+    if not bool(bad.any()):
+        return T_new, dT, m_new
+    T_new, dT, m_new = T_new.clone(), dT.clone(), m_new.clone()
+    idx = torch.nonzero(bad).flatten()
+    alpha = torch.ones(len(idx), dtype=T.dtype, device=T.device)
+    for _ in range(halvings):
+        alpha = alpha / 2
+        trial = T[idx] + alpha[:, None] * dT[idx] * dt
+        m_trial = safety.margins(trial)
+        ok = (m_trial >= 0).all(-1)
+        T_new[idx[ok]], m_new[idx[ok]], dT[idx[ok]] = trial[ok], m_trial[ok], alpha[ok, None] * dT[idx[ok]]
+        idx, alpha = idx[~ok], alpha[~ok]
+        if len(idx) == 0:
+            return T_new, dT, m_new
+    T_new[idx], m_new[idx], dT[idx] = T[idx], margins[idx], 0.0
+    return T_new, dT, m_new
+
+
+def _limited_status(safety: SafetyModel, status: list[str], margins: torch.Tensor, error: torch.Tensor) -> None:
+    """Mark ``limited`` the samples that ended against a limit short of their target, naming the constraint."""
+    active = safety.active(margins).tolist()
+    m = margins.detach().cpu().numpy()
+    for i, (a, err) in enumerate(zip(active, error.tolist())):
+        if status[i] == "ok" and a and err > LIMITED_TOL:
+            c, margin = safety.worst(m[i])
+            status[i] = f"limited: {c.describe(margin)}"
 
 
 def _measured(q: object, like: torch.Tensor) -> torch.Tensor:

@@ -82,6 +82,7 @@ BLOCK_ELEMENTS: dict[str, set[str]] = {
     "hold": {"joint", "value"},
     "home": {"joint", "value"},
     "spherical": {"joints"},
+    "limits": {"source"},  # its children: pkpmp.robot.limits.LIMIT_ELEMENTS
 }
 COORDINATE_ATTRIBUTES: set[str] = {"name", "joint", "min", "max", "home"}  # inside <pose_chain> or <task>
 
@@ -107,6 +108,8 @@ def _check_block_schema(block: ET.Element) -> None:
         for child in el:
             if not isinstance(child.tag, str):
                 continue
+            if el.tag == "limits":
+                continue  # checked by pkpmp.robot.limits.read_limits
             if el.tag not in ("pose_chain", "task") or child.tag != "coordinate":
                 raise RobotDescriptionError(f"<{el.tag}> cannot contain <{child.tag}>")
             check(child, f"<{el.tag}><coordinate>", COORDINATE_ATTRIBUTES)
@@ -319,7 +322,7 @@ def complete(parts: Parts) -> Robot:
             out = [f"{c} {home[i]:.6g} not in {ws_lo[i]:.6g}..{ws_hi[i]:.6g} {coordinate_unit(c)}"
                    for i, c in enumerate(coordinates) if not ws_lo[i] <= home[i] <= ws_hi[i]]  # fmt: skip
             raise RobotDescriptionError(f"the home pose lies outside the workspace box: {'; '.join(out)}")
-    return Robot(
+    robot = Robot(
         name=p.name,
         source=p.source,
         urdf_xml=p.text,
@@ -337,6 +340,8 @@ def complete(parts: Parts) -> Robot:
         inferred=Inferred.of(inferred),
         sphericals=p.sphericals,
     )
+    robot.limits  # noqa: B018  # read now, so that a bad <limits> is refused when the file loads
+    return robot
 
 
 def _check_home_strokes(qa_home: np.ndarray, actuators: tuple[Actuator, ...]) -> None:

@@ -26,9 +26,10 @@ import pinocchio as pin
 
 from pkpmp.mechanism.closures import CLOSURE_ROWS, ClosureSpec
 from pkpmp.mechanism.coordinates import TASK_COORDINATES, angular_mask, is_angular, pose_vector
-from pkpmp.mechanism.joints import frame_id
+from pkpmp.mechanism.joints import frame_id, joint_kind
 from pkpmp.mechanism.mechanism import Mechanism, Mobility, Output
 from pkpmp.mechanism.spherical import spherical_candidates
+from pkpmp.robot.limits import RobotLimits, read_limits
 
 __all__ = [
     "HASH_RESOLUTION",
@@ -308,6 +309,26 @@ class Robot:
     @property
     def passive_idx_q(self) -> np.ndarray:
         return np.array([self._joint_index(j)[0] for j in self.passive_joint_ids])
+
+    @property
+    def ball_joints(self) -> tuple[str, ...]:
+        """The ball joints: every 3-D closure (by closure name) and every passive spherical joint (by joint name)."""
+        closures = tuple(c.name for c in self.closures if c.kind == "3d")
+        spherical = tuple(
+            self.model.names[j] for j in self.passive_joint_ids if joint_kind(self.model, j) == "spherical"
+        )
+        return closures + spherical
+
+    @cached_property
+    def limits(self) -> RobotLimits:
+        """Every safety limit of the description and where it comes from (:mod:`pkpmp.robot.limits`)."""
+        kinds = {"revolute": "revolute", "continuous": "revolute", "prismatic": "prismatic"}
+        passive = tuple(
+            (self.model.names[j], kinds[kind])
+            for j in self.passive_joint_ids
+            if (kind := joint_kind(self.model, j)) in kinds
+        )
+        return read_limits(self.urdf_xml, passive, self.ball_joints, tuple(a.joint for a in self.actuators))
 
     def frame_id(self, name: str) -> int:
         """Pinocchio frame id of a link, joint or fixed frame (a link first when names collide)."""

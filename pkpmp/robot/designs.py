@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +38,7 @@ from pkpmp.mechanism.coordinates import (
 )
 from pkpmp.mechanism.legs import rotary_angle
 from pkpmp.mechanism.sampling import box_corners, sample_box
-from pkpmp.robot.urdf_writer import UrdfWriter, number_text, write_generated
+from pkpmp.robot.urdf_writer import UrdfWriter, number_text, vector_text, write_generated
 
 __all__ = [
     "LinearLegDesign",
@@ -84,6 +84,7 @@ def _pkpmp_block(
     home: tuple[float, ...],
     closures: list[tuple[str, str, str]],
     actuators: list[tuple[str, float, float, float]],
+    limits: DesignLimits,
 ) -> str:
     lines = ['  <pkpmp version="1">', '    <pose_chain platform="platform">']
     for c, (lo, hi), h in zip(names, workspace, home):
@@ -95,8 +96,65 @@ def _pkpmp_block(
     for joint, offset, lo, hi in actuators:
         o_, lo_, hi_ = number_text(offset), number_text(lo), number_text(hi)
         lines.append(f'    <actuator joint="{joint}" offset="{o_}" min="{lo_}" max="{hi_}"/>')
+    lines += limits.block()
     lines.append("  </pkpmp>")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class DesignLimits:
+    """The limits a generated robot carries (written into its URDF and ``<limits>`` block), each with its source.
+
+    Attributes:
+        universal_deg: range of each universal-joint angle, +- [deg].
+        cone_deg: half-angle of every ball joint's cone [deg].
+        velocity, acceleration, effort: every actuator's drive limits [m/s or rad/s, /s^2, N or N m].
+        payload_kg, payload_com: the payload and its centre of mass in the platform frame [kg, m].
+        radius, plate, clearance: capsule radius, plate half-thickness and minimum clearance [m].
+        source: where the values come from (written with them).
+    """
+
+    universal_deg: float
+    cone_deg: float
+    velocity: float
+    acceleration: float
+    effort: float
+    payload_kg: float
+    payload_com: tuple[float, float, float]
+    radius: float
+    plate: float
+    clearance: float
+    source: str
+
+    @property
+    def drive(self) -> tuple[float, float]:
+        return (self.velocity, self.effort)
+
+    @property
+    def universal(self) -> tuple[float, float]:
+        return (-math.radians(self.universal_deg), math.radians(self.universal_deg))
+
+    def block(self) -> list[str]:
+        src = self.source
+        com = vector_text(self.payload_com)
+        return [
+            f'    <limits source="{src}">',
+            f'      <ball cone="{number_text(math.radians(self.cone_deg))}" source="{src}"/>',
+            f'      <collision radius="{number_text(self.radius)}" plate="{number_text(self.plate)}" '
+            f'clearance="{number_text(self.clearance)}" source="{src}"/>',
+            f'      <drive velocity="{number_text(self.velocity)}" acceleration="{number_text(self.acceleration)}" '
+            f'effort="{number_text(self.effort)}" source="{src}"/>',
+            f'      <payload mass="{number_text(self.payload_kg)}" com="{com}" source="{src}"/>',
+            "    </limits>",
+        ]
+
+
+#: limits of a design that states none (a custom design): assumed for a lab machine, stated as such
+DEFAULT_DESIGN_LIMITS = DesignLimits(
+    universal_deg=30.0, cone_deg=45.0, velocity=0.25, acceleration=2.5, effort=2000.0, payload_kg=0.0,
+    payload_com=(0.0, 0.0, 0.0), radius=0.015, plate=0.01, clearance=0.005,
+    source="pkpmp.robot.designs defaults (a lab machine: cardan +-30 deg, ball joints 45 deg, 0.25 m/s, 2 kN)",
+)  # fmt: skip
 
 
 def _workspace_samples(workspace: tuple[tuple[float, float], ...], n: int, seed: int) -> np.ndarray:
@@ -137,6 +195,7 @@ class LinearLegDesign:
     stroke: tuple[float, float] | None = None
     stroke_margin: float = 0.010
     base_z: float = 0.0
+    limits: DesignLimits = field(default=DEFAULT_DESIGN_LIMITS, kw_only=True)
 
     @property
     def pose_names(self) -> tuple[str, ...]:
@@ -195,8 +254,9 @@ class LinearLegDesign:
             for nm in names:
                 u.link(nm)
             u.joint(f"leg{k}_mount_fixed", "fixed", "base", names[0], xyz=B[i], rpy=pin.rpy.matrixToRpy(R_leg))
-            u.joint(f"leg{k}_u1", "revolute", names[0], names[1], axis=(1, 0, 0), limit=(-1.5, 1.5))
-            u.joint(f"leg{k}_u2", "revolute", names[1], names[2], axis=(0, 1, 0), limit=(-1.5, 1.5))
+            rng = self.limits.universal
+            u.joint(f"leg{k}_u1", "revolute", names[0], names[1], axis=(1, 0, 0), limit=rng)
+            u.joint(f"leg{k}_u2", "revolute", names[1], names[2], axis=(0, 1, 0), limit=rng)
             # Prismatic joint placed at the retracted length: joint value = extension.
             u.joint(
                 f"leg{k}_actuator",
@@ -206,11 +266,12 @@ class LinearLegDesign:
                 xyz=(0, 0, lo),
                 axis=(0, 0, 1),
                 limit=(0.0, hi - lo),
+                drive=self.limits.drive,
             )
             u.joint(f"leg{k}_tip_fixed", "fixed", names[3], names[4])
             closures.append((f"leg{k}", names[4], anchor))
             actuators.append((f"leg{k}_actuator", lo, lo, hi))
-        u.raw(_pkpmp_block(self.pose_names, self.workspace, self.home, closures, actuators))
+        u.raw(_pkpmp_block(self.pose_names, self.workspace, self.home, closures, actuators, self.limits))
         return u.text()
 
 
@@ -243,6 +304,7 @@ class RotaryDeltaDesign:
     home: tuple[float, float, float]
     workspace: tuple[tuple[float, float], ...]
     stroke_margin: float = 0.05
+    limits: DesignLimits = field(default=DEFAULT_DESIGN_LIMITS, kw_only=True)
 
     def motor_angles(self, positions: np.ndarray) -> np.ndarray:
         """Arm angles below the horizontal [rad], elbow-out branch, ``(m, 3)``.
@@ -301,6 +363,7 @@ class RotaryDeltaDesign:
                 rpy=pin.rpy.matrixToRpy(R_arm),
                 axis=(1, 0, 0),
                 limit=(lo - a, hi - a),
+                drive=self.limits.drive,
             )
             u.joint(
                 f"elbow{k}_u1",
@@ -310,13 +373,13 @@ class RotaryDeltaDesign:
                 xyz=(0, 0, la),
                 rpy=pin.rpy.matrixToRpy(R_arm.T @ R_fore),
                 axis=(1, 0, 0),
-                limit=(-3.0, 3.0),
+                limit=self.limits.universal,
             )
-            u.joint(f"elbow{k}_u2", "revolute", names[1], names[2], axis=(0, 1, 0), limit=(-1.5, 1.5))
+            u.joint(f"elbow{k}_u2", "revolute", names[1], names[2], axis=(0, 1, 0), limit=self.limits.universal)
             u.joint(f"forearm{k}_tip_fixed", "fixed", names[2], names[3], xyz=(0, 0, lb))
             closures.append((f"leg{k}", names[3], anchor))
             actuators.append((f"motor{k}", a, lo, hi))
-        u.raw(_pkpmp_block(TRANSLATIONS, self.workspace, self.home, closures, actuators))
+        u.raw(_pkpmp_block(TRANSLATIONS, self.workspace, self.home, closures, actuators, self.limits))
         return u.text()
 
 
@@ -335,6 +398,20 @@ def _stewart_sim() -> LinearLegDesign:
         platform_angles_deg=plat,
         home=(0.0, 0.0, 0.456, 0.0, 0.0, 0.0),
         workspace=((-0.06, 0.06), (-0.06, 0.06), (0.406, 0.506), (-d15, d15), (-d15, d15), (-d15, d15)),
+        limits=DesignLimits(
+            universal_deg=30.0,
+            cone_deg=45.0,
+            velocity=0.25,
+            acceleration=2.5,
+            effort=2000.0,
+            payload_kg=10.0,
+            payload_com=(0.0, 0.0, 0.05),
+            radius=0.015,
+            plate=0.01,
+            clearance=0.005,
+            source="assumed for a lab hexapod of this size: ball-screw legs D30 mm, 0.25 m/s, 2.5 m/s^2, 2 kN; "
+            "cardan joints +-30 deg; ball joints 45 deg; a 10 kg payload",
+        ),
     )
 
 
@@ -349,6 +426,20 @@ def _sps6_prototype() -> LinearLegDesign:
         platform_angles_deg=(15.0, 45.0, 135.0, 165.0, 255.0, 285.0),
         home=(0.0, 0.0, 1.23887723, 0.0, 0.0, 0.0),
         workspace=((-0.1, 0.1), (-0.1, 0.1), (1.0, 1.45), (-d30, d30), (-d30, d30), (-d30, d30)),
+        limits=DesignLimits(
+            universal_deg=30.0,
+            cone_deg=45.0,
+            velocity=0.3,
+            acceleration=3.0,
+            effort=5000.0,
+            payload_kg=50.0,
+            payload_com=(0.0, 0.0, 0.1),
+            radius=0.025,
+            plate=0.02,
+            clearance=0.01,
+            source="assumed for a prototype of this size: legs D50 mm, 0.3 m/s, 3 m/s^2, 5 kN; cardan joints "
+            "+-30 deg; ball joints 45 deg (Table II target 5 reaches 38.7 deg); a 50 kg payload",
+        ),
     )
 
 
@@ -366,6 +457,20 @@ def _delta_kr3_legs() -> LinearLegDesign:
         home=(0.0, 0.0, -0.5375),
         workspace=((-0.07, 0.07), (-0.07, 0.07), (-0.56, -0.515)),
         stroke=(0.520, 0.640),
+        limits=DesignLimits(
+            universal_deg=30.0,
+            cone_deg=45.0,
+            velocity=1.0,
+            acceleration=20.0,
+            effort=500.0,
+            payload_kg=3.0,
+            payload_com=(0.0, 0.0, -0.02),
+            radius=0.015,
+            plate=0.01,
+            clearance=0.005,
+            source="assumed for a KR 3-sized linear Delta: legs D30 mm, 1 m/s, 20 m/s^2, 500 N; cardan joints "
+            "+-30 deg; ball joints 45 deg; its rated 3 kg payload",
+        ),
     )
 
 
@@ -382,6 +487,20 @@ def _delta_rotary() -> RotaryDeltaDesign:
         angles_deg=(90.0, 210.0, 330.0),
         home=(0.0, 0.0, -0.800),
         workspace=((-0.25, 0.25), (-0.25, 0.25), (-0.95, -0.65)),
+        limits=DesignLimits(
+            universal_deg=60.0,
+            cone_deg=45.0,
+            velocity=10.0,
+            acceleration=200.0,
+            effort=40.0,
+            payload_kg=3.0,
+            payload_com=(0.0, 0.0, -0.02),
+            radius=0.02,
+            plate=0.01,
+            clearance=0.005,
+            source="assumed for a KR 3-sized rotary Delta: arms D40 mm, motors 10 rad/s, 200 rad/s^2, 40 N m; "
+            "elbow cardans +-60 deg; ball joints 45 deg; its rated 3 kg payload",
+        ),
     )
 
 

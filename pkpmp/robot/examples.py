@@ -43,6 +43,12 @@ _MASSLESS = 1e-9
 RENAMED = {"wl16_like": "cad_hexapod", "cassie_like": "serial_parallel_leg"}
 
 
+#: drive limits of the examples' actuators, (velocity, effort): assumed hobby-servo / small-joint sizes
+_SMALL_MOTOR = (6.0, 5.0)  # rad/s, N m
+_LEG_MOTOR = (12.0, 60.0)  # rad/s, N m (a legged robot's knee-class joint)
+_SLIDER = (0.2, 1000.0)  # m/s, N
+
+
 def _elbow(motor: np.ndarray, tip: np.ndarray, crank: float, rod: float, outward: np.ndarray) -> np.ndarray:
     """The elbow of a planar two-link leg from ``motor`` to ``tip`` (links ``crank`` then ``rod``), on the side
     of ``outward`` (the two circles' intersection farther along it)."""
@@ -61,7 +67,10 @@ def _block(
     actuators: list[tuple[str, float, float]],
     comment: str = "",
     workspace: dict[str, tuple[float, float]] | None = None,
+    radius: float | None = None,
 ) -> str:
+    """The block; ``radius``: the generated collision capsules' radius where the 15 mm default is too thick for
+    the example's links (its bars would touch at home)."""
     lines = ['  <pkpmp version="2">']
     if comment:
         lines.append(f"    <!-- {comment} -->")
@@ -76,6 +85,10 @@ def _block(
         lines.append(f'    <closure name="loop{k + 1}" frame_a="{a}" frame_b="{b}" type="{kind}"/>')
     for joint, lo, hi in actuators:
         lines.append(f'    <actuator joint="{joint}" min="{number_text(lo)}" max="{number_text(hi)}"/>')
+    if radius is not None:
+        lines.append(
+            f'    <limits><collision radius="{number_text(radius)}" source="assumed: bars of this example"/></limits>'
+        )
     lines.append("  </pkpmp>")
     return "\n".join(lines)
 
@@ -95,7 +108,7 @@ def _planar_five_bar(name: str, comment: str, plane: str, weld: bool) -> str:
     u.link("effector")
     u.link("tip2")
     for k, (m, e) in enumerate(zip(motors, elbows), start=1):
-        u.joint(f"mot{k}", "revolute", "base", f"crank{k}", xyz=m, axis=axis, limit=(-0.35, 0.35))
+        u.joint(f"mot{k}", "revolute", "base", f"crank{k}", xyz=m, axis=axis, limit=(-0.35, 0.35), drive=_SMALL_MOTOR)
         u.joint(f"elbow{k}", "revolute", f"crank{k}", f"rod{k}", xyz=e - m, axis=axis, limit=(-math.pi, math.pi))
     u.joint("tip1_joint", "fixed", "rod1", "tip1", xyz=tip - elbows[0])
     u.joint("effector_joint", "fixed", "rod1", "effector", xyz=tip - elbows[0])
@@ -150,7 +163,7 @@ def _robot_delta() -> str:
             () if k == 1 else (f"end{k}a", f"carriage{k}a")
         ):
             u.link(link)
-        u.joint(f"mot{k}", "revolute", "base", f"crank{k}", xyz=motor, axis=axis, limit=(-0.3, 0.3))
+        u.joint(f"mot{k}", "revolute", "base", f"crank{k}", xyz=motor, axis=axis, limit=(-0.3, 0.3), drive=_SMALL_MOTOR)
         u.joint(f"knee{k}", "revolute", f"crank{k}", f"bar{k}", xyz=elbow - motor, axis=axis, limit=turn)
         u.joint(f"pivot{k}", "revolute", "base", f"crank{k}p", xyz=motor + v, axis=axis, limit=turn)
         u.joint(f"knee{k}p", "revolute", f"crank{k}p", f"end{k}p", xyz=elbow - motor, axis=axis, limit=turn)
@@ -169,7 +182,7 @@ def _robot_delta() -> str:
         closures.append((f"end{k}b", f"carriage{k}b", "6d"))
     u.joint("effector_joint", "fixed", "carriage", "effector", xyz=centre - carriage)
     note = "both arms keep the carriage's orientation: over-constrained by design, the closures' rows repeat"
-    u.raw(_block(("effector", "y z"), closures, [("mot1", -0.3, 0.3), ("mot2", -0.3, 0.3)], note))
+    u.raw(_block(("effector", "y z"), closures, [("mot1", -0.3, 0.3), ("mot2", -0.3, 0.3)], note, radius=0.004))
     return u.text()
 
 
@@ -231,6 +244,7 @@ def _cad_hexapod() -> str:
             xyz=p - slide_from,
             axis=towards_pivot,
             limit=(-0.06, 0.06),
+            drive=_SLIDER,
         )
         tip = "platform" if i == 1 else f"leg{i}_tip"
         _ball(u, f"leg{i}_top", f"leg{i}_rod", tip, p, p)
@@ -293,17 +307,35 @@ def _serial_parallel_leg() -> str:
     for link in ("sole", "knee_rod_end", "knee_lever", "ankle_rod_end", "ankle_lever"):
         u.link(link)
     y, z, x = (0, 1, 0), (0, 0, 1), (1, 0, 0)
-    u.joint("hip_yaw", "revolute", "pelvis", "hip_yaw_link", axis=z, limit=(-0.3, 0.3))
-    u.joint("hip_roll", "revolute", "hip_yaw_link", "hip_roll_link", axis=x, limit=(-0.3, 0.3))
-    u.joint("hip_pitch", "revolute", "hip_roll_link", "thigh", axis=y, limit=(-0.3, 0.3))
+    u.joint("hip_yaw", "revolute", "pelvis", "hip_yaw_link", axis=z, limit=(-0.3, 0.3), drive=_LEG_MOTOR)
+    u.joint("hip_roll", "revolute", "hip_yaw_link", "hip_roll_link", axis=x, limit=(-0.3, 0.3), drive=_LEG_MOTOR)
+    u.joint("hip_pitch", "revolute", "hip_roll_link", "thigh", axis=y, limit=(-0.3, 0.3), drive=_LEG_MOTOR)
     u.joint("knee", "revolute", "thigh", "shin", xyz=knee - hip, axis=y, limit=(-math.pi, math.pi))
     u.joint("ankle", "revolute", "shin", "foot", xyz=ankle - knee, axis=y, limit=(-math.pi, math.pi))
     u.joint("sole_joint", "fixed", "foot", "sole", xyz=sole - ankle)
-    u.joint("motor_knee", "revolute", "thigh", "knee_crank", xyz=motor_knee - hip, axis=y, limit=(-0.3, 0.3))
+    u.joint(
+        "motor_knee",
+        "revolute",
+        "thigh",
+        "knee_crank",
+        xyz=motor_knee - hip,
+        axis=y,
+        limit=(-0.3, 0.3),
+        drive=_LEG_MOTOR,
+    )
     _ball(u, "knee_rod_ball", "knee_crank", "knee_rod", crank_knee, motor_knee)
     u.joint("knee_rod_end_joint", "fixed", "knee_rod", "knee_rod_end", xyz=lever_knee - _ball_end(crank_knee))
     u.joint("knee_lever_joint", "fixed", "shin", "knee_lever", xyz=lever_knee - knee)
-    u.joint("motor_ankle", "revolute", "shin", "ankle_crank", xyz=motor_ankle - knee, axis=y, limit=(-0.3, 0.3))
+    u.joint(
+        "motor_ankle",
+        "revolute",
+        "shin",
+        "ankle_crank",
+        xyz=motor_ankle - knee,
+        axis=y,
+        limit=(-0.3, 0.3),
+        drive=_LEG_MOTOR,
+    )
     _ball(u, "ankle_rod_ball", "ankle_crank", "ankle_rod", crank_ankle, motor_ankle)
     u.joint("ankle_rod_end_joint", "fixed", "ankle_rod", "ankle_rod_end", xyz=lever_ankle - _ball_end(crank_ankle))
     u.joint("ankle_lever_joint", "fixed", "foot", "ankle_lever", xyz=lever_ankle - ankle)
@@ -313,6 +345,7 @@ def _serial_parallel_leg() -> str:
             ("sole", "x y z pitch yaw"),
             [("knee_rod_end", "knee_lever", "3d"), ("ankle_rod_end", "ankle_lever", "3d")],
             motors,
+            radius=0.008,
         )
     )
     return u.text()

@@ -55,7 +55,10 @@ class UrdfWriter:
         rpy: Iterable[float] = (0, 0, 0),
         axis: Iterable[float] | None = None,
         limit: tuple[float, float] | None = None,
+        drive: tuple[float, float] | None = None,
     ) -> None:
+        """One joint; ``limit`` its range, ``drive`` its ``(velocity, effort)`` for an actuator (a passive joint
+        writes 0 for both: not a drive, see :mod:`pkpmp.robot.limits`)."""
         self.lines.append(f'  <joint name="{name}" type="{kind}">')
         self.lines.append(f'    <parent link="{parent}"/>')
         self.lines.append(f'    <child link="{child}"/>')
@@ -64,7 +67,8 @@ class UrdfWriter:
             self.lines.append(f'    <axis xyz="{vector_text(axis)}"/>')
         if limit is not None:
             lo, hi = number_text(limit[0]), number_text(limit[1])
-            self.lines.append(f'    <limit lower="{lo}" upper="{hi}" effort="1000" velocity="10"/>')
+            velocity, effort = (number_text(drive[0]), number_text(drive[1])) if drive else ("0", "0")
+            self.lines.append(f'    <limit lower="{lo}" upper="{hi}" effort="{effort}" velocity="{velocity}"/>')
         self.lines.append("  </joint>")
 
     def raw(self, text: str) -> None:

@@ -34,28 +34,28 @@
     <child link="leg1_base_link1"/>
     <origin xyz="0.1849615506024416 -0.03472963553338608 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_base_ry" type="revolute">
     <parent link="leg1_base_link1"/>
     <child link="leg1_base_link2"/>
     <origin xyz="0.01200000000000001 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_base_rz" type="revolute">
     <parent link="leg1_base_link2"/>
     <child link="leg1_cylinder"/>
     <origin xyz="0 -0.009000000000000001 -0.007" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_slider" type="prismatic">
     <parent link="leg1_cylinder"/>
     <child link="leg1_rod"/>
     <origin xyz="-0.09303850214830901 -0.025270364466613973 0.357" rpy="0 0 0"/>
     <axis xyz="0.2562793700013344 0.06960852696106784 -0.9640931166054602"/>
-    <limit lower="-0.06" upper="0.06" effort="1000" velocity="10"/>
+    <limit lower="-0.06" upper="0.06" effort="1000" velocity="0.2"/>
   </joint>
   <link name="leg1_top_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg1_top_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -64,21 +64,21 @@
     <child link="leg1_top_link1"/>
     <origin xyz="-0.011999999999999997 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_top_ry" type="revolute">
     <parent link="leg1_top_link1"/>
     <child link="leg1_top_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg1_top_rz" type="revolute">
     <parent link="leg1_top_link2"/>
     <child link="platform"/>
     <origin xyz="0 -0.009000000000000001 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="leg2_base_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg2_base_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -87,28 +87,28 @@
     <child link="leg2_base_link1"/>
     <origin xyz="0.1849615506024416 0.034729635533386066 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_base_ry" type="revolute">
     <parent link="leg2_base_link1"/>
     <child link="leg2_base_link2"/>
     <origin xyz="0.01200000000000001 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_base_rz" type="revolute">
     <parent link="leg2_base_link2"/>
     <child link="leg2_cylinder"/>
     <origin xyz="0 -0.009000000000000001 -0.007" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_slider" type="prismatic">
     <parent link="leg2_cylinder"/>
     <child link="leg2_rod"/>
     <origin xyz="-0.09303850214830897 0.025270364466613925 0.357" rpy="0 0 0"/>
     <axis xyz="0.25627937000133433 -0.06960852696106772 -0.9640931166054603"/>
-    <limit lower="-0.06" upper="0.06" effort="1000" velocity="10"/>
+    <limit lower="-0.06" upper="0.06" effort="1000" velocity="0.2"/>
   </joint>
   <link name="leg2_top_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg2_top_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -117,21 +117,21 @@
     <child link="leg2_top_link1"/>
     <origin xyz="-0.011999999999999997 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_top_ry" type="revolute">
     <parent link="leg2_top_link1"/>
     <child link="leg2_top_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg2_top_rz" type="revolute">
     <parent link="leg2_top_link2"/>
     <child link="leg2_tip"/>
     <origin xyz="0 -0.009000000000000001 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="leg3_base_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg3_base_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -140,28 +140,28 @@
     <child link="leg3_base_link1"/>
     <origin xyz="-0.08040402866513374 0.1879385241571817 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_base_ry" type="revolute">
     <parent link="leg3_base_link1"/>
     <child link="leg3_base_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000008 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_base_rz" type="revolute">
     <parent link="leg3_base_link2"/>
     <child link="leg3_cylinder"/>
     <origin xyz="0 -0.009000000000000008 -0.007" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_slider" type="prismatic">
     <parent link="leg3_cylinder"/>
     <child link="leg3_rod"/>
     <origin xyz="0.06840402866513376 -0.06793852415718171 0.357" rpy="0 0 0"/>
     <axis xyz="-0.18842243766896588 0.18714018140649336 -0.9640931166054603"/>
-    <limit lower="-0.06" upper="0.06" effort="1000" velocity="10"/>
+    <limit lower="-0.06" upper="0.06" effort="1000" velocity="0.2"/>
   </joint>
   <link name="leg3_top_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg3_top_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -170,21 +170,21 @@
     <child link="leg3_top_link1"/>
     <origin xyz="-0.012 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_top_ry" type="revolute">
     <parent link="leg3_top_link1"/>
     <child link="leg3_top_link2"/>
     <origin xyz="0.012 0.009000000000000008 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg3_top_rz" type="revolute">
     <parent link="leg3_top_link2"/>
     <child link="leg3_tip"/>
     <origin xyz="0 -0.009000000000000008 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="leg4_base_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg4_base_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -193,28 +193,28 @@
     <child link="leg4_base_link1"/>
     <origin xyz="-0.1405575219373079 0.1532088886237956 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_base_ry" type="revolute">
     <parent link="leg4_base_link1"/>
     <child link="leg4_base_link2"/>
     <origin xyz="0.01200000000000001 0.009000000000000008 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_base_rz" type="revolute">
     <parent link="leg4_base_link2"/>
     <child link="leg4_cylinder"/>
     <origin xyz="0 -0.009000000000000008 -0.007" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_slider" type="prismatic">
     <parent link="leg4_cylinder"/>
     <child link="leg4_rod"/>
     <origin xyz="0.02463447348317524 -0.09320888862379562 0.357" rpy="0 0 0"/>
     <axis xyz="-0.06785693233236853 0.25674870836756103 -0.9640931166054603"/>
-    <limit lower="-0.06" upper="0.06" effort="1000" velocity="10"/>
+    <limit lower="-0.06" upper="0.06" effort="1000" velocity="0.2"/>
   </joint>
   <link name="leg4_top_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg4_top_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -223,21 +223,21 @@
     <child link="leg4_top_link1"/>
     <origin xyz="-0.011999999999999997 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_top_ry" type="revolute">
     <parent link="leg4_top_link1"/>
     <child link="leg4_top_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg4_top_rz" type="revolute">
     <parent link="leg4_top_link2"/>
     <child link="leg4_tip"/>
     <origin xyz="0 -0.009000000000000001 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="leg5_base_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg5_base_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -246,28 +246,28 @@
     <child link="leg5_base_link1"/>
     <origin xyz="-0.14055752193730792 -0.15320888862379559 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_base_ry" type="revolute">
     <parent link="leg5_base_link1"/>
     <child link="leg5_base_link2"/>
     <origin xyz="0.01200000000000001 0.009000000000000008 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_base_rz" type="revolute">
     <parent link="leg5_base_link2"/>
     <child link="leg5_cylinder"/>
     <origin xyz="0 -0.009000000000000008 -0.007" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_slider" type="prismatic">
     <parent link="leg5_cylinder"/>
     <child link="leg5_rod"/>
     <origin xyz="0.02463447348317528 0.09320888862379557 0.357" rpy="0 0 0"/>
     <axis xyz="-0.06785693233236866 -0.2567487083675609 -0.9640931166054603"/>
-    <limit lower="-0.06" upper="0.06" effort="1000" velocity="10"/>
+    <limit lower="-0.06" upper="0.06" effort="1000" velocity="0.2"/>
   </joint>
   <link name="leg5_top_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg5_top_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -276,21 +276,21 @@
     <child link="leg5_top_link1"/>
     <origin xyz="-0.011999999999999997 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_top_ry" type="revolute">
     <parent link="leg5_top_link1"/>
     <child link="leg5_top_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg5_top_rz" type="revolute">
     <parent link="leg5_top_link2"/>
     <child link="leg5_tip"/>
     <origin xyz="0 -0.009000000000000001 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <link name="leg6_base_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg6_base_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -299,28 +299,28 @@
     <child link="leg6_base_link1"/>
     <origin xyz="-0.08040402866513371 -0.1879385241571817 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_base_ry" type="revolute">
     <parent link="leg6_base_link1"/>
     <child link="leg6_base_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000008 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_base_rz" type="revolute">
     <parent link="leg6_base_link2"/>
     <child link="leg6_cylinder"/>
     <origin xyz="0 -0.009000000000000008 -0.007" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_slider" type="prismatic">
     <parent link="leg6_cylinder"/>
     <child link="leg6_rod"/>
     <origin xyz="0.06840402866513369 0.06793852415718171 0.357" rpy="0 0 0"/>
     <axis xyz="-0.1884224376689657 -0.18714018140649336 -0.9640931166054603"/>
-    <limit lower="-0.06" upper="0.06" effort="1000" velocity="10"/>
+    <limit lower="-0.06" upper="0.06" effort="1000" velocity="0.2"/>
   </joint>
   <link name="leg6_top_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="leg6_top_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -329,21 +329,21 @@
     <child link="leg6_top_link1"/>
     <origin xyz="-0.012 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_top_ry" type="revolute">
     <parent link="leg6_top_link1"/>
     <child link="leg6_top_link2"/>
     <origin xyz="0.012 0.008999999999999994 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="leg6_top_rz" type="revolute">
     <parent link="leg6_top_link2"/>
     <child link="leg6_tip"/>
     <origin xyz="0 -0.008999999999999994 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="anchor2_joint" type="fixed">
     <parent link="platform"/>

@@ -15,28 +15,28 @@
     <child link="crank1"/>
     <origin xyz="0 -0.05 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.35" upper="0.35" effort="1000" velocity="10"/>
+    <limit lower="-0.35" upper="0.35" effort="5" velocity="6"/>
   </joint>
   <joint name="elbow1" type="revolute">
     <parent link="crank1"/>
     <child link="rod1"/>
     <origin xyz="0 -0.07615689801582169 -0.06480838591268676" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="mot2" type="revolute">
     <parent link="base"/>
     <child link="crank2"/>
     <origin xyz="0 0.05 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.35" upper="0.35" effort="1000" velocity="10"/>
+    <limit lower="-0.35" upper="0.35" effort="5" velocity="6"/>
   </joint>
   <joint name="elbow2" type="revolute">
     <parent link="crank2"/>
     <child link="rod2"/>
     <origin xyz="0 0.07615689801582169 -0.06480838591268676" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="tip1_joint" type="fixed">
     <parent link="rod1"/>
@@ -53,7 +53,7 @@
     <child link="tip2"/>
     <origin xyz="0 -0.1261568980158217 -0.15519161408731325" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <pkpmp version="2">
     <task frame="effector" coordinates="y z"/>

@@ -19,28 +19,28 @@
     <child link="crank1"/>
     <origin xyz="0 -0.1 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="5" velocity="6"/>
   </joint>
   <joint name="knee1" type="revolute">
     <parent link="crank1"/>
     <child link="bar1"/>
     <origin xyz="0 -0.10569100967033876 -0.05682790225641239" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="pivot1" type="revolute">
     <parent link="base"/>
     <child link="crank1p"/>
     <origin xyz="0 -0.1 0.04" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="knee1p" type="revolute">
     <parent link="crank1p"/>
     <child link="end1p"/>
     <origin xyz="0 -0.10569100967033876 -0.05682790225641239" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="bar1_top_joint" type="fixed">
     <parent link="bar1"/>
@@ -52,28 +52,28 @@
     <child link="rod1a"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="elbow1b" type="revolute">
     <parent link="bar1"/>
     <child link="rod1b"/>
     <origin xyz="0 0 0.04" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="wrist1a" type="revolute">
     <parent link="rod1a"/>
     <child link="carriage"/>
     <origin xyz="0 0.17569100967033877 -0.2431720977435876" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="wrist1b" type="revolute">
     <parent link="rod1b"/>
     <child link="end1b"/>
     <origin xyz="0 0.17569100967033877 -0.2431720977435876" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="carriage1b_joint" type="fixed">
     <parent link="carriage"/>
@@ -96,28 +96,28 @@
     <child link="crank2"/>
     <origin xyz="0 0.1 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="5" velocity="6"/>
   </joint>
   <joint name="knee2" type="revolute">
     <parent link="crank2"/>
     <child link="bar2"/>
     <origin xyz="0 0.10569100967033876 -0.05682790225641239" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="pivot2" type="revolute">
     <parent link="base"/>
     <child link="crank2p"/>
     <origin xyz="0 0.1 0.04" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="knee2p" type="revolute">
     <parent link="crank2p"/>
     <child link="end2p"/>
     <origin xyz="0 0.10569100967033876 -0.05682790225641239" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="bar2_top_joint" type="fixed">
     <parent link="bar2"/>
@@ -129,21 +129,21 @@
     <child link="rod2a"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="elbow2b" type="revolute">
     <parent link="bar2"/>
     <child link="rod2b"/>
     <origin xyz="0 0 0.04" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="wrist2a" type="revolute">
     <parent link="rod2a"/>
     <child link="end2a"/>
     <origin xyz="0 -0.17569100967033877 -0.2431720977435876" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="carriage2a_joint" type="fixed">
     <parent link="carriage"/>
@@ -155,7 +155,7 @@
     <child link="end2b"/>
     <origin xyz="0 -0.17569100967033877 -0.2431720977435876" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="carriage2b_joint" type="fixed">
     <parent link="carriage"/>
@@ -177,5 +177,6 @@
     <closure name="loop5" frame_a="end2b" frame_b="carriage2b" type="6d"/>
     <actuator joint="mot1" min="-0.3" max="0.3"/>
     <actuator joint="mot2" min="-0.3" max="0.3"/>
+    <limits><collision radius="0.004" source="assumed: bars of this example"/></limits>
   </pkpmp>
 </robot>

@@ -22,35 +22,35 @@
     <child link="hip_yaw_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="60" velocity="12"/>
   </joint>
   <joint name="hip_roll" type="revolute">
     <parent link="hip_yaw_link"/>
     <child link="hip_roll_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="60" velocity="12"/>
   </joint>
   <joint name="hip_pitch" type="revolute">
     <parent link="hip_roll_link"/>
     <child link="thigh"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="60" velocity="12"/>
   </joint>
   <joint name="knee" type="revolute">
     <parent link="thigh"/>
     <child link="shin"/>
     <origin xyz="0.11820808266453582 0 -0.38213459565024244" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="ankle" type="revolute">
     <parent link="shin"/>
     <child link="foot"/>
     <origin xyz="-0.11820808266453582 0 -0.38213459565024244" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="sole_joint" type="fixed">
     <parent link="foot"/>
@@ -62,7 +62,7 @@
     <child link="knee_crank"/>
     <origin xyz="0.035462424799360744 0.04 -0.11464037869507272" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="60" velocity="12"/>
   </joint>
   <link name="knee_rod_ball_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="knee_rod_ball_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -71,21 +71,21 @@
     <child link="knee_rod_ball_link1"/>
     <origin xyz="0.047999999999999994 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="knee_rod_ball_ry" type="revolute">
     <parent link="knee_rod_ball_link1"/>
     <child link="knee_rod_ball_link2"/>
     <origin xyz="0.011999999999999997 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="knee_rod_ball_rz" type="revolute">
     <parent link="knee_rod_ball_link2"/>
     <child link="knee_rod"/>
     <origin xyz="0 -0.009000000000000001 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="knee_rod_end_joint" type="fixed">
     <parent link="knee_rod"/>
@@ -102,7 +102,7 @@
     <child link="ankle_crank"/>
     <origin xyz="-0.029552020666133952 -0.04 -0.09553364891256061" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.3" upper="0.3" effort="1000" velocity="10"/>
+    <limit lower="-0.3" upper="0.3" effort="60" velocity="12"/>
   </joint>
   <link name="ankle_rod_ball_link1"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
   <link name="ankle_rod_ball_link2"><inertial><mass value="1e-09"/><inertia ixx="1.0000000000000002e-12" iyy="1.0000000000000002e-12" izz="1.0000000000000002e-12" ixy="0" ixz="0" iyz="0"/></inertial></link>
@@ -111,21 +111,21 @@
     <child link="ankle_rod_ball_link1"/>
     <origin xyz="0.03799999999999998 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="ankle_rod_ball_ry" type="revolute">
     <parent link="ankle_rod_ball_link1"/>
     <child link="ankle_rod_ball_link2"/>
     <origin xyz="0.01200000000000001 0.009000000000000001 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="ankle_rod_ball_rz" type="revolute">
     <parent link="ankle_rod_ball_link2"/>
     <child link="ankle_rod"/>
     <origin xyz="0 -0.009000000000000001 -0.007000000000000006" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" velocity="10"/>
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="0" velocity="0"/>
   </joint>
   <joint name="ankle_rod_end_joint" type="fixed">
     <parent link="ankle_rod"/>
@@ -146,5 +146,6 @@
     <actuator joint="hip_pitch" min="-0.3" max="0.3"/>
     <actuator joint="motor_knee" min="-0.3" max="0.3"/>
     <actuator joint="motor_ankle" min="-0.3" max="0.3"/>
+    <limits><collision radius="0.008" source="assumed: bars of this example"/></limits>
   </pkpmp>
 </robot>
