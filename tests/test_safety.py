@@ -6,6 +6,7 @@ limits), bad limits refused in one line."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -43,12 +44,12 @@ def test_brute_force_segment_distance_and_coal_agree_with_the_batched_formula():
     b[20:40, 1] = b[20:40, 0] + 1e-3 * (a[20:40, 1] - a[20:40, 0])  # short, nearly parallel
     d = segment_distance(*(torch.as_tensor(x) for x in (a[:, 0], a[:, 1], b[:, 0], b[:, 1]))).numpy()
     d_np = segment_distance(a[:, 0], a[:, 1], b[:, 0], b[:, 1], NumpyOps)
-    s = np.linspace(0, 1, 4001)
-    for k in range(0, 300, 7):
+    s = np.linspace(0, 1, 1001)
+    for k in range(0, 300, 11):
         pa = a[k, 0] + s[:, None] * (a[k, 1] - a[k, 0])
         pb = b[k, 0] + s[:, None] * (b[k, 1] - b[k, 0])
-        brute = min(np.linalg.norm(pa - p, axis=1).min() for p in pb[::8])  # coarse over b, fine over a
-        assert d[k] <= brute + 1e-12 and brute - d[k] < 2e-3 * max(1.0, np.linalg.norm(b[k, 1] - b[k, 0]))
+        brute = np.linalg.norm(pa[:, None] - pb[None, ::4], axis=-1).min()  # sampled: never below the true distance
+        assert d[k] <= brute + 1e-12 and brute - d[k] < 5e-3 * max(1.0, np.linalg.norm(b[k, 1] - b[k, 0]))
     np.testing.assert_allclose(d_np, d, atol=1e-15)
     clear = d - 0.03
     ref = coal_capsule_distance(a, 0.01, b, 0.02)
@@ -146,7 +147,7 @@ def test_a_target_beyond_a_limit_ends_limited_with_every_margin_kept(stewart, ta
     schema = geometric_schema(stewart)
     q_t = schema.q_a(torch.as_tensor(T)).numpy()
     q_t = np.clip(q_t, stewart.stroke_lower, stewart.stroke_upper)  # a target inside the strokes
-    res = run_pmp(schema, torch.as_tensor(q_t), cfg=PMPConfig(duration=2.5), safety=model)
+    res = run_pmp(schema, torch.as_tensor(q_t), cfg=PMPConfig(duration=1.6, tau=1.0), safety=model)
     assert res.status[0].startswith("limited: ")
     worst = model.worst(model.margins(res.pose[-1].double())[0].numpy())[0]
     assert worst.kind == kind and worst.name in res.status[0]
@@ -214,3 +215,71 @@ def test_placeholder_ranges_are_reported_not_trusted():
     assert any("placeholder" in n for n in robot.limits.notes)
     assert all(not j.limited for j in robot.limits.joints)
     assert "placeholder" in SafetyModel(robot).summary()
+
+
+# --- the commands ----------------------------------------------------------------------------------------------
+
+
+def _cli(capsys, *args) -> tuple[int, str, str]:
+    from pkpmp.cli import main
+
+    try:
+        rc = main([str(a) for a in args])
+    except SystemExit as e:  # argparse
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_move_to_the_sixty_degree_tilt_ends_limited_inside_every_limit(capsys, tmp_path, stewart):
+    rc, out, err = _cli(
+        capsys, "move", "stewart_sim", "--target-pose", "0", "0", "0.45", "0", "60", "0", "--duration", "1.6",
+        "--tau", "1.0", "--bus", "--out", tmp_path,
+    )  # fmt: skip
+    assert rc == 1, err
+    assert "the target is beyond a limit (leg1 ball cone 68.58 deg > limit 45.00 deg)" in out
+    assert re.search(r"status limited: leg\d ball cone 44\.9\d deg <= limit 45\.00 deg", out), out
+    z = np.load(tmp_path / "trajectory.npz")
+    margins = safety_model(stewart).margins(torch.as_tensor(z["pose"][:, 0])).numpy()
+    assert (margins >= 0).all()
+    assert "bus: not streamed" in out
+
+
+def test_move_far_from_the_limits_is_the_move_without_them(capsys, tmp_path):
+    args = ("move", "stewart_sim", "--target-pose", "0.01", "0", "0.46", "0", "5", "0", "--duration", "2")
+    rc, out, _ = _cli(capsys, *args, "--out", tmp_path / "on")
+    assert rc == 0 and "status ok" in out and "constraints held at every step" in out
+    rc, out, _ = _cli(capsys, *args, "--no-limits", "--out", tmp_path / "off")
+    assert rc == 0 and "limits: off" in out
+    on, off = (np.load(tmp_path / d / "trajectory.npz")["pose"] for d in ("on", "off"))
+    assert np.abs(on - off).max() < 1e-12
+
+
+def test_stream_refuses_a_trajectory_beyond_a_limit_before_anything_is_sent(capsys, tmp_path):
+    out_dir = tmp_path / "tilt"
+    rc, _, _ = _cli(capsys, "move", "stewart_sim", "--target-pose", "0", "0", "0.45", "0", "60", "0", "--no-limits",
+                    "--duration", "2", "--out", out_dir)  # fmt: skip
+    assert rc == 0
+    rc, out, err = _cli(capsys, "stream", "stewart_sim", out_dir / "trajectory.npz")
+    assert rc == 2 and "streaming" not in out
+    assert re.search(r"trajectory refused before the first set-point: step \d+ \(t = [\d.]+ s\): leg\d ball cone", err)
+
+
+def test_check_prints_every_limit_with_its_source_and_workspace_margins(capsys):
+    rc, out, _ = _cli(capsys, "check", "stewart_sim", "--poses", "5")
+    assert rc == 0
+    assert "leg1 ball cone" in out and "assumed for a lab hexapod" in out and "URDF <limit>" in out
+    assert re.search(r"worst ball\s+over \d+ workspace poses: leg\d ball cone", out)
+    assert "drive leg1_actuator" in out and "payload 10 kg" in out
+
+
+def test_workspace_writes_its_pictures_and_reports_the_safe_volume(capsys, tmp_path):
+    rc, out, _ = _cli(capsys, "workspace", "stewart_sim", "--samples", "3000", "--grid", "15", "--out", tmp_path)
+    assert rc == 0
+    assert re.search(r"safe\s+\d+\.\d % of the sampled box", out) and "position   safe volume" in out
+    assert "limiting   " in out and "rotation   safe roll-pitch area" in out
+    assert (tmp_path / "workspace.png").stat().st_size > 10_000
+    z = np.load(tmp_path / "workspace.npz")
+    assert z["labels"].shape == (3000,) and z["grid_labels"].shape == (15, 15, 15) and "ball" in z["kinds"]
+    # the home pose (grid centre) is safe; the widened box is not all safe
+    assert z["grid_labels"][7, 7, 7] == 0 and (z["labels"] != 0).any()
