@@ -283,3 +283,15 @@ def test_workspace_writes_its_pictures_and_reports_the_safe_volume(capsys, tmp_p
     assert z["labels"].shape == (3000,) and z["grid_labels"].shape == (15, 15, 15) and "ball" in z["kinds"]
     # the home pose (grid centre) is safe; the widened box is not all safe
     assert z["grid_labels"][7, 7, 7] == 0 and (z["labels"] != 0).any()
+
+
+def test_the_one_robot_loop_and_the_batched_loop_respect_the_limits_alike(stewart):
+    schema = geometric_schema(stewart)
+    model = safety_model(stewart)
+    T = torch.tensor([0.0, 0.0, 0.45, 0.0, math.radians(60.0), 0.0], dtype=torch.float64)
+    cfg = PMPConfig(duration=1.2, tau=1.0)
+    one = run_pmp(schema, target_pose=T, cfg=cfg, safety=model)  # one robot: the numpy loop
+    two = run_pmp(schema, target_pose=T.expand(2, 6), cfg=cfg, safety=model)  # the batched loop
+    assert one.status[0] == two.status[0] == two.status[1]
+    assert one.status[0].startswith("limited: ")
+    assert float((one.pose[:, 0] - two.pose[:, 0]).abs().max()) < 1e-9

@@ -483,7 +483,7 @@ def run_pmp(
         safety: the robot's limits (:func:`~pkpmp.kinematics.safety.safety_model`): repulsive fields near
             each limit and a step control that keeps every margin >= 0 at every step; a target beyond a limit
             ends ``limited`` at the nearest safe pose the fields reach. ``None`` (the default): limits off, as
-            in the paper. The run then takes the batched loop.
+            in the paper.
 
     Raises:
         ConfigError: wrong shapes, an empty batch, a config that does not fit the robot, a run that
@@ -590,7 +590,7 @@ def run_plan(plan: PMPPlan) -> PMPResult:
     schema, q0 = plan.schema, plan.q0
     with torch.no_grad():
         one_robot = q0.shape[0] == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64
-        if one_robot and isinstance(schema, PoseKernelSchema) and plan.safety is None:
+        if one_robot and isinstance(schema, PoseKernelSchema):
             pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, schema.pose_kernel())
         else:
             pose, qs, force, rate, status, valid, step_time = _loop_batched(plan)
@@ -788,9 +788,7 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
     safety = plan.safety
     if safety is not None:
         margins = safety.margins(T).to(T.dtype)
-        kappa = cfg.field_gain * float(K.max())
-        speeds = np.array([d.velocity for d in safety.robot.limits.drives])
-        v_max = torch.as_tensor(speeds, dtype=T.dtype, device=T.device) if np.isfinite(speeds).any() else None
+        kappa, v_max = _field_settings(plan, T)
     t_start = time.perf_counter()
     for k in range(steps):
         e = q_ref[k] - q
@@ -798,19 +796,10 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
         # solve_ex never raises: a singular or non-finite J gives NaN for that sample only, and the guard
         # stops it.
         dT, F = _pose_rate(_TorchOps, flags, cfg, S, D, J, F, A)
-        if safety is not None and (near := _near_limits(safety, T, margins, alive)) is not None:
-            F_field = _field_force(safety, kappa, J, near, F)
-            dT_field, F_field = _pose_rate(_TorchOps, flags, cfg, S, D, J, F_field, A)
-            beta = _field_share(safety, dT_field, cfg.dt, near)
-            dT, F = dT + beta[:, None] * dT_field, F + beta[:, None] * F_field
-            dT = _project_step(safety, dT, cfg.dt, near)
-        if safety is not None and v_max is not None:
-            # the drives' velocity limits: the step is scaled so that no actuator moves faster
-            speed = (_matvec(J, dT).abs() / v_max).amax(-1)
-            dT = torch.where((speed > 1)[:, None], dT / speed.clamp_min(1)[:, None], dT)
-        T_new = T + dT * cfg.dt
         if safety is not None:
-            T_new, dT, margins_new = _step_control(safety, T, dT, cfg.dt, T_new, margins, alive)
+            T_new, dT, F, margins_new = _limited_step(plan, kappa, v_max, T, J, F, dT, margins, alive)
+        else:
+            T_new = T + dT * cfg.dt
         if cfg.feedback == "model":
             q_new, J_new = schema.q_a_and_J_inv(T_new)
         elif cfg.feedback == "integrated":
@@ -866,6 +855,53 @@ LIMITED_TOL = 1e-6
 #: (0.05 deg from a ball joint's cone, 0.1 mm from a clearance): far enough that one step's curvature cannot
 #: cross the limit (which would cost step halvings), near enough to be "at" it
 STOP_DISTANCE = 0.01
+
+
+def _field_settings(plan: PMPPlan, like: torch.Tensor) -> tuple[float, torch.Tensor | None]:
+    """The field strength ``kappa`` and the drives' velocity limits ``(n_act,)`` (``None`` where none is given)."""
+    assert plan.safety is not None
+    speeds = np.array([d.velocity for d in plan.safety.robot.limits.drives])
+    v_max = torch.as_tensor(speeds, dtype=like.dtype, device=like.device) if np.isfinite(speeds).any() else None
+    return plan.cfg.field_gain * float(plan.K.max()), v_max
+
+
+def _limited_step(
+    plan: PMPPlan,
+    kappa: float,
+    v_max: torch.Tensor | None,
+    T: torch.Tensor,
+    J: torch.Tensor,
+    F: torch.Tensor,
+    dT: torch.Tensor,
+    margins: torch.Tensor,
+    alive: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One step under the limits, for both loops: near a limit the field's share, the projection; the drives'
+    velocity limits; the step control. Returns the new poses, the rates and forces applied and the new margins."""
+    assert plan.safety is not None
+    safety, cfg = plan.safety, plan.cfg
+    if (near := _near_limits(safety, T, margins, alive)) is not None:
+        flags = (plan.exact_inverse, plan.damped)
+        F_field = _field_force(safety, kappa, J, near, F)
+        dT_field, F_field = _pose_rate(_TorchOps, flags, cfg, plan.S, plan.D, J, F_field, _rows(plan.A, len(T)))
+        beta = _field_share(safety, dT_field, cfg.dt, near)
+        dT, F = dT + beta[:, None] * dT_field, F + beta[:, None] * F_field
+        dT = _project_step(safety, dT, cfg.dt, near)
+    if v_max is not None:  # the drives' velocity limits: the step is scaled so that no actuator moves faster
+        speed = (_matvec(J, dT).abs() / v_max).amax(-1)
+        dT = torch.where((speed > 1)[:, None], dT / speed.clamp_min(1)[:, None], dT)
+    T_new, dT, m_new = _step_control(safety, T, dT, cfg.dt, T + dT * cfg.dt, margins, alive)
+    return T_new, dT, F, m_new
+
+
+def _row(x: np.ndarray) -> torch.Tensor:
+    """One sample's numpy array as a batch of one (no copy when contiguous)."""
+    return torch.from_numpy(np.ascontiguousarray(x))[None]
+
+
+def _rows(A: torch.Tensor | None, n: int) -> torch.Tensor | None:
+    """The admittance of the batch (the one-robot loop passes its one row)."""
+    return None if A is None else A[:n]
 
 
 #: the samples near a limit: their indices, margins ``(a, k)`` and margin Jacobians ``(a, k, n_pose)``
@@ -1017,13 +1053,35 @@ def _loop_one_robot(plan: PMPPlan, kernel: PoseKernel) -> LoopOutput:
         pose[1:], qs[1:] = T, q
         steps = steps_run = 0
         status, valid = _BAD_START, 0
+    safety = plan.safety
+    if safety is not None:
+        margins = safety.margins(torch.from_numpy(T)[None])
+        kappa, v_max = _field_settings(plan, margins)
+        v_np = None if v_max is None else v_max.numpy()
+        activation, alive = safety.activation, torch.ones(1, dtype=torch.bool)
     t_start = time.perf_counter()
     for k in range(steps):
         F = (K if gain is None else K * gain[k]) * (q_ref[k] - q)
         if damped:
             F = F + D * dq_ref[k]
         dT, F = _pose_rate(_NumpyOps, flags, cfg, S, D, J, F, A)
-        T_new = T + dT * dt
+        if safety is None:
+            T_new = T + dT * dt
+        elif (margins[0].numpy() >= activation).all() and (v_np is None or (np.abs(J @ dT) <= v_np).all()):
+            # far from every limit: the plain step, checked at its end (the step control's first test)
+            T_new = T + dT * dt
+            m_new = safety.margins(torch.from_numpy(T_new)[None])
+            if not (m_new.numpy() >= 0).all():
+                T_t, dT_t, m_new = _step_control(
+                    safety, _row(T), _row(dT), dt, torch.from_numpy(T_new)[None], margins, alive
+                )
+                T_new, dT = T_t[0].numpy(), dT_t[0].numpy()
+            margins = m_new
+        else:  # near a limit: the batched loop's step on this one sample
+            T_t, dT_t, F_t, margins = _limited_step(
+                plan, kappa, v_max, _row(T), _row(J), _row(F), _row(dT), margins, alive
+            )
+            T_new, dT, F = T_t[0].numpy(), dT_t[0].numpy(), F_t[0].numpy()
         if cfg.feedback == "model":
             q_new, J_new = kernel(T_new)
         elif cfg.feedback == "integrated":
@@ -1046,12 +1104,15 @@ def _loop_one_robot(plan: PMPPlan, kernel: PoseKernel) -> LoopOutput:
         T, q, J = T_new, q_new, J_new
         pose[k + 1], qs[k + 1], force[k], rate[k] = T, q, F, dT
     step_time = (time.perf_counter() - t_start) / max(steps_run, 1)
+    status_list = [status]
+    if safety is not None:
+        _limited_status(safety, status_list, margins, torch.as_tensor(np.abs(q_target - qs[-1]).max())[None])
     return (
         torch.from_numpy(pose)[:, None],
         torch.from_numpy(qs)[:, None],
         torch.from_numpy(force)[:, None],
         torch.from_numpy(rate)[:, None],
-        [status],
+        status_list,
         np.array([valid]),
         step_time,
     )
