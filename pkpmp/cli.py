@@ -472,14 +472,15 @@ def _cmd_workspace(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from pkpmp.outputs import plan_outputs
-    from pkpmp.validation import integer
+    from pkpmp.validation import integer, number
     from pkpmp.workspace import analyse_workspace, write_workspace
 
     png, npz = plan_outputs(args.out, ("workspace.png", "workspace.npz"), force=args.force)
     samples = None if args.samples is None else integer("--samples", args.samples, lo=1, hi=10_000_000)
     grid = None if args.grid is None else integer("--grid", args.grid, lo=2, hi=401)
     robot = _load(args)
-    analysis = analyse_workspace(robot, samples=samples, grid=grid, seed=args.seed)
+    widen = number("--widen", args.widen, lo=0.0, hi=100.0)
+    analysis = analyse_workspace(robot, samples=samples, grid=grid, widen=widen, seed=args.seed)
     for line in analysis.lines():
         print(line)
     write_workspace(analysis, png, npz, force=args.force)
@@ -691,6 +692,9 @@ def _parser() -> argparse.ArgumentParser:
     ws.add_argument("--samples", type=int, help="random poses (default 20000 closed form, 500 Pinocchio path)")
     ws.add_argument("--grid", type=int, help="points per axis of the slices (default 31 / 9)")
     ws.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    ws.add_argument(
+        "--widen", type=float, default=1.0, help="sample this fraction of the box's width beyond each side (default 1)"
+    )
     ws.add_argument("--out", default="pkpmp_workspace", help="output folder (default ./pkpmp_workspace)")
     ws.add_argument("--force", action="store_true", help=_FORCE_HELP)
     ws.set_defaults(func=_cmd_workspace)

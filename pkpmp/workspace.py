@@ -1,6 +1,7 @@
 """``pkpmp workspace``: where a robot may safely go, and what limits it elsewhere.
 
-Poses are sampled beyond the workspace box (each side widened by ``widen`` of its width) and classified by the
+Poses are sampled beyond the workspace box (each side widened by ``widen`` of its width, default 1: a box three
+times as wide) and classified by the
 robot's limits (:class:`~pkpmp.kinematics.safety.SafetyModel`): ``safe``, or the kind of the constraint that is
 violated the most (relative to its activation distance): ``stroke``, ``joint``, ``ball``, ``collision``,
 ``singularity``, ``effort``, or ``unreachable`` (no assembly). Three views are reported and drawn:
@@ -105,7 +106,7 @@ def _grid(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
 
 
 def analyse_workspace(
-    robot: Robot, samples: int | None = None, grid: int | None = None, widen: float = 0.25, seed: int = 0
+    robot: Robot, samples: int | None = None, grid: int | None = None, widen: float = 1.0, seed: int = 0
 ) -> WorkspaceAnalysis:
     """Sample, classify and measure a robot's safe workspace (module docstring).
 
