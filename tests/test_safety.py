@@ -231,6 +231,7 @@ def _cli(capsys, *args) -> tuple[int, str, str]:
     return rc, out, err
 
 
+@pytest.mark.slow  # the whole command twice; the limited run itself is tested above, in the fast suite
 def test_move_to_the_sixty_degree_tilt_ends_limited_inside_every_limit(capsys, tmp_path, stewart):
     rc, out, err = _cli(
         capsys, "move", "stewart_sim", "--target-pose", "0", "0", "0.45", "0", "60", "0", "--duration", "1.6",
@@ -245,6 +246,7 @@ def test_move_to_the_sixty_degree_tilt_ends_limited_inside_every_limit(capsys, t
     assert "bus: not streamed" in out
 
 
+@pytest.mark.slow  # two whole commands; the same property of run_pmp is tested above, in the fast suite
 def test_move_far_from_the_limits_is_the_move_without_them(capsys, tmp_path):
     args = ("move", "stewart_sim", "--target-pose", "0.01", "0", "0.46", "0", "5", "0", "--duration", "2")
     rc, out, _ = _cli(capsys, *args, "--out", tmp_path / "on")
