@@ -42,7 +42,7 @@ from pkpmp.kinematics.legs import leg_geometry
 from pkpmp.kinematics.pinocchio_backend import ASSEMBLED, PinocchioKinematics
 from pkpmp.mechanism.joints import joint_axis_local, joint_kind
 from pkpmp.robot.description import Robot
-from pkpmp.robot.limits import Payload
+from pkpmp.robot.limits import Payload, RobotLimits
 
 __all__ = [
     "ACTIVATION",
@@ -294,18 +294,7 @@ class _ClosedForm:
             Constraint(names[k], "collision", col.clearance, -1, "m", ACTIVATION["collision"], col.source)
             for k in self._keep_index
         )
-        sing = lim.singularity
-        constraints_out.append(
-            Constraint(
-                "actuator singularity (J_inv conditioning)",
-                "singularity",
-                sing.actuator,
-                -1,
-                "",
-                ACTIVATION["singularity"] * sing.actuator,
-                sing.source,
-            )  # fmt: skip
-        )
+        constraints_out.append(_actuator_singularity(lim))
         self._np["column_scale"] = np.where(robot.angular_coordinates, 1.0 / robot.characteristic_length, 1.0)
         self.payload = lim.payload
         self.effort_rows = _effort_constraints(robot, constraints_out)
@@ -386,6 +375,15 @@ class _ClosedForm:
             tau = _static_efforts(xp, pose, J, self.payload, R)
             out.append((b["effort"] - abs(tau))[..., self.effort_rows])
         return xp.cat(out)
+
+
+def _actuator_singularity(lim: RobotLimits) -> Constraint:
+    """The conditioning of ``J_inv`` against its margin."""
+    sing = lim.singularity
+    act = ACTIVATION["singularity"] * sing.actuator
+    return Constraint(
+        "actuator singularity (J_inv conditioning)", "singularity", sing.actuator, -1, "", act, sing.source
+    )
 
 
 def _effort_constraints(robot: Robot, out: list[Constraint]) -> list[int]:
@@ -540,18 +538,8 @@ class _PinocchioPath:
                     col.source,
                 )  # fmt: skip
             )
+        constraints_out.append(_actuator_singularity(lim))
         sing = lim.singularity
-        constraints_out.append(
-            Constraint(
-                "actuator singularity (J_inv conditioning)",
-                "singularity",
-                sing.actuator,
-                -1,
-                "",
-                ACTIVATION["singularity"] * sing.actuator,
-                sing.source,
-            )  # fmt: skip
-        )
         constraints_out.append(
             Constraint(
                 "parallel singularity (closure Jacobian conditioning / home's)",
