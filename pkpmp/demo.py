@@ -28,6 +28,7 @@ from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, workspace_violations
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
+from pkpmp.kinematics.safety import safety_model
 from pkpmp.learn.cache import cached_schema
 from pkpmp.outputs import atomic_write, plan_outputs, save_figure
 from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
@@ -169,6 +170,7 @@ def run_demo(
     schemas = dict(zip(_SCHEMAS, (pinn, analytic)))
     home = torch.as_tensor(robot.home_pose, device=device)
     cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=4.0, tau=1.5)
+    safety = safety_model(robot)  # every motion inside the robot's limits (docs/limits.md)
     rows: list[DemoRow] = []
     motion_poses = {"start (home)": robot.home_pose}
     for name, T in targets:
@@ -176,7 +178,7 @@ def run_demo(
         outside = workspace_violations(robot, T)
         for sname, schema in schemas.items():
             try:
-                res = run_pmp(schema, q_t, home, cfg)
+                res = run_pmp(schema, q_t, home, cfg, safety=safety)
             except PkpmpError as e:  # e.g. a poorly trained schema puts the start pose out of stroke
                 rows.append(DemoRow(sname, name, "refused", math.nan, math.nan, math.inf, math.nan, None))
                 print_fn(f"{sname} to {name}: refused: {e}")
