@@ -321,6 +321,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pkpmp.robot.loader import load_robot
 
     robot = load_robot("sps6_prototype")
+    print("limits: off (the paper's settings: its runs know no passive-joint, collision or drive limits)")
     schemas = {}
     for kind, ckpt in (("ann", args.ann), ("pinn", args.pinn)):
         if args.analytic_only:

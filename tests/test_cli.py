@@ -74,6 +74,7 @@ def test_reproduce_table2_analytic_only(tmp_path, capsys):
     assert main(["reproduce", "table2", "--analytic-only", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "Table II" in text and text.count("\n7 ") == 1 and "unstable, 0.3574" in text
+    assert "limits: off (the paper's settings" in text
 
 
 @pytest.mark.slow
