@@ -319,24 +319,9 @@ def _long_trajectory(tmp_path, capsys) -> Path:
     """A 60 s trajectory at 50 Hz: slow enough that a loaded machine never stalls the wall-clock
     stream past its reply watchdog (3 periods) before the test interrupts it."""
     out = tmp_path / "long"
-    args = (
-        "move",
-        "stewart_sim",
-        "--target-pose",
-        "0.01",
-        "0",
-        "0.46",
-        "0",
-        "0",
-        "0",
-        "--duration",
-        "60",
-        "--dt",
-        "0.02",
-        "--K",
-        "20",
-        "--no-limits",
-    )  # fmt: skip  (the stream checks the limits)
+    # --no-limits: the stream itself checks the limits of what it sends
+    args = ("move", "stewart_sim", "--target-pose", "0.01", "0", "0.46", "0", "0", "0", "--duration", "60",
+            "--dt", "0.02", "--K", "20", "--no-limits")  # fmt: skip
     assert _cli(capsys, *args, "--out", out)[0] == 0
     return out / "trajectory.npz"
 
