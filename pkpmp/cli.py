@@ -170,7 +170,11 @@ def _cmd_move(args: argparse.Namespace) -> int:
                     f"limits: the target is beyond a limit ({beyond.constraint.describe(beyond.margin)}); the motion "
                     "stops at the nearest safe pose (status limited)"
                 )
-    res = run_pmp(schema, torch.as_tensor(q_t), torch.as_tensor(robot.home_pose), cfg, safety=safety)
+    home = torch.as_tensor(robot.home_pose)
+    if args.target_pose is not None:  # the target pose itself: a target inside every limit is reached
+        res = run_pmp(schema, pose0=home, cfg=cfg, target_pose=torch.as_tensor(T), safety=safety)
+    else:
+        res = run_pmp(schema, torch.as_tensor(q_t), home, cfg, safety=safety)
     m = compute_metrics(res, analytic, schema=None if args.schema == "analytic" else schema, tracking_window=args.tau)
     x = fk_cross_check(robot, res)
     write_csv(res, robot, csv_path, force=args.force)

@@ -580,6 +580,7 @@ def plan_pmp(
         q0=q_start,
         J0=J0,
         safety=safety,
+        repel=_repel(safety, target_pose, B),
     )
 
 
@@ -738,6 +739,7 @@ class PMPPlan:
     q0: torch.Tensor  # (B, n_act) start actuator state
     J0: torch.Tensor  # (B, n_act, n_pose) J_inv at the start
     safety: SafetyModel | None = None  # the limits: fields and step control (None: off)
+    repel: torch.Tensor | None = None  # (B,) whether the barrier field acts (off for a target pose inside the limits)
 
     @property
     def damped(self) -> bool:
@@ -857,6 +859,19 @@ LIMITED_TOL = 1e-6
 STOP_DISTANCE = 0.01
 
 
+def _repel(safety: SafetyModel | None, target_pose: ArrayLike | None, B: int) -> torch.Tensor | None:
+    """``(B,)`` which samples the barrier field acts on: all, but a sample whose target pose is given and inside
+    every limit, which the run must reach (the projection and the step control still keep every margin >= 0)."""
+    if safety is None:
+        return None
+    if target_pose is None:
+        return torch.ones(B, dtype=torch.bool)
+    T = _as_float_tensor(target_pose, "target_pose").detach().cpu().double().reshape(-1, safety.robot.n_pose)
+    with torch.no_grad():
+        inside = (safety.margins(T) >= 0).all(-1)
+    return (~inside).expand(B).clone()
+
+
 def _field_settings(plan: PMPPlan, like: torch.Tensor) -> tuple[float, torch.Tensor | None]:
     """The field strength ``kappa`` and the drives' velocity limits ``(n_act,)`` (``None`` where none is given)."""
     assert plan.safety is not None
@@ -883,6 +898,8 @@ def _limited_step(
     if (near := _near_limits(safety, T, margins, alive)) is not None:
         flags = (plan.exact_inverse, plan.damped)
         F_field = _field_force(safety, kappa, J, near, F)
+        if plan.repel is not None:
+            F_field = F_field * plan.repel[: len(F_field), None].to(F_field.dtype)
         dT_field, F_field = _pose_rate(_TorchOps, flags, cfg, plan.S, plan.D, J, F_field, _rows(plan.A, len(T)))
         beta = _field_share(safety, dT_field, cfg.dt, near)
         dT, F = dT + beta[:, None] * dT_field, F + beta[:, None] * F_field
