@@ -2,7 +2,7 @@
 
 Margins are written once against this namespace (``xp``): the batched tensor form (any batch, device,
 autograd and forward-mode differentiation) and the numpy form for a handful of poses on the CPU, where
-eager torch's per-operation dispatch (about 10-20 us an operation) and not arithmetic is the cost, as in the
+eager torch's per-operation dispatch and not arithmetic is the cost (``benchmarks/safety.py``), as in the
 PMP engine's one-robot loop. ``tests/test_safety.py`` proves both give the same margins.
 """
 

@@ -71,7 +71,7 @@ ACTIVATION: dict[str, float] = {
 
 _GRAVITY = np.array([0.0, 0.0, -9.81])
 #: batches up to this many poses (CPU, float64, no gradient) are evaluated in numpy: eager torch's dispatch
-#: (10-20 us an operation) dominates there (``benchmarks/safety.py``)
+#: dominates there (``benchmarks/safety.py`` times both forms)
 NUMPY_BATCH = 32
 
 
@@ -299,7 +299,6 @@ class _ClosedForm:
         self.payload = lim.payload
         self.effort_rows = _effort_constraints(robot, constraints_out)
         self._np["effort"] = np.array([d.effort if math.isfinite(d.effort) else 0.0 for d in lim.drives])
-        self.dropped = list(self.dropped)
 
     def _buf(self, ref: torch.Tensor) -> dict[str, torch.Tensor]:
         key = (ref.dtype, ref.device)
@@ -490,8 +489,8 @@ class _PinocchioPath:
                     self.joint_rows.append((m.joints[jid].idx_q, continuous, sign, bound))
                     constraints_out.append(Constraint(f"{jr.joint} {side}", "joint", bound, sign, unit, act, jr.source))
         _stroke_constraints(robot, constraints_out)
-        # ball joints: (leg-side body, housing body, stud axis in the leg body, housing axis in the housing body)
-        self.balls: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        # ball joints: (leg-side body, housing body, stud axis in the leg body, housing axis in the housing body, cone)
+        self.balls: list[tuple[int, int, np.ndarray, np.ndarray, float]] = []
         for c in robot.closures:
             if c.kind != "3d":
                 continue
@@ -582,7 +581,7 @@ class _PinocchioPath:
         cone = self.robot.limits.ball(name)
         R_house = d.oMi[house].rotation
         axis = R_house.T @ direction if cone.axis is None else housing_R @ np.array(cone.axis)
-        self.balls.append((leg, house, stud, axis))
+        self.balls.append((leg, house, stud, axis, cone.half_angle))
         out.append(Constraint(f"{name} ball cone", "ball", cone.half_angle, 1, "rad", ACTIVATION["ball"], cone.source))
 
     def _capsules(self) -> list[tuple[int, _Point, _Point]]:
@@ -673,11 +672,6 @@ class _PinocchioPath:
         d = segment_distance(a[:, 0], a[:, 1], b[:, 0], b[:, 1], NumpyOps)
         return np.minimum.reduceat(d, self._starts) - 2 * self.radius
 
-    def segments_at(self, q: np.ndarray) -> np.ndarray:
-        """``(n_capsules, 2, 3)`` capsule end points at configuration ``q`` (for the coal reference)."""
-        self.mech.update(q)
-        return self._segments(self.kin.data)
-
     def margins_q(self, q: np.ndarray) -> np.ndarray:
         """Every margin at an assembled configuration ``q``."""
         m, d, r = self.robot.model, self.kin.data, self.robot
@@ -688,7 +682,7 @@ class _PinocchioPath:
             out.append(sign * (bound - v))
         q_a = self.mech.actuator_value(q)
         out += list(r.stroke_upper - q_a) + list(q_a - r.stroke_lower)
-        for (leg, house, stud, axis), cone in zip(self.balls, [b.half_angle for b in self._cones()]):
+        for leg, house, stud, axis, cone in self.balls:
             v = d.oMi[house].rotation.T @ (d.oMi[leg].rotation @ stud)
             out.append(cone - math.atan2(np.linalg.norm(np.cross(v, axis)), float(v @ axis)))
         seg = self._segments(d)
@@ -711,12 +705,6 @@ class _PinocchioPath:
             tau = np.linalg.lstsq(J.T, dV, rcond=None)[0]
             out += [float(self.effort[i] - abs(tau[i])) for i in self.effort_rows]
         return np.array(out)
-
-    def _cones(self) -> list:
-        names = [c.name for c in self.robot.closures if c.kind == "3d"]
-        names += [self.robot.model.names[j] for j in self.robot.passive_joint_ids
-                  if joint_kind(self.robot.model, j) == "spherical"]  # fmt: skip
-        return [self.robot.limits.ball(n) for n in names]
 
     def assemble(self, pose: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray | None:
         a = self.kin.assemble(pose, self._last_q if seed is None else seed)
