@@ -60,6 +60,7 @@ def test_shipped_dbc_is_generated_from_the_eds_and_cantools_decodes_it():
     assert [s.name for s in rpdo.signals] == ["Controlword_2", "Target_Position_2"] and rpdo.length == 6
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_lockstep_250hz_six_axes_is_loss_free_and_every_reply_checks_out(stewart):
     robot, _, q = stewart
     drives, streamer = _bus(robot)
@@ -72,6 +73,7 @@ def test_lockstep_250hz_six_axes_is_loss_free_and_every_reply_checks_out(stewart
     assert log.stopped_at is None and log.events == []
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_a_whole_run_decodes_the_same_by_cantools_and_by_the_mapping_read_back(stewart, tmp_path):
     """The candump log decoded twice, independently: by cantools with the DBC generated from the EDS, and by
     the PDO mappings the host read back from the drives by SDO; both find every set-point and reply."""
@@ -176,6 +178,7 @@ def test_bad_trajectories_are_refused_before_anything_is_sent(stewart, mutate, m
         assert streamer.frames == [] and drives.sync_count == 0
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_closed_loop_with_lag_quantisation_and_geometry_error(stewart):
     from pkpmp.robot import designs, parse_robot
 

@@ -80,6 +80,7 @@ def test_a_stewart_platform_gets_the_classic_42_parameters_and_reaches_the_noise
     assert "42 identifiable parameters" in cal.report()
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_the_calibrated_description_runs_everything():
     robot, truth, poses, q, cal = _case("stewart_sim")
     cr = cal.calibrated_robot()
@@ -113,12 +114,14 @@ def test_a_robust_loss_keeps_outliers_from_pulling_the_fit():
     assert _vs_truth(truth, robust.calibrated_robot()) < 0.5 * _vs_truth(truth, plain.calibrated_robot())
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_planned_poses_observe_better_than_random_ones():
     plan = plan_poses(load_robot("stewart_sim"), n=40, candidates=300)
     assert plan.n_parameters == 42 and len(plan.poses) == 40
     assert plan.o1 > plan.random_o1 and plan.condition < plan.random_condition
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_bad_data_is_refused_with_what_to_do(tmp_path, capsys):
     robot, truth, poses, q, _ = _case("stewart_sim")
     bad = q.copy()
@@ -161,6 +164,7 @@ def test_the_command_writes_a_description_that_loads(tmp_path, capsys):
     assert len((tmp_path / "poses.csv").read_text().splitlines()) == 32
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_a_purely_geometric_error_ends_with_no_residual_model():
     robot, truth, poses, q, cal = _case("stewart_sim")
     fit = fit_residual(cal.calibrated_robot(), poses, q, np.arange(0, len(poses), 5), calibration=cal)

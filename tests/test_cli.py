@@ -29,6 +29,7 @@ def test_check_bad_robot_one_line_no_traceback(tmp_path):
     assert "has no <pkpmp> block" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_move_good_and_bad(tmp_path, capsys):
     out = tmp_path / "mv"
     assert (
@@ -107,6 +108,7 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     assert "trained for robot 'delta_kr3_legs'" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_stream_good_and_bad(tmp_path, capsys):
     out = tmp_path / "mv"
     assert (

@@ -29,6 +29,7 @@ def test_committed_file_equals_generator_and_is_what_load_robot_reads(name):
 
 
 @pytest.mark.parametrize("name", list(examples.EXAMPLES))
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_committed_example_equals_generator_and_loads_by_name(name):
     committed = (ROOT / "urdf" / "examples" / f"{name}.urdf").read_text()
     assert committed == examples.example_urdf(name), (

@@ -247,6 +247,7 @@ FAULT_KINDS = ["drop_reply", "drop_setpoint", "delay_reply", "drive_fault", "hea
     sample=number(st.integers(0, 0)),
     bitrate=number(st.floats(1e4, 1e6)),
 )  # fmt: skip
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_stream_with_hostile_faults(files, fault, sample, bitrate):
     rc, stdout, _ = _run(["stream", "stewart_sim", str(files["trajectory.npz"]), f"--fault={fault}",
                           f"--sample={sample}", f"--bitrate={bitrate}"], files)  # fmt: skip
@@ -323,6 +324,7 @@ DATA = Path(__file__).parent / "data"
        task=st.sampled_from([None, "effector:y,z", "effector", ":x", "nosuch:x", "effector:y,y", "effector:q"]),
        stroke=st.sampled_from([None, "mot1=-0.3:0.3", "mot1=1:-1", "mot1=nan:1", "mot9=0:1", "mot1", "=:"]),
        )  # fmt: skip
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_imports_with_damaged_sources_and_hostile_options(files, kind, corruption, task, stroke):
     folder = files["root"] / "import_src"
     folder.mkdir(exist_ok=True)
@@ -345,6 +347,7 @@ def test_imports_with_damaged_sources_and_hostile_options(files, kind, corruptio
 
 @SETTINGS
 @given(out=st.sampled_from(["notes.txt", "trajectory.csv", "model.pt", "frames.log", "sub/new.pt"]))
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_outputs_aimed_at_a_users_files(files, out):
     user = files["user"]
     _run(["train", "delta_kr3_legs", "--recipe", "quick", "--samples", "200", "--epochs", "1", "--out",
@@ -359,6 +362,7 @@ def test_outputs_aimed_at_a_users_files(files, out):
 @SETTINGS
 @given(seed=st.one_of(st.integers(max_value=-1), st.integers(min_value=2**63)).map(str),
        device=st.sampled_from(["", "gpu", "cuda:99", "cpu:x", "tpu", "meta!"]))  # fmt: skip
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_demo_refuses_hostile_arguments_before_training(files, seed, device):
     for args in (["demo", f"--seed={seed}"], ["demo", f"--device={device}"]):
         rc, _, _ = _run([*args, "--out", str(_fresh_out(files, "demo"))], files)

@@ -82,6 +82,7 @@ def test_a_drawing_near_a_singularity_gets_its_default_strokes_centred_away_from
 
 
 @needs_external
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_the_ones_that_cannot_be_driven_say_why():
     with pytest.raises(RobotDescriptionError, match=r"cannot assemble .* closure '\[closedloop7_B, "
                        r"closedloop7_A\] \(6d\)' stays 0\.07\d+ \(m or rad\) apart"):  # fmt: skip
@@ -133,6 +134,7 @@ def test_mjcf_and_urdf_yaml_of_the_same_robot_agree():
 @pytest.mark.parametrize("source", [pytest.param(GEPETTO / "5bar_linkage" / "robot.urdf", marks=needs_external),
                                     pytest.param(GEPETTO / "cassie_like" / "robot.urdf", marks=needs_external),
                                     RPS3 / "rps3.xml"], ids=["five_bar", "cassie", "mjcf"])  # fmt: skip
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_import_writes_an_editable_file_that_loads_as_the_same_robot(source, tmp_path):
     out = tmp_path / "robot.urdf"
     path, gap = import_description(source, out)

@@ -43,6 +43,7 @@ def test_the_corpus_ships_with_the_package():
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_loads_with_inferred_home_workspace_and_mobility(name):
     robot = _robot(name)
     coords, n_act, idle = COUNTS[name]
@@ -241,6 +242,7 @@ def _with_third_motor() -> pkpmp.Robot:
     return parse_robot(text.replace("  </pkpmp>", '    <actuator joint="elbow1" min="-3" max="3"/>\n  </pkpmp>'))
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_redundant_actuation_drives_pmp_with_a_rectangular_J_inv():
     robot = _with_third_motor()  # three motors for two task coordinates
     assert robot.n_act == 3 and robot.n_pose == 2 and robot.mobility.actuated == 3
@@ -256,6 +258,7 @@ def test_redundant_actuation_drives_pmp_with_a_rectangular_J_inv():
     assert cross_check(robot, n_poses=10, seed=1).agrees
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_the_api_speaks_poses_and_results_know_their_robot():
     robot = _robot("five_bar")
     res = run_pmp(PinocchioKinematics(robot), target_pose=robot.home_pose + 0.004, cfg=PMPConfig(duration=2.0))

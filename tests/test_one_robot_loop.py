@@ -124,6 +124,7 @@ def test_one_robot_loop_equals_batched_loop(sps6, name):
     assert one.schema is cf
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_one_robot_loop_with_learned_schema_and_measured_feedback(sps6):
     robot, cf, q_t = sps6
     pinn = build_model(robot, "pinn", seed=1)

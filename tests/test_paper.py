@@ -30,6 +30,7 @@ def test_targets_are_reachable_and_table2_bounds(sps6):
     assert (q1 - q0).abs().mean().item() == pytest.approx(0.08406, abs=1e-4)  # 84 mm mean stroke
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_table1_analytic_matches_paper_tracking_shape(sps6):
     rows = paper.table1(sps6, {"analytic": ClosedFormKinematics(sps6)}, Ks=(5.0, 20.0, 100.0, 300.0))
     mae = {r.K: r.metrics.tracking_mae[0] for r in rows}

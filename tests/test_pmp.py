@@ -40,6 +40,7 @@ def test_analytic_pmp_reaches_target_in_float64(sps6, K):
     assert torch.isfinite(res.pose).all() and torch.isfinite(res.q_a).all()
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_tracking_residual_falls_as_one_over_K(sps6):
     robot, cf, q_t, _ = sps6
     Ks = np.array([5.0, 20.0, 40.0, 100.0, 200.0, 300.0])
@@ -79,6 +80,7 @@ class _BrokenForSample:
 
 
 @pytest.mark.parametrize("check", [True, False])
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_guard_stops_one_sample_and_keeps_the_others(sps6, check):
     robot, cf, q_t, _ = sps6
     home = torch.as_tensor(robot.home_pose)
@@ -121,6 +123,7 @@ def test_guard_names_a_nan_jacobian_mid_way(sps6, batch):
     assert torch.isfinite(res.pose).all() and (res.pose[:, :, 2] <= float(up[2])).all()
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_unstable_run_never_produces_nan(sps6):
     robot, cf, q_t, _ = sps6
     res = run_pmp(cf, q_t, torch.as_tensor(robot.home_pose), PMPConfig(K=900.0, check_stability=False))
@@ -137,6 +140,7 @@ def test_final_pose_agrees_with_casadi_fk(sps6):
     np.testing.assert_allclose(res.final_pose.numpy(), fk.pose, atol=1e-9, rtol=0)
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_damping_and_other_mappings_also_converge(sps6):
     robot, cf, q_t, _ = sps6
     for cfg in (
@@ -171,6 +175,7 @@ def test_bad_targets_refused(sps6):
         run_pmp(cf, bad, torch.as_tensor(robot.home_pose))
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_terminal_attractor_time_base_and_vtgs_reach_target(sps6):
     robot, cf, q_t, _ = sps6
     for cfg in (
@@ -199,6 +204,7 @@ def test_explicit_pose_primitive_reference_is_tracked(sps6):
     assert (res.pose[:, 0, :3] - T_ref[:, :3]).norm(dim=-1).max() < 3 * lag + 1e-6
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_float32_run(sps6):
     robot, cf, q_t, _ = sps6
     res = run_pmp(cf, q_t.float(), torch.as_tensor(robot.home_pose).float(), PMPConfig(K=100.0))
@@ -207,6 +213,7 @@ def test_float32_run(sps6):
     assert compute_metrics(res, cf).final_mad.max() < 1e-6
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_learned_schema_metrics_against_independent_replay(sps6):
     """A schema with a slightly wrong geometry: its deviation from the analytic replay is measured."""
     from pkpmp.robot import designs, parse_robot

@@ -4,6 +4,7 @@ and every sample is either ok or reported diverged with its step; unstable gains
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -74,6 +75,7 @@ class UntrainedMLP:
     D=st.sampled_from([0.0, 0.3]),
     one_robot=st.booleans(),
 )
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_pmp_never_returns_nan(K, dt, margin, schema_kind, check, seed, D, one_robot):
     """``one_robot``: a single target, which runs the one-robot numpy loop for the schemas that have a
     one-pose kernel (analytic, noisy) and the batched loop for the others."""

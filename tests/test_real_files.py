@@ -147,6 +147,7 @@ def test_a_joint_coupling_is_a_mimic_joint_checked_against_mujoco(tmp_path):
 
 
 @needs_external
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_reachy_mini_loads_as_it_is_and_its_home_is_mujocos():
     """The Reachy Mini MJCF (several top-level defaults, sites as closure anchors, antennas and a body yaw
     beside the head mechanism): it loads as it is, the head is the output, the antennas and the body yaw
@@ -204,6 +205,7 @@ def test_continuous_joints_on_any_axis_inside_a_loop_check(tmp_path, capsys):
     assert cross_check(robot, n_poses=10, seed=1).agrees
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_a_cad_rounded_right_angle_is_closed_and_keeps_its_mobility(tmp_path):
     """``rpy="1.57075 0 0"`` for a right angle: the motors' axes 46 urad from parallel, the 6-D closure open
     by 13 um; within the CAD tolerance the closure frame is moved (reported), the loop keeps an independent
@@ -298,6 +300,7 @@ def test_the_pinn_refuses_several_outputs_with_what_to_do(quadruped):
     assert q.shape == (8,) and J.shape == (8, 8)
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_task_frame_alone_infers_its_coordinates_and_import_writes_the_stacked_task(quadruped, tmp_path):
     path, _ = quadruped
     held = [f"mot{k}_{leg}={probes.FIVE_BAR_HOME[f'mot{k}']}" for leg in ("fr", "hl") for k in (1, 2)]

@@ -282,6 +282,7 @@ def test_outputs_never_replace_a_users_file(capsys, tmp_path):
     assert rc == 2 and "is a file; give a folder" in err
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_pkpmp_replaces_its_own_files_but_not_edited_ones(capsys, tmp_path):
     out = tmp_path / "mv"
     assert _cli(capsys, *MOVE, "--out", out)[0] == 0
@@ -326,7 +327,8 @@ def _long_trajectory(tmp_path, capsys) -> Path:
     return out / "trajectory.npz"
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
+@pytest.mark.slow  # several seconds each: the slow suite (.ci/run runs it)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_wall_clock_stream_quick_stops_and_keeps_its_log(capsys, tmp_path, sig):
     traj = _long_trajectory(tmp_path, capsys)
     log = tmp_path / "frames.log"
@@ -354,6 +356,7 @@ def test_interrupted_wall_clock_stream_quick_stops_and_keeps_its_log(capsys, tmp
     assert len(last) == 6 and set(last.values()) == {L.Controlword.QUICK_STOP}  # every axis stopped last
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_failed_recovery_keeps_the_log(capsys, tmp_path):
     traj = _long_trajectory(tmp_path, capsys)
     log = tmp_path / "rec.log"
@@ -376,6 +379,7 @@ def test_fault_on_a_node_that_does_not_exist(stewart, capsys, tmp_path):
     assert rc == 2 and "this bus has nodes 1..6" in err
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_trajectories_are_checked_for_what_they_claim(capsys, tmp_path):
     src = _long_trajectory(tmp_path, capsys)
     z = dict(np.load(src))

@@ -124,6 +124,7 @@ def test_the_offline_page_draws_the_robot_and_moves_it(trajectory, tmp_path, bro
 
 
 @browser
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_the_served_page_is_the_same_scene_on_localhost(tmp_path, browser_own_hosts):
     html, _ = viewer_page(load_robot("delta_rotary"))
     server, url, _ = serve(html, port=7410)
