@@ -204,7 +204,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
             print("bus: not streamed: the run did not reach its target")
         else:
             try:
-                log = stream_result(robot, res, **_bus_options(args))
+                # From where the (fake) drives are, parked at home, to the run's start with a checked approach.
+                log = stream_result(robot, res, approach=True, drives_at=robot.home_q_a, **_bus_options(args))
             except StreamInterrupted as e:
                 print(e.log.summary())
                 raise
@@ -293,6 +294,8 @@ def _cmd_stream(args: argparse.Namespace) -> int:
             faults=faults,
             recover=args.recover,
             check_limits=False,  # checked above, before the first line
+            approach=args.approach,
+            drives_at=robot.home_q_a,  # the fake drives: a machine parked at home
             **bus,
         )
     except StreamInterrupted as e:
@@ -318,6 +321,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pkpmp import paper
     from pkpmp.kinematics.closed_form import ClosedFormKinematics
     from pkpmp.learn.cache import cached_schema
+    from pkpmp.learn.train import RECIPES
     from pkpmp.outputs import plan_outputs
     from pkpmp.pmp.plots import plot_tracking
 
@@ -333,7 +337,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         if ckpt:
             schemas[kind.upper()] = _schema_from_arg(robot, ckpt)
         else:
-            model, path, trained = cached_schema(robot, kind, args.recipe, seed=args.seed)
+            # the paper's training box as the paper samples it, beyond the limits too (limits off)
+            recipe = RECIPES[args.recipe].with_overrides(within_limits=False)
+            model, path, trained = cached_schema(robot, kind, recipe, seed=args.seed)
             print(f"{kind.upper()} schema {'trained' if trained else 'from cache'}: {path}")
             schemas[kind.upper()] = model
     schemas["analytic"] = ClosedFormKinematics(robot)
@@ -655,6 +661,13 @@ def _parser() -> argparse.ArgumentParser:
         help="e.g. drop_reply:2:100:3 (SYNC frames) or drive_fault:4:1.5s (seconds); repeatable",
     )
     st.add_argument("--recover", action="store_true", help="after a quick stop, reset and re-enable in place")
+    st.add_argument(
+        "--approach",
+        action="store_true",
+        help="if the drives are away from the first set-point, first move them there with a PMP motion checked "
+        "against the robot's limits (without it such a trajectory is refused; the fake drives power up at the "
+        "robot's home)",
+    )
     st.add_argument("--log", help="write every frame to this candump log (also after a fault or Ctrl-C)")
     st.add_argument("--force", action="store_true", help=_FORCE_HELP)
     st.set_defaults(func=_cmd_stream)

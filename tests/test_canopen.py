@@ -16,9 +16,9 @@ from pkpmp import load_robot
 from pkpmp.bus import DRIVE_EDS, FakeDrives, Fault, Streamer, load_eds, run_pmp_on_bus, stream_trajectory
 from pkpmp.bus import layout as L
 from pkpmp.bus.dictionary import configured_layouts
-from pkpmp.bus.master import StreamError, interpolation_period
+from pkpmp.bus.master import AxisLimits, StreamError, interpolation_period
 from pkpmp.bus.streamer import LOST
-from pkpmp.errors import ConfigError
+from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.pmp import PMPConfig, run_pmp
 
@@ -339,3 +339,84 @@ def test_host_and_fake_drives_over_socketcan_vcan(stewart):
     c = log.counts()
     assert c["acked"] == c["total"] and log.stopped_at is None
     assert np.nanmax(np.abs(log.actual[1:] - log.commanded[:-1])) < 1e-3
+
+
+def test_the_start_up_writes_each_drives_limits_and_the_drive_enforces_them(stewart):
+    """0x607D (the strokes) and 0x607F (the velocity limit) read in each drive's own dictionary; a host that is
+    wrong (its checks pass a trajectory beyond tighter drive limits) is stopped by the drive: EMCY 0x8612 for a
+    target beyond 0x607D, EMCY 0x8400 for set-points faster than 0x607F, before the target is reached."""
+    robot, _, q = stewart
+    drives, streamer = _bus(robot, {"initial_reported": q[0]})
+    with drives, streamer:
+        streamer.configure(0.004)
+        for d, lo, hi, dl in zip(drives.nodes, robot.stroke_lower, robot.stroke_upper, robot.limits.drives):
+            assert drives._get(d, 0x607D, 1) == round(lo * 1e6) and drives._get(d, 0x607D, 2) == round(hi * 1e6)
+            assert drives._get(d, 0x607F) == round(min(streamer.max_velocity, dl.velocity) * 1e6)
+        assert streamer.master.startup_notes == []
+    lim = AxisLimits
+    rise = q[:, 0].max() - q[0, 0]  # leg 1 lengthens by this over the motion
+    assert rise > 1e-3
+    tight = [
+        lim(lo, q[0, 0] + rise / 2 if i == 0 else hi, 0.5)
+        for i, (lo, hi) in enumerate(zip(robot.stroke_lower, robot.stroke_upper))
+    ]
+    for limits, code, node in (
+        (tight, "0x8612", 1),
+        ([lim(lo, hi, 1e-3) for lo, hi in zip(robot.stroke_lower, robot.stroke_upper)], "0x8400", None),
+    ):
+        drives, streamer = _bus(robot, {"initial_reported": q[0]}, check_limits=False)
+        streamer.axis_limits = limits  # the host is wrong: its own checks pass what the drives refuse
+        with drives, streamer:
+            log = streamer.stream(q, 0.004)
+        assert log.stopped_at is not None and log.stopped_at < len(q) - 1
+        emcy = [e for _, e in log.events if e.startswith("EMCY")]
+        assert emcy and all(code in e for e in emcy), emcy
+        if node is not None:  # only leg 1 was limited, and it stopped short of the software limit
+            assert all(f"node {node} " in e for e in emcy)
+            assert drives.true_positions[0] <= q[0, 0] + rise / 2 + 1e-6
+
+
+def test_an_eds_without_limit_objects_is_run_with_a_note(stewart):
+    """The other vendor's EDS has 0x607D but no 0x607F: the start-up writes what it has and says what it has not."""
+    robot, _, q = stewart
+    eds = [DRIVE_EDS, DRIVE_EDS, VENDOR_EDS, DRIVE_EDS, DRIVE_EDS, DRIVE_EDS]
+    drives, streamer = _bus(robot, {"eds": eds, "initial_reported": q[0]}, eds=eds)
+    with drives, streamer:
+        log = streamer.stream(q, 0.004)
+        assert drives._get(drives.nodes[2], 0x607D, 2) == round(robot.stroke_upper[2] * 1e6)
+    notes = [e for _, e in log.events if e.startswith("start-up:")]
+    assert notes == [
+        "start-up: node 3 (leg3_actuator): its EDS has no 0x607F: the drive does not check those limits itself "
+        "(the host's checks are the only barrier)"
+    ]
+    assert log.counts()["acked"] == q.size
+
+
+def test_a_trajectory_away_from_the_drives_is_refused_or_approached_under_the_limits(stewart):
+    """Drives parked at home, a trajectory starting 10 mm away: refused (nothing streamed beyond the enable
+    sequence, drives quick-stopped) without ``approach``; with it, a PMP motion first, checked against every
+    limit, that ends within a count of the first set-point, then the trajectory, every set-point acknowledged."""
+    from pkpmp.bus.approach import ARRIVED, approach_path
+    from pkpmp.kinematics.safety import path_violation
+
+    robot, cf, _ = stewart
+    start = torch.as_tensor(robot.home_pose).clone()
+    start[0] += 0.01
+    start[4] += 0.03
+    res = run_pmp(cf, cf.q_a(torch.as_tensor(robot.home_pose)), start, PMPConfig(K=100.0, duration=1.0))
+    q = res.q_a[:, 0].numpy()  # from the offset start back home
+    with pytest.raises(LimitError, match="move there first, or stream with approach"):
+        stream_trajectory(robot, q, 0.004, drives_at=robot.home_q_a)
+    log = stream_trajectory(robot, q, 0.004, drives_at=robot.home_q_a, approach=True)
+    k = log.approach_steps
+    assert k > 0 and np.array_equal(log.commanded[k:], q) and log.stopped_at is None
+    assert np.abs(log.commanded[0] - robot.home_q_a).max() < 1e-6
+    assert np.abs(log.commanded[k - 1] - q[0]).max() <= ARRIVED
+    assert path_violation(robot, log.commanded, 0.004) is None
+    assert log.counts()["acked"] == log.counts()["total"]
+    assert "approach:" in log.summary()
+    # Drives beyond their software position limits do not enable at all, and say why.
+    with pytest.raises(StreamError, match="EMCY 0x8612 from node 1 .*target outside the position limits"):
+        stream_trajectory(robot, q, 0.004, drives_at=robot.stroke_upper + 0.01, approach=True)
+    with pytest.raises(LimitError, match="outside the stroke"):  # and the host would not plan from there
+        approach_path(robot, robot.stroke_upper + 0.01, q[0], 0.004, 0.5)

@@ -28,7 +28,7 @@ from pkpmp.kinematics.safety import path_violation, safety_model
 from pkpmp.kinematics.schema import BodySchema
 from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
 from pkpmp.robot.description import Robot
-from pkpmp.validation import integer
+from pkpmp.validation import integer, vector
 
 __all__ = ["run_pmp_on_bus", "collect_calibration"]
 
@@ -131,16 +131,22 @@ def stream_trajectory(
     node_ids: Iterable[int] | None = None,
     bitrate: float = 1e6,
     check_limits: bool = True,
+    approach: bool = False,
+    drives_at: np.ndarray | None = None,
 ) -> StreamLog:
     """Stream a set-point trajectory ``(steps, n_act)``; on the virtual bus, to fake drives started here
-    (described by ``eds``, default the shipped generic servo, with ``node_ids``, default 1..n). A trajectory that
-    breaks one of the robot's limits is refused before anything is created (``check_limits=False``: the caller
-    has checked it, :func:`~pkpmp.kinematics.safety.path_violation`).
+    (described by ``eds``, default the shipped generic servo, with ``node_ids``, default 1..n), powered up at
+    ``drives_at`` [m or rad] (default: the first set-point). A trajectory that breaks one of the robot's limits
+    is refused before anything is created (``check_limits=False``: the caller has checked it,
+    :func:`~pkpmp.kinematics.safety.path_violation`). ``approach``: where the drives are elsewhere, first a
+    checked PMP motion to the first set-point (:meth:`~pkpmp.bus.streamer.Streamer.stream`).
 
     With a real ``interface`` (e.g. ``socketcan``) no fake drives are created: the real drives answer,
     configured through their ``eds`` (one file for all, or one per node).
     """
     eds = DRIVE_EDS if eds is None else eds
+    if drives_at is not None:
+        drives_at = vector("drives_at", drives_at, robot.n_act, lo=-1e3, hi=1e3)
     if check_limits:
         validate_trajectory(robot, q, dt, np.inf)  # shape, finite, strokes: before the path's forward kinematics
         if (why := path_violation(robot, q, dt)) is not None:
@@ -164,7 +170,7 @@ def stream_trajectory(
             channel=channel,
             interface=interface,
             faults=tuple(faults),
-            initial_reported=np.asarray(q)[0],
+            initial_reported=np.asarray(q)[0] if drives_at is None else drives_at,
             eds=eds,
             node_ids=node_ids,
         )
@@ -183,7 +189,7 @@ def stream_trajectory(
         check_limits=False,  # checked above
     )
     try:
-        return streamer.stream(q, dt, recover=recover)
+        return streamer.stream(q, dt, recover=recover, approach=approach)
     finally:
         streamer.shutdown()
         if own and drives is not None:

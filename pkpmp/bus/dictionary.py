@@ -53,6 +53,7 @@ __all__ = [
     "dbc_text",
     "decode_pdo",
     "load_eds",
+    "LIMIT_OBJECTS",
     "period_frames",
 ]
 
@@ -90,6 +91,15 @@ REQUIRED = {
     (0x60C2, 2): (datatypes.INTEGER8, "w", "interpolation time index"),
 }
 
+#: the drive-side limits the host writes at start-up where the EDS has them (CiA 402 position control
+#: function): the software position limits [counts] and the maximum profile velocity [counts/s]. A drive
+#: whose EDS lacks them is run without that barrier, and the start-up says so.
+LIMIT_OBJECTS = {
+    (0x607D, 1): (datatypes.INTEGER32, "w", "min position limit"),
+    (0x607D, 2): (datatypes.INTEGER32, "w", "max position limit"),
+    (0x607F, 0): (datatypes.UNSIGNED32, "w", "max profile velocity"),
+}
+
 
 def pdo_maps(pdos: PdoBase) -> dict[int, PdoMap]:
     """A node's RPDO or TPDO maps by number (python-canopen types ``PdoBase.map`` as optional; its RPDO and
@@ -113,8 +123,9 @@ def load_eds(path: EdsPath, node_id: int) -> canopen.ObjectDictionary:
     """The object dictionary of node ``node_id`` described by the EDS at ``path``.
 
     Raises:
-        ConfigError: the file is missing or unreadable, is not an EDS, or lacks (or mistypes) an
-            object pkpmp needs (:data:`REQUIRED`); the message names the file and the object.
+        ConfigError: the file is missing or unreadable, is not an EDS, lacks (or mistypes) an object
+            pkpmp needs (:data:`REQUIRED`), or mistypes a limit object it has (:data:`LIMIT_OBJECTS`); the
+            message names the file and the object.
     """
     path = Path(path)
     if not path.is_file():
@@ -134,9 +145,11 @@ def load_eds(path: EdsPath, node_id: int) -> canopen.ObjectDictionary:
         quiet.setLevel(level)
     if len(od) == 0:
         raise ConfigError(f"EDS file {path} describes no objects: not an EDS (sections like [1000], [6040])")
-    for (index, sub), (dtype, access, why) in REQUIRED.items():
+    for (index, sub), (dtype, access, why) in (REQUIRED | LIMIT_OBJECTS).items():
         obj = find_object(od, index, sub)
         where = f"0x{index:04X}" + (f" sub {sub}" if sub else "")
+        if obj is None and (index, sub) in LIMIT_OBJECTS:
+            continue  # optional: the master says the drive has no such barrier
         if obj is None:
             raise ConfigError(f"EDS file {path} lacks object {where} ({why}), which pkpmp configures on every drive")
         if obj.data_type != dtype:

@@ -11,8 +11,12 @@ is invalid and in pre-operational, objects that cannot be mapped, more than 64 b
 than cyclic synchronous position, non-synchronous transmission types: each refused with its
 CiA 301 abort code), and at every SYNC applies the RPDO (mapping read from its own dictionary),
 runs the CiA 402 state machine, moves (first-order lag, velocity limit; interpolation period
-0x60C2), checks the stroke, the set-point watchdog and the following error window 0x6065 against
-its encoder (quantised, optionally noisy), answers with its TPDO and sends EMCY on faults.
+0x60C2), checks every target against the stroke and the software position limits 0x607D (EMCY
+0x8612) and every set-point step against the maximum profile velocity 0x607F (EMCY 0x8400), checks
+the set-point watchdog and the following error window 0x6065 against its encoder (quantised,
+optionally noisy), answers with its TPDO and sends EMCY on faults. The limit objects are the host's
+to write at start-up (:class:`~pkpmp.bus.master.CanopenMaster`): a barrier independent of the
+host's own checks.
 
 With ``real_robot`` (a description whose geometry differs from the nominal one) and
 ``encoder_offsets`` the machine behind the drives is not the nominal one: the drives report the
@@ -141,12 +145,13 @@ class _Drive:
     state: int = L.Statusword.SWITCH_ON_DISABLED
     position: float = 0.0  # true actuator coordinate of the machine [m or rad]
     latched: float | None = None  # latched target in reported coordinates
+    previous: float | None = None  # the target latched one period earlier (the set-point velocity check)
     last_setpoint_sync: int = 0
     error_register: int = 0
     frozen: float | None = None
     delayed: list[tuple[int, bytes]] = field(default_factory=list)
     last_cw: int = 0
-    settings: tuple | None = None  # (period [s], heartbeat every n SYNCs, following window, mode): see _settings
+    settings: tuple | None = None  # (period, heartbeat every n SYNCs, following window, mode, limits): _settings
     objects: dict = field(default_factory=dict)  # (index, subindex) -> its ODVariable or None, looked up once
 
 
@@ -282,12 +287,24 @@ class FakeDrives:
         return self._get(d, 0x60C2, 1) * 10.0 ** self._get(d, 0x60C2, 2)
 
     def _settings(self, d: _Drive) -> tuple:
-        """(period [s], heartbeat every n SYNCs or 0, following window [m or rad], mode of operation), read
-        from the dictionary after each SDO write (not at every SYNC)."""
+        """(period [s], heartbeat every n SYNCs or 0, following window [m or rad], mode of operation, (lowest
+        target, highest target [m or rad], maximum profile velocity [m/s or rad/s])), read from the dictionary
+        after each SDO write (not at every SYNC). The position window is the stroke of the nominal robot (the
+        machine's end stops) narrowed by the software position limits 0x607D; the velocity is 0x607F. An EDS
+        without those objects leaves the stroke and the drive's own velocity limit."""
         if d.settings is None:
             period, heartbeat_ms = self.period(d), self._get(d, 0x1017)
             every = max(1, round(heartbeat_ms / 1000 / period)) if heartbeat_ms else 0
-            d.settings = (period, every, L.counts_to_position(self._get(d, 0x6065)), self._get(d, 0x6060))
+            a = self.robot.actuators[d.index]
+            lo, hi, vmax = a.lower, a.upper, math.inf
+            od = d.local.object_dictionary
+            if find_object(od, 0x607D, 1) is not None and find_object(od, 0x607D, 2) is not None:
+                lo = max(lo, L.counts_to_position(self._get(d, 0x607D, 1)))
+                hi = min(hi, L.counts_to_position(self._get(d, 0x607D, 2)))
+            if find_object(od, 0x607F) is not None:
+                vmax = L.counts_to_position(self._get(d, 0x607F))
+            window = L.counts_to_position(self._get(d, 0x6065))
+            d.settings = (period, every, window, self._get(d, 0x6060), (lo, hi, vmax))
         return d.settings
 
     def _check_mapping_entry(self, d: _Drive, value: int, receive: bool) -> int:
@@ -419,7 +436,7 @@ class FakeDrives:
         drive makes (set-point watchdog, stroke, following error), the TPDO and the heartbeat."""
         if self._scheduled("reboot", d, k):
             self._boot(d)
-        period, heartbeat_every, window, mode = self._settings(d)
+        period, heartbeat_every, window, mode, (lo, hi, vmax) = self._settings(d)
         dt = period
         if self._now is not None and self._last_sync_time is not None:
             dt = max(1e-6, self._now - self._last_sync_time)
@@ -427,11 +444,16 @@ class FakeDrives:
             self._fault(d, 0xFF01)
         operational = d.nmt == L.NMT.OPERATIONAL
         self._take_setpoint(d, k, operational)
-        a = self.robot.actuators[d.index]
-        if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and not a.lower <= d.latched <= a.upper:
+        target = d.latched if d.state == L.Statusword.OPERATION_ENABLED else None
+        if target is not None and not lo <= target <= hi:
             self._fault(d, 0x8612)
-        if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and mode == L.CSP:
-            self._move(d, d.latched - self.offsets[d.index], dt)
+        # Set-points one period apart may differ by the maximum profile velocity times the period, plus two
+        # counts of quantisation: the drive's own barrier against a host that streams too fast.
+        elif target is not None and d.previous is not None and abs(target - d.previous) > vmax * period + 2e-6:
+            self._fault(d, 0x8400)
+        if target is not None and d.state == L.Statusword.OPERATION_ENABLED and mode == L.CSP:
+            self._move(d, target - self.offsets[d.index], dt, vmax)
+        d.previous = d.latched if d.state == L.Statusword.OPERATION_ENABLED else None
         reported = self._encoder(d, k)
         if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and abs(d.latched - reported) > window:
             self._fault(d, 0x8611)
@@ -459,12 +481,12 @@ class FakeDrives:
         elif d.state == L.Statusword.OPERATION_ENABLED and k - d.last_setpoint_sync > self.params.watchdog_syncs:
             self._fault(d, 0x8130)
 
-    def _move(self, d: _Drive, command: float, dt: float) -> None:
+    def _move(self, d: _Drive, command: float, dt: float, max_profile_velocity: float) -> None:
         """The position loop over one period: a first-order lag towards ``command`` [m or rad, the machine's
-        coordinate], limited to the maximum velocity."""
+        coordinate], limited to the drive's maximum velocity and the host's maximum profile velocity 0x607F."""
         p = self.params
         step = (command - d.position) * (1.0 - math.exp(-dt / p.lag_time))
-        vmax = p.max_velocity * dt
+        vmax = min(p.max_velocity, max_profile_velocity) * dt
         d.position += max(-vmax, min(vmax, step))
 
     def _encoder(self, d: _Drive, k: int) -> float:

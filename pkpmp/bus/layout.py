@@ -96,7 +96,8 @@ EMCY_CODES = {
     0x0000: "no error / reset",
     0x8611: "following error",
     0x8130: "set-point watchdog (life guard) expired",
-    0x8612: "target outside the stroke",
+    0x8612: "target outside the position limits (software limits 0x607D or the stroke)",
+    0x8400: "set-points faster than the maximum profile velocity 0x607F",
     0xFF01: "injected drive fault",
 }
 

@@ -8,6 +8,11 @@ Start-up (:meth:`CanopenMaster.configure`), for every node, before any set-point
    (the host period), following error window 0x6065; RPDO1 mapped to controlword 0x6040 and target
    position 0x607A, TPDO1 to statusword 0x6041 and position actual value 0x6064, both synchronous
    (transmission type 1); every other PDO invalidated; both mappings read back by SDO and compared;
+   the axis limits (:class:`AxisLimits`), where given and where the EDS has the objects: software
+   position limits 0x607D sub 1/2 [counts] and maximum profile velocity 0x607F [counts/s], each read
+   back and compared (a drive that stores another value is refused); an EDS without them is noted in
+   :attr:`CanopenMaster.startup_notes` (the host's checks are then the only barrier). 0x6080 (maximum
+   motor speed) is in motor units pkpmp does not know, and is left to the drive's commissioning;
 3. NMT *start*.
 
 An EDS that is missing or malformed, a node that does not boot, an SDO abort (its code and the
@@ -43,7 +48,7 @@ from __future__ import annotations
 import functools
 import queue
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
@@ -59,18 +64,20 @@ from pkpmp.bus import layout as L
 from pkpmp.bus.adapter import node_id_list, open_bus
 from pkpmp.bus.dictionary import (
     DRIVE_EDS,
+    LIMIT_OBJECTS,
     RPDO_OBJECTS,
     TPDO_OBJECTS,
     EdsSpec,
     PdoLayout,
     eds_per_node,
+    find_object,
     load_eds,
     pdo_maps,
     period_frames,
 )
 from pkpmp.errors import ConfigError, PkpmpError
 
-__all__ = ["CanopenMaster", "Exchange", "Reply", "StreamError", "interpolation_period", "state_name"]
+__all__ = ["AxisLimits", "CanopenMaster", "Exchange", "Reply", "StreamError", "interpolation_period", "state_name"]
 
 
 class StreamError(PkpmpError):
@@ -113,6 +120,27 @@ class LockstepPeer(Protocol):
     """What the master needs of the fake drives in lockstep: handle every pending frame (their count)."""
 
     def process(self) -> int: ...
+
+
+@dataclass(frozen=True)
+class AxisLimits:
+    """What the start-up writes into one drive: the software position limits ``lower``, ``upper`` [m or rad]
+    and the maximum profile velocity ``velocity`` [m/s or rad/s] (``inf``: the whole field, no limit)."""
+
+    lower: float
+    upper: float
+    velocity: float
+
+    def counts(self, who: str) -> tuple[int, int, int]:
+        """(0x607D sub 1, 0x607D sub 2 [counts], 0x607F [counts/s])."""
+        lo = L.position_to_counts(self.lower, f"{who} lower position limit")
+        hi = L.position_to_counts(self.upper, f"{who} upper position limit")
+        if not lo <= hi:
+            raise ConfigError(f"{who}: position limits [{self.lower:g}, {self.upper:g}]: lower must be <= upper")
+        if not self.velocity > 0:
+            raise ConfigError(f"{who}: maximum profile velocity {self.velocity!r} must be > 0")
+        v = 0xFFFFFFFF if self.velocity * L.POSITION_SCALE >= 0xFFFFFFFF else round(self.velocity * L.POSITION_SCALE)
+        return lo, hi, max(1, v)
 
 
 #: a logged frame: ``(seconds since the start, "tx" | "rx", COB-ID, data)``
@@ -241,6 +269,8 @@ class CanopenMaster:
         self.layouts: dict[int, PdoLayout] = {}
         self.rpdo_axis: dict[int, int] = {}  # RPDO1 COB-ID -> axis
         self.startup_time: float | None = None  # of the last start-up [s]
+        #: what the last start-up could not do, in words (a drive without software position limits...)
+        self.startup_notes: list[str] = []
         self.startups = 0
         self._rpdo: list = [None] * n  # (COB-ID, codec) of each axis's RPDO1
         self._tpdo_codec: list = [None] * n
@@ -279,13 +309,19 @@ class CanopenMaster:
         except SdoCommunicationError as e:
             raise ConfigError(f"{self.who(i)}: {what}: {e} (is the node on the bus and in pre-operational?)") from None
 
-    def configure(self, period: float) -> None:
-        """NMT reset, SDO configuration and NMT start of every node for the host period ``period`` [s].
+    def configure(self, period: float, limits: Sequence[AxisLimits] | None = None) -> None:
+        """NMT reset, SDO configuration and NMT start of every node for the host period ``period`` [s], with
+        ``limits`` (one per axis) written into the drives where given.
 
         Raises:
-            ConfigError: a node does not boot, aborts an SDO transfer or refuses a mapping.
+            ConfigError: a node does not boot, aborts an SDO transfer, refuses a mapping or stores other limits
+                than those written.
         """
         value, index = interpolation_period(period)
+        if limits is not None and len(limits) != self.n:
+            raise ConfigError(f"give the limits of every axis ({self.n}), got {len(limits)}")
+        counts = [lim.counts(self.who(i)) for i, lim in enumerate(limits)] if limits is not None else None
+        self.startup_notes = []
         t0 = time.perf_counter()
         self.configured_period = None  # nothing is sent as a set-point until this completes
         self._booted.clear()
@@ -303,6 +339,8 @@ class CanopenMaster:
             )
         for i in range(self.n):
             self._configure_node(i, value, index)
+            if counts is not None:
+                self._write_limits(i, counts[i])
         for node in self.nodes:
             node.nmt.send_command(L.NMT.START)
         self._booted.clear()
@@ -360,6 +398,27 @@ class CanopenMaster:
         self._rpdo[i] = (rpdo.cob_id, self.layouts[rpdo.cob_id].codec())
         self._tpdo_codec[i] = self.layouts[tpdo.cob_id].codec()
         tpdo.callbacks = [functools.partial(self._on_tpdo, i)]
+
+    def _write_limits(self, i: int, counts: tuple[int, int, int]) -> None:
+        """0x607D sub 1/2 and 0x607F by SDO, each read back; a note where the EDS has no such object."""
+        node, od = self.nodes[i], self.nodes[i].object_dictionary
+        missing = [
+            f"0x{ix:04X}" + (f" sub {s}" if s else "") for ix, s in LIMIT_OBJECTS if find_object(od, ix, s) is None
+        ]
+        if missing:
+            self.startup_notes.append(
+                f"{self.who(i)}: its EDS has no {', '.join(missing)}: the drive does not check "
+                "those limits itself (the host's checks are the only barrier)"
+            )
+        for (ix, sub), v in zip(LIMIT_OBJECTS, counts):
+            if find_object(od, ix, sub) is None:
+                continue
+            obj = node.sdo[ix][sub] if sub else node.sdo[ix]
+            what = f"0x{ix:04X}" + (f" sub {sub}" if sub else "") + f" ({LIMIT_OBJECTS[(ix, sub)][2]})"
+            self._sdo(i, f"writing {what} = {v}", functools.partial(setattr, obj, "raw", v))
+            back = self._sdo(i, f"reading back {what}", functools.partial(_raw, obj))
+            if back != v:
+                raise ConfigError(f"{self.who(i)}: {what} reads back as {back}, not the {v} written")
 
     # --- one period ----------------------------------------------------------------------------------
     def exchange(self, controlword: int, targets: np.ndarray) -> Exchange:

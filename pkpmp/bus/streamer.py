@@ -36,9 +36,10 @@ import can
 import numpy as np
 
 from pkpmp.bus import layout as L
+from pkpmp.bus.approach import approach_path
 from pkpmp.bus.dictionary import DRIVE_EDS, EdsSpec, PdoLayout, decode_pdo
 from pkpmp.bus.drives import FakeDrives
-from pkpmp.bus.master import CanopenMaster, Exchange, StreamError, state_name
+from pkpmp.bus.master import AxisLimits, CanopenMaster, Exchange, StreamError, state_name
 from pkpmp.bus.timing import check_bus_load
 from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.limits import check_stroke
@@ -111,6 +112,7 @@ class StreamLog:
         interrupted: the stream was stopped by Ctrl-C / SIGTERM.
         pdo_layouts: COB-ID -> PDO mapping as read back from the drives by SDO.
         startup_time: how long the CANopen start-up took when this stream ran it [s], else ``None``.
+        approach_steps: how many of the first steps are the approach to the trajectory's first set-point (0: none).
     """
 
     time: np.ndarray
@@ -126,6 +128,21 @@ class StreamLog:
     interrupted: bool = False
     pdo_layouts: dict = field(default_factory=dict)
     startup_time: float | None = None
+    approach_steps: int = 0
+
+    def with_approach(self, path: np.ndarray, dt: float) -> StreamLog:
+        """This log with the approach ``path`` ``(steps, n)`` before its steps (times shifted by its length)."""
+        k, n = path.shape
+        return StreamLog(
+            np.arange(k + len(self.time)) * dt,
+            np.concatenate([path, self.commanded]),
+            np.full((k + len(self.time), n), np.nan),
+            np.full((k + len(self.time), n), -1),
+            np.full((k + len(self.time), n), NOT_SENT),
+            events=list(self.events),
+            startup_time=self.startup_time,
+            approach_steps=k,
+        )
 
     def counts(self) -> dict[str, int]:
         c = {name: int((self.outcome == code).sum()) for code, name in OUTCOMES.items()}
@@ -140,6 +157,11 @@ class StreamLog:
             lines.append(
                 f"bus: CANopen start-up of {self.outcome.shape[1]} nodes (NMT reset and boot-up, SDO configuration, "
                 f"PDO mapping read back, NMT start): {self.startup_time * 1e3:.1f} ms"
+            )
+        if self.approach_steps:
+            lines.append(
+                f"bus: approach: {self.approach_steps} steps ({self.time[self.approach_steps]:.3f} s) from the drives' "
+                "positions to the trajectory's first set-point (a PMP motion under the robot's limits)"
             )
         lines += [
             f"bus: {c['total']} set-points ({self.outcome.shape[0]} steps x {self.outcome.shape[1]} axes): "
@@ -265,6 +287,10 @@ class Streamer:
         check_limits: refuse a trajectory that breaks one of the robot's limits (passive joints, collisions,
             singularities, drive velocity and acceleration; :func:`~pkpmp.kinematics.safety.path_violation`)
             before the first set-point; off only for a robot whose limits are checked elsewhere.
+
+    The start-up writes every drive's own limits (:attr:`axis_limits`): the strokes as software position
+    limits 0x607D, and the smaller of ``max_velocity`` and the robot's drive velocity limit as maximum profile
+    velocity 0x607F, so that a drive refuses what the host should never have sent.
     """
 
     def __init__(
@@ -318,11 +344,17 @@ class Streamer:
             following_window=window,
             bitrate=bitrate,
         )
+        #: what the start-up writes into each drive
+        self.axis_limits = [
+            AxisLimits(float(lo), float(hi), min(self.max_velocity, dl.velocity))
+            for lo, hi, dl in zip(robot.stroke_lower, robot.stroke_upper, robot.limits.drives)
+        ]
         self.status = np.full(self.n, -1)
         self.actual = np.full(self.n, np.nan)
         self._missing = np.zeros(self.n, dtype=int)
         self._heartbeat_from = 0
         self._rebooted = False
+        self._emcy_seen: list = []  # (axis, code, register) of every EMCY since enable() began
 
     @property
     def frames(self) -> list:
@@ -339,11 +371,12 @@ class Streamer:
         if self.interface != "virtual":  # a real 1 Mbit/s bus cannot carry what the in-process one does
             check_bus_load(self.n, 1.0 / period, self.master.bitrate, frames=self.master.period_frames)
         if self.master.configured_period != period:
-            self.master.configure(period)
+            self.master.configure(period, self.axis_limits)
             self._rebooted = False
 
     def _exchange(self, controlword: int, targets: np.ndarray) -> Exchange:
         ex = self.master.exchange(controlword, targets)
+        self._emcy_seen += ex.emcy
         for i, r in ex.replies.items():
             self.status[i], self.actual[i] = r.statusword, r.actual
         if ex.booted:
@@ -369,6 +402,7 @@ class Streamer:
         self.configure(period or self.master.configured_period or DEFAULT_PERIOD)
         S, C = L.Statusword, L.Controlword
         self.actual[:] = np.nan  # only positions reported now are held
+        self._emcy_seen = []
         self._exchange(C.SHUTDOWN, self._fallback_targets())  # learn positions; disabled drives stay disabled
         for cw in (C.SHUTDOWN, C.SWITCH_ON):
             self._command_all(cw)
@@ -387,7 +421,9 @@ class Streamer:
             for i, s in enumerate(self.status)
             if s < 0 or (s & S.MASK) != S.OPERATION_ENABLED
         ]
-        raise StreamError("drives not enabled: " + "; ".join(bad))
+        emcy = [f"EMCY 0x{code:04x} from {self.master.who(i)} ({L.EMCY_CODES.get(code, 'drive fault')})"
+                for i, code, _ in self._emcy_seen]  # fmt: skip
+        raise StreamError("drives not enabled: " + "; ".join(bad) + ("; " + "; ".join(emcy) if emcy else ""))
 
     def quick_stop(self) -> None:
         """Quick stop on every axis (two periods); nothing to do before the start-up completed."""
@@ -447,7 +483,13 @@ class Streamer:
 
     # --- streaming ----------------------------------------------------------------------------
     def stream(
-        self, q: np.ndarray, dt: float, recover: bool = False, enable: bool = True, on_reply: OnReply | None = None
+        self,
+        q: np.ndarray,
+        dt: float,
+        recover: bool = False,
+        enable: bool = True,
+        on_reply: OnReply | None = None,
+        approach: bool = False,
     ) -> StreamLog:
         """Send a set-point trajectory ``(steps, n_act)`` at period ``dt``.
 
@@ -456,6 +498,14 @@ class Streamer:
             enable: run :meth:`enable` first (configuring the drives for period ``dt``).
             on_reply: ``on_reply(k, actual (n,))`` after each period (closed loop); may return a new
                 set-point row for step ``k + 1``.
+            approach: where the drives report positions more than one period's motion at their velocity limit
+                from the first set-point, first stream a checked PMP motion there
+                (:func:`~pkpmp.bus.approach.approach_path`; its steps come first in the log,
+                :attr:`StreamLog.approach_steps`); without it such a trajectory is refused.
+
+        Raises:
+            LimitError: the trajectory (or the approach) breaks a limit, or starts away from the drives without
+                ``approach``; nothing was sent beyond the enable sequence, and the drives are quick-stopped.
         """
         validate_trajectory(self.robot, q, dt, self.max_velocity)
         if self.check_limits and (why := path_violation(self.robot, q, dt)) is not None:
@@ -478,13 +528,23 @@ class Streamer:
                 raise StreamInterrupted(log) from None
             if self.master.startups > startups:
                 log.startup_time = self.master.startup_time
-            if np.max(np.abs(start - q[0])) > 10 * self.max_velocity * dt:
-                with _signals_held():
-                    self.quick_stop()  # enabled and holding: stop them before refusing
-                raise LimitError(
-                    f"trajectory starts {np.max(np.abs(start - q[0])):.4g} away from the actual "
-                    f"positions {np.round(start, 6)}: move there first"
-                )
+                log.events += [(0, f"start-up: {note}") for note in self.master.startup_notes]
+            one_period = min(lim.velocity for lim in self.axis_limits) * dt
+            if np.max(np.abs(start - q[0])) > one_period:
+                try:
+                    if not approach:
+                        raise LimitError(
+                            f"trajectory starts {np.max(np.abs(start - q[0])):.4g} away from the actual positions "
+                            f"{np.round(start, 6)} (more than one period at the drives' velocity limit, "
+                            f"{one_period:.3g}): move there first, or stream with approach (--approach)"
+                        )
+                    path = approach_path(self.robot, start, q[0], dt, min(lim.velocity for lim in self.axis_limits))
+                except LimitError:
+                    with _signals_held():
+                        self.quick_stop()  # enabled and holding: stop them before refusing
+                    raise
+                log = log.with_approach(path, dt)
+                q = np.concatenate([path, q])
         elif self.master.configured_period != dt:
             raise ConfigError(
                 f"the drives run at period {self.master.configured_period} s, not {dt:g} s: stream with enable=True"
