@@ -90,12 +90,15 @@ def five_bar_mjcf(
 """
 
 
-def five_bar_urdf(turn1: str = HALF_PI, turn2: str = HALF_PI, continuous: bool = False) -> tuple[str, str]:
+def five_bar_urdf(
+    turn1: str = HALF_PI, turn2: str = HALF_PI, continuous: bool = False, collisions: dict[str, str] | None = None
+) -> tuple[str, str]:
     """The five-bar as URDF + closure YAML (the Gepetto convention): ``(urdf, yaml)``. Each motor frame is
     turned by ``rpy="turn 0 0"`` about x and turns about its z axis, as CAD exports draw it; ``turn1 =
     "1.57075"`` is a right angle rounded by CAD (the motors' axes 46 urad from parallel: the loop, closed by
     a 6-D closure at a revolute ``pivot``, is over-constrained and no longer closes exactly). ``continuous``:
-    every joint ``continuous`` about ``0 -1 0`` without turns, the motors unlimited."""
+    every joint ``continuous`` about ``0 -1 0`` without turns, the motors unlimited. ``collisions``: link name
+    -> the ``<collision>`` elements of that link (collision geometry of its own, as CAD exports write it)."""
 
     def joint(name: str, kind: str, parent: str, child: str, xyz: str, rpy: str = "0 0 0") -> str:
         axis = "" if kind == "fixed" else f'<axis xyz="{"0 -1 0" if continuous else "0 0 1"}"/>'
@@ -112,7 +115,8 @@ def five_bar_urdf(turn1: str = HALF_PI, turn2: str = HALF_PI, continuous: bool =
         '<inertial><mass value="0.1"/><inertia ixx="1e-4" iyy="1e-4" izz="1e-4" ixy="0" ixz="0" iyz="0"/></inertial>'
     )
     links = ["base", "crank1", "rod1", "tip1", "crank2", "rod2", "tip2", "effector"]
-    lines = ['<robot name="probe_five_bar">'] + [f'  <link name="{n}">{inertia}</link>' for n in links]
+    own = collisions or {}
+    lines = ['<robot name="probe_five_bar">'] + [f'  <link name="{n}">{inertia}{own.get(n, "")}</link>' for n in links]
     lines += [
         joint("mot1", motor, "base", "crank1", "-0.05 0 0", f"{t1} 0 0"),
         joint("elbow1", "continuous", "crank1", "rod1", "0.1 0 0"),
@@ -182,3 +186,28 @@ def quadruped_urdf() -> tuple[str, str]:
 def quadruped_home() -> dict[str, float]:
     """Every leg at :data:`FIVE_BAR_HOME`."""
     return {f"{j}_{leg}": v for leg in QUADRUPED_LEGS for j, v in FIVE_BAR_HOME.items()}
+
+
+def box_stl(half: float) -> str:
+    """An ASCII STL of the cube ``[-half, half]^3`` [m]: 12 triangles, outward normals."""
+    facets = []
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            u, v = [k for k in range(3) if k != axis]
+            corners = []
+            for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                p = [0.0, 0.0, 0.0]
+                p[axis], p[u], p[v] = sign * half, a * half, b * half
+                corners.append(p)
+            if sign < 0:
+                corners.reverse()
+            n = [0.0, 0.0, 0.0]
+            n[axis] = sign
+            for tri in ((0, 1, 2), (0, 2, 3)):
+                vertices = "".join(
+                    f"      vertex {c[0]:.6f} {c[1]:.6f} {c[2]:.6f}\n" for c in (corners[i] for i in tri)
+                )
+                facets.append(
+                    f"  facet normal {n[0]:g} {n[1]:g} {n[2]:g}\n    outer loop\n{vertices}    endloop\n  endfacet\n"
+                )
+    return "solid box\n" + "".join(facets) + "endsolid box\n"

@@ -11,6 +11,7 @@ import re
 import numpy as np
 import pytest
 import torch
+from conftest import GEPETTO, needs_external
 
 from pkpmp.errors import LimitError, RobotDescriptionError
 from pkpmp.kinematics.arrays import NumpyOps
@@ -140,6 +141,7 @@ def test_far_from_limits_the_run_is_the_run_without_limits(stewart):
         ((0.0, 0.0, 0.30, 0.0, 0.0, 0.0), "stroke"),  # below the shortest legs
     ],
 )
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_a_target_beyond_a_limit_ends_limited_with_every_margin_kept(stewart, target, kind):
     model = safety_model(stewart)
     T = np.array(target, dtype=float)
@@ -267,6 +269,29 @@ def test_stream_refuses_a_trajectory_beyond_a_limit_before_anything_is_sent(caps
     assert re.search(r"trajectory refused before the first set-point: step \d+ \(t = [\d.]+ s\): leg\d ball cone", err)
 
 
+def test_stream_approaches_a_trajectory_that_starts_away_from_the_parked_drives(capsys, tmp_path, stewart):
+    """The fake drives power up at home; a trajectory from an offset pose is refused without --approach (nothing
+    streamed), and streamed after a checked approach with it."""
+    schema = geometric_schema(stewart)
+    start = torch.as_tensor(stewart.home_pose).clone()
+    start[1] += 0.01
+    res = run_pmp(schema, target_pose=stewart.home_pose, pose0=start, cfg=PMPConfig(duration=1.0, tau=0.6))
+    q = res.q_a[:, 0].numpy()
+    csv = tmp_path / "from_offset.csv"
+    rows = ["t," + ",".join(f"q{i + 1}" for i in range(6))]
+    rows += [f"{k * 0.004:.3f}," + ",".join(f"{v:.9f}" for v in row) for k, row in enumerate(q)]
+    csv.write_text("\n".join(rows) + "\n")
+    rc, out, err = _cli(capsys, "stream", "stewart_sim", csv)
+    assert rc == 2 and "move there first, or stream with approach (--approach)" in err
+    rc, out, err = _cli(capsys, "stream", "stewart_sim", csv, "--approach")
+    assert rc == 0, err
+    steps = int(re.search(r"bus: approach: (\d+) steps", out).group(1))
+    assert (
+        steps > 0
+        and f"({steps + len(q)} steps x 6 axes): sent {6 * (steps + len(q))}, acked {6 * (steps + len(q))}" in out
+    )
+
+
 def test_check_prints_every_limit_with_its_source_and_workspace_margins(capsys):
     rc, out, _ = _cli(capsys, "check", "stewart_sim", "--poses", "5")
     assert rc == 0
@@ -287,6 +312,7 @@ def test_workspace_writes_its_pictures_and_reports_the_safe_volume(capsys, tmp_p
     assert z["grid_labels"][7, 7, 7] == 0 and (z["labels"] != 0).any()
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_the_one_robot_loop_and_the_batched_loop_respect_the_limits_alike(stewart):
     schema = geometric_schema(stewart)
     model = safety_model(stewart)
@@ -297,3 +323,92 @@ def test_the_one_robot_loop_and_the_batched_loop_respect_the_limits_alike(stewar
     assert one.status[0] == two.status[0] == two.status[1]
     assert one.status[0].startswith("limited: ")
     assert float((one.pose[:, 0] - two.pose[:, 0]).abs().max()) < 1e-9
+
+
+# --- the description's own collision geometry ---------------------------------------------------------------
+
+
+def _five_bar_with(tmp_path, name, collisions):
+    import probes
+
+    urdf, yaml = probes.five_bar_urdf(collisions=collisions)
+    (tmp_path / f"{name}.yaml").write_text(yaml)
+    (tmp_path / f"{name}.urdf").write_text(urdf)
+    home = {k: float(v) for k, v in probes.FIVE_BAR_HOME.items()}
+    return load_robot(tmp_path / f"{name}.urdf", home=home)
+
+
+SPHERE = '<collision><origin xyz="0.1 0 0"/><geometry><sphere radius="0.02"/></geometry></collision>'
+
+
+def test_the_descriptions_collision_spheres_give_the_analytic_clearances(tmp_path):
+    """Spheres at both elbows (the description's <collision>): the crank-crank clearance equals the centre
+    distance minus both radii, and a sphere against a generated rod capsule equals the segment distance minus
+    both radii (numpy, not coal); the other bodies keep their capsules."""
+    robot = _five_bar_with(tmp_path, "spheres", {"crank1": SPHERE, "crank2": SPHERE})
+    model = safety_model(robot)
+    assert model.path == "pinocchio" and model.described_links == ("crank1", "crank2")
+    assert "collision geometry: the description's <collision> on crank1, crank2" in model.summary()
+    names = [c.name for c in model.constraints]
+    cc, cr = names.index("clearance crank1-crank2"), names.index("clearance crank1-rod2")
+    impl, m = model._impl, robot.model
+    elbow = np.array([0.1, 0.0, 0.0])
+    rng = np.random.default_rng(3)
+    poses = robot.home_pose + rng.uniform(-0.02, 0.02, (5, robot.n_pose))
+    margins = model.margins(torch.as_tensor(poses)).numpy()
+    clearance = robot.limits.collision.clearance
+    for T, row in zip(poses, margins):
+        q = impl.assemble(T)
+        impl.mech.update(q)
+        d = impl.kin.data
+        c1, c2 = (d.oMi[m.getJointId(j)].act(elbow) for j in ("mot1", "mot2"))
+        assert row[cc] == pytest.approx(np.linalg.norm(c1 - c2) - 0.04 - clearance, abs=1e-9)
+        rod = [c for c in impl.capsules if c[0] == m.getJointId("elbow2")]
+        segs = impl._segments(d)[[impl.capsules.index(c) for c in rod]]
+        gaps = [segment_distance(c1[None], c1[None], s[0][None], s[1][None], NumpyOps)[0] for s in segs]
+        assert row[cr] == pytest.approx(min(gaps) - 0.02 - robot.limits.collision.radius - clearance, abs=1e-7)
+
+
+def test_a_collision_mesh_loads_where_it_is_found_and_is_noted_where_not(tmp_path):
+    """A mesh cube beside the file gives the clearances of the same <box>; a mesh that is not there is noted
+    (check prints it) and the link gets generated capsules."""
+    import probes
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "cube.stl").write_text(probes.box_stl(0.01))
+    at = '<origin xyz="0 0 -0.03"/>'
+    box = _five_bar_with(
+        tmp_path, "box", {"base": f'<collision>{at}<geometry><box size="0.02 0.02 0.02"/></geometry></collision>'}
+    )
+    mesh = _five_bar_with(
+        tmp_path,
+        "mesh",
+        {"base": f'<collision>{at}<geometry><mesh filename="package://probe/meshes/cube.stl"/></geometry></collision>'},
+    )
+    poses = box.home_pose + np.random.default_rng(4).uniform(-0.02, 0.02, (4, box.n_pose))
+    mb, mm = (safety_model(r).margins(torch.as_tensor(poses)).numpy() for r in (box, mesh))
+    assert safety_model(mesh).described_links == ("base",)
+    assert np.abs(mb - mm).max() < 1e-6
+    missing = _five_bar_with(
+        tmp_path,
+        "missing",
+        {
+            "base": '<collision><geometry><mesh filename="package://probe/meshes/none.stl"/></geometry></collision>',
+            "crank1": SPHERE,
+        },
+    )
+    model = safety_model(missing)
+    assert model.described_links == ("crank1",)
+    assert "note: 1 collision mesh(es) not found near" in model.summary()
+    assert "base (package://probe/meshes/none.stl); generated capsules are used for those links" in model.summary()
+    assert not any(c[0] == missing.model.getJointId("mot1") for c in model._impl.capsules)
+    assert any(c[0] == 0 for c in model._impl.capsules)  # the base keeps generated capsules
+
+
+@needs_external
+def test_a_third_party_file_without_its_meshes_says_so_and_keeps_capsules():
+    robot = load_robot(GEPETTO / "robot_delta" / "robot.urdf")
+    model = safety_model(robot)
+    assert model.described_links == () and len(model.collision_notes) == 1
+    assert model.collision_notes[0].startswith("9 collision mesh(es) not found near ")
+    assert any(c.kind == "collision" for c in model.constraints)

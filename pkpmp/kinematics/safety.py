@@ -12,10 +12,12 @@ and evaluates them for a batch of task poses, by one of two paths:
   the base and platform plates are rims and spokes of capsules through the pivots and anchors;
 - the **Pinocchio path** (any mechanism): the full configuration of each pose by Newton
   (:class:`~pkpmp.kinematics.pinocchio_backend.PinocchioKinematics`), every passive joint's value, each ball
-  joint's tilt from the bodies' rotations, capsules generated from the bodies (each body from its joint to
-  its child joints and closure frames; a slider's rod back to the joint before it), the conditioning of
-  ``J_inv`` and of the closure Jacobian in the unactuated joints; numpy per pose, gradients by central
-  differences. It is the reference of the closed form in the tests.
+  joint's tilt from the bodies' rotations, the description's own ``<collision>`` geometry where it has some
+  (:func:`~pkpmp.robot.collision.read_collision_geometry`; distances by coal) and capsules generated for the
+  other bodies (each body from its joint to its child joints and closure frames; a slider's rod back to the
+  joint before it), the conditioning of ``J_inv`` and of the closure Jacobian in the unactuated joints; numpy
+  per pose, gradients by central differences. It is the reference of the closed form in the tests, and the
+  path of every robot whose description has collision geometry of its own (the closed form knows capsules).
 
 The barrier potential of the PMP force fields (:meth:`SafetyModel.potential`) is ``sum phi(m / d)`` over the
 constraints with ``phi(s) = (1 - s)^2 / s`` for ``0 < s < 1`` (0 beyond the activation distance ``d``, smooth
@@ -41,6 +43,7 @@ from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.legs import leg_geometry
 from pkpmp.kinematics.pinocchio_backend import ASSEMBLED, PinocchioKinematics
 from pkpmp.mechanism.joints import joint_axis_local, joint_kind
+from pkpmp.robot.collision import CollisionGeometry, read_collision_geometry
 from pkpmp.robot.description import Robot
 from pkpmp.robot.limits import Payload, RobotLimits
 
@@ -53,6 +56,7 @@ __all__ = [
     "workspace_worst",
     "poses_of_path",
     "safety_model",
+    "sample_safe_workspace",
 ]
 
 Array = Any
@@ -467,10 +471,19 @@ def _body_name(model: pin.Model, jid: int) -> str:
     )
 
 
+def _frame_with_z(z: np.ndarray) -> np.ndarray:
+    """A rotation whose third column is the unit vector ``z`` (coal's capsules lie along their ``z`` axis)."""
+    x = np.cross(z, [1.0, 0.0, 0.0])
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
 class _PinocchioPath:
     """Margins of any mechanism from its full configuration (module docstring); numpy, one pose at a time."""
 
-    def __init__(self, robot: Robot, constraints_out: list[Constraint]):
+    def __init__(self, robot: Robot, constraints_out: list[Constraint], geometry: CollisionGeometry):
         self.robot = robot
         self.kin = PinocchioKinematics(robot)
         self.mech = self.kin.mech
@@ -503,18 +516,23 @@ class _PinocchioPath:
                 self._add_ball(
                     m.names[jid], jid, int(m.parents[jid]), d.oMi[jid].translation, np.eye(3), constraints_out
                 )
-        # capsules and the pairs of bodies checked
+        # the description's collision objects, capsules for the other bodies, and the pairs of bodies checked
         col = lim.collision
         self.radius = col.radius
-        self.capsules = self._capsules()
-        owners = sorted({o for o, _, _ in self.capsules})
+        #: (joint, placement in the joint frame, coal shape) of each of the description's collision objects
+        self.objects = [(o.parentJoint, o.placement, o.geometry) for o in geometry.model.geometryObjects]
+        described = {j for j, _, _ in self.objects}
+        self.capsules = [c for c in self._capsules() if c[0] not in described]
+        owners = sorted({o for o, _, _ in self.capsules} | described)
         adjacent = self._adjacent(owners)
         pairs = [(a, b) for i, a in enumerate(owners) for b in owners[i + 1 :] if b not in adjacent[a]]
         self.pair_capsules: list[tuple[list[int], list[int]]] = []
+        self.pair_objects: list[tuple[list[int], list[int]]] = []
         for a, b in pairs:
-            ca = [k for k, (o, _, _) in enumerate(self.capsules) if o == a]
-            cb = [k for k, (o, _, _) in enumerate(self.capsules) if o == b]
-            self.pair_capsules.append((ca, cb))
+            caps = [[k for k, (o, _, _) in enumerate(self.capsules) if o == x] for x in (a, b)]
+            objs = [[k for k, (o, _, _) in enumerate(self.objects) if o == x] for x in (a, b)]
+            self.pair_capsules.append((caps[0], caps[1]))
+            self.pair_objects.append((objs[0], objs[1]))
         seg = self._segments(d)
         self._flatten_pairs()
         d_home = self._pair_clearances(seg)
@@ -523,6 +541,7 @@ class _PinocchioPath:
         ]
         keep = [k for k, x in enumerate(d_home) if x >= col.clearance]
         self.pair_capsules = [self.pair_capsules[k] for k in keep]
+        self.pair_objects = [self.pair_objects[k] for k in keep]
         self._flatten_pairs()
         for k in keep:
             a, b = pairs[k]
@@ -652,11 +671,13 @@ class _PinocchioPath:
 
     def _flatten_pairs(self) -> None:
         """Every capsule pair of the checked body pairs in one list (one distance call), with the start of
-        each body pair's run for ``np.minimum.reduceat``."""
+        each body pair's run for ``np.minimum.reduceat`` (body pairs with capsules on both sides only)."""
         ia: list[int] = []
         ib: list[int] = []
         starts: list[int] = []
-        for ca, cb in self.pair_capsules:
+        self._capsule_pairs = [k for k, (ca, cb) in enumerate(self.pair_capsules) if ca and cb]
+        for k in self._capsule_pairs:
+            ca, cb = self.pair_capsules[k]
             starts.append(len(ia))
             for x in ca:
                 for y in cb:
@@ -665,12 +686,52 @@ class _PinocchioPath:
         self._ia, self._ib, self._starts = np.array(ia, dtype=int), np.array(ib, dtype=int), np.array(starts, dtype=int)
 
     def _pair_clearances(self, seg: np.ndarray) -> np.ndarray:
-        """``(pairs,)`` the clearance of each checked body pair at capsule end points ``seg``."""
-        if not len(self._starts):
-            return np.zeros(0)
-        a, b = seg[self._ia], seg[self._ib]
-        d = segment_distance(a[:, 0], a[:, 1], b[:, 0], b[:, 1], NumpyOps)
-        return np.minimum.reduceat(d, self._starts) - 2 * self.radius
+        """``(pairs,)`` the clearance of each checked body pair at capsule end points ``seg`` (and, for the
+        description's collision objects, at the configuration last given to ``self.mech.update``)."""
+        out = np.full(len(self.pair_capsules), np.inf)
+        if len(self._starts):
+            a, b = seg[self._ia], seg[self._ib]
+            d = segment_distance(a[:, 0], a[:, 1], b[:, 0], b[:, 1], NumpyOps)
+            out[self._capsule_pairs] = np.minimum.reduceat(d, self._starts) - 2 * self.radius
+        if self.objects:
+            out = np.minimum(out, self._object_clearances(seg))
+        return out
+
+    def _object_clearances(self, seg: np.ndarray) -> np.ndarray:
+        """``(pairs,)`` the smallest coal distance of each checked body pair involving the description's own
+        collision objects (``inf`` where a pair has none): object-object and object-capsule."""
+        import coal  # type: ignore[import-untyped]
+
+        d = self.kin.data
+        request, result = coal.DistanceRequest(), coal.DistanceResult()
+        placed = {}
+
+        def obj(k: int) -> tuple[Any, Any]:
+            if k not in placed:
+                j, placement, shape = self.objects[k]
+                world = d.oMi[j] * placement
+                placed[k] = (shape, coal.Transform3s(world.rotation, world.translation))
+            return placed[k]
+
+        def capsule(k: int) -> tuple[Any, Any]:
+            axis = seg[k, 1] - seg[k, 0]
+            length = float(np.linalg.norm(axis))
+            R = _frame_with_z(axis / length if length > 0 else np.array([0.0, 0.0, 1.0]))
+            return coal.Capsule(self.radius, length), coal.Transform3s(R, (seg[k, 0] + seg[k, 1]) / 2)
+
+        out = np.full(len(self.pair_objects), np.inf)
+        for p, ((oa, ob), (ca, cb)) in enumerate(zip(self.pair_objects, self.pair_capsules)):
+            if not (oa or ob):
+                continue
+            shapes_a = [obj(k) for k in oa] + [capsule(k) for k in ca]
+            shapes_b = [obj(k) for k in ob] + [capsule(k) for k in cb]
+            for i, (sa, ta) in enumerate(shapes_a):
+                for k, (sb, tb) in enumerate(shapes_b):
+                    if i >= len(oa) and k >= len(ob):
+                        continue  # capsule-capsule: by the segment distance
+                    result.clear()
+                    out[p] = min(out[p], coal.distance(sa, ta, sb, tb, request, result))
+        return out
 
     def margins_q(self, q: np.ndarray) -> np.ndarray:
         """Every margin at an assembled configuration ``q``."""
@@ -747,16 +808,24 @@ class SafetyModel:
         self.robot = robot
         constraints: list[Constraint] = []
         impl: _ClosedForm | _PinocchioPath
-        if path in ("auto", "closed_form"):
+        geometry = read_collision_geometry(robot.model, robot.urdf_xml, robot.source)
+        #: the links whose collision geometry is the description's own, and what of it could not be loaded
+        self.described_links, self.collision_notes = geometry.links, geometry.notes
+        if geometry.links and path == "closed_form":
+            raise KinematicsError(
+                f"{robot.name} has collision geometry of its own (links {', '.join(geometry.links)}): the closed "
+                "form knows generated capsules only; use the Pinocchio path"
+            )
+        if path in ("auto", "closed_form") and not geometry.links:
             try:
                 impl = _ClosedForm(robot, constraints)
             except KinematicsError:
                 if path == "closed_form":
                     raise
                 constraints = []
-                impl = _PinocchioPath(robot, constraints)
+                impl = _PinocchioPath(robot, constraints, geometry)
         else:
-            impl = _PinocchioPath(robot, constraints)
+            impl = _PinocchioPath(robot, constraints, geometry)
         self._impl = impl
         self.path: Literal["closed_form", "pinocchio"] = "closed_form" if isinstance(impl, _ClosedForm) else "pinocchio"
         self.constraints: tuple[Constraint, ...] = tuple(constraints)
@@ -893,6 +962,13 @@ class SafetyModel:
             lines.append(f"  payload {p.mass:g} kg at {list(p.com)} m, force {list(p.force)} N [{p.source}]")
         else:
             lines.append("  payload    none given (efforts not checked; <limits><payload> adds one)")
+        if self.described_links:
+            lines.append(
+                f"  collision geometry: the description's <collision> on {', '.join(self.described_links)}; "
+                "generated capsules elsewhere"
+            )
+        for note in self.collision_notes:
+            lines.append(f"  note: {note}")
         for pair in self.unchecked_pairs:
             lines.append(f"  not checked: {pair} (within the clearance at home: they touch by design)")
         for note in lim.notes:
@@ -967,6 +1043,42 @@ def path_violation(robot: Robot, q_a: np.ndarray, dt: float, model: SafetyModel 
         return f"step {first} (t = {first * dt:.3f} s): the set-points have no assembly near the previous pose"
     v = model.first_violation(torch.as_tensor(poses)[:, None], np.arange(len(poses)) * dt)[0]
     return None if v is None else v.describe()
+
+
+def sample_safe_workspace(
+    robot: Robot, n: int, seed: int = 0, margin: np.ndarray | float = 0.0, chunk: int = 50_000
+) -> tuple[np.ndarray, float]:
+    """``n`` poses drawn uniformly from the workspace box (:func:`~pkpmp.kinematics.sampling.sample_workspace`,
+    ``margin`` as there) that are inside every limit of the robot (every margin >= 0), and the fraction of the
+    box's draws that were. The first ``n`` draws are :func:`sample_workspace`'s with ``seed``, so a box inside
+    every limit gives the same poses; the rejected are replaced by further seeded draws.
+
+    Raises:
+        LimitError: fewer than 1 % of the draws are inside the limits (the box is mostly beyond them).
+    """
+    from pkpmp.kinematics.sampling import sample_workspace
+
+    model = safety_model(robot)
+    kept: list[np.ndarray] = []
+    have = drawn = 0
+    for k in range(1000):
+        poses = sample_workspace(robot, n if k == 0 else max(n - have, 1000), seed=seed + 7919 * k, margin=margin)
+        drawn += len(poses)
+        for start in range(0, len(poses), chunk):
+            part = poses[start : start + chunk]
+            with torch.no_grad():
+                m = model.margins(torch.as_tensor(part)).numpy()
+            ok = np.isfinite(m).all(-1) & (m >= 0).all(-1)
+            kept.append(part[ok])
+            have += int(ok.sum())
+        if have >= n:
+            return np.concatenate(kept)[:n], have / drawn
+        if have < 0.01 * drawn:
+            raise LimitError(
+                f"{robot.name}: only {have} of {drawn} poses of the workspace box are inside every limit; shrink the "
+                "workspace or check the limits (pkpmp check, pkpmp workspace)"
+            )
+    raise LimitError(f"{robot.name}: {n} poses inside every limit could not be drawn")  # not reached: >= 1 % per round
 
 
 def workspace_worst(
