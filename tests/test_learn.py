@@ -61,6 +61,7 @@ def test_autodiff_jacobian_equals_differences(kind, name):
         torch.testing.assert_close(model.J_inv(T), J)
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_training_is_seeded_and_reproducible():
     robot = load_robot("delta_kr3_legs")
     a = train_schema(robot, build_model(robot, "pinn"), TINY, seed=7, progress=False)
@@ -123,6 +124,7 @@ def test_measured_file_errors(tmp_path):
         load_measured(robot, tmp_path / "nan.npz")
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_checkpoint_round_trip_and_refusals(tmp_path):
     robot = load_robot("delta_kr3_legs")
     res = train_schema(robot, build_model(robot, "legwise"), TINY, seed=1, progress=False)
@@ -191,3 +193,25 @@ def test_chain_rule_jacobian_equals_plain_autograd(kind, name):
     torch.testing.assert_close(J_fast, J_auto, atol=1e-10, rtol=1e-10)
     P, dP = model.transform.forward_with_jacobian(T)
     torch.testing.assert_close(dP, torch.func.vmap(torch.func.jacrev(model.transform))(T), atol=1e-12, rtol=0)
+
+
+def test_self_supervised_poses_stay_inside_the_limits_unless_the_recipe_is_the_papers():
+    """sps6_prototype's box reaches ball tilts of 60 deg (> 45): the default recipes train only inside every limit
+    (checked here against the Pinocchio path, an independent evaluation), the paper's recipe on the whole box; a
+    box that is safe everywhere (stewart_sim) gives the same poses either way."""
+    from pkpmp.kinematics.safety import SafetyModel, safety_model
+    from pkpmp.learn.data import self_supervised_dataset
+
+    sps6 = load_robot("sps6_prototype")
+    inside = self_supervised_dataset(sps6, 400, seed=2, within_limits=True)
+    whole = self_supervised_dataset(sps6, 400, seed=2)
+    reference = SafetyModel(sps6, path="pinocchio")  # its generated collision capsules are another model: not compared
+    cols = [k for k, c in enumerate(reference.constraints) if c.kind != "collision"]
+    assert (reference.margins(inside.pose[:150]).numpy()[:, cols] >= -1e-9).all()
+    model = safety_model(sps6)
+    assert (model.margins(inside.pose) >= 0).all() and (model.margins(whole.pose) < 0).any()
+    assert "inside every limit:" in inside.source and "% of the box" in inside.source
+    assert not RECIPES["paper"].within_limits and all(r.within_limits for k, r in RECIPES.items() if k != "paper")
+    stewart = load_robot("stewart_sim")
+    a, b = (self_supervised_dataset(stewart, 300, seed=5, within_limits=w) for w in (True, False))
+    assert torch.equal(a.pose, b.pose)

@@ -1,6 +1,7 @@
 """Training data: self-supervised labels from the description, or measured pairs from a file.
 
-Self-supervised: poses sampled uniformly in the workspace box; labels ``q_a`` from the
+Self-supervised: poses sampled uniformly in the workspace box (by default of a recipe, only those inside
+every limit of the robot: ``Recipe.within_limits``); labels ``q_a`` from the
 analytic schema and Jacobian targets ``J_inv`` from the closed form, which the foundation
 tests prove equal to Pinocchio's constraint Jacobian to 1e-12 (the fast path for the
 Pinocchio-grade Jacobian).
@@ -29,6 +30,7 @@ from numpy.typing import ArrayLike
 from pkpmp.errors import InputFileError, PkpmpError, PkpmpWarning
 from pkpmp.inputs import read_csv_table, read_npz
 from pkpmp.kinematics.geometric import geometric_schema
+from pkpmp.kinematics.safety import sample_safe_workspace
 from pkpmp.kinematics.sampling import sample_workspace
 from pkpmp.mechanism.coordinates import coordinate_unit
 from pkpmp.outputs import atomic_write
@@ -64,19 +66,30 @@ class Dataset:
         return parts[0], parts[1]
 
 
-def self_supervised_dataset(robot: Robot, n: int, seed: int = 0, margin: float | np.ndarray = 0.0) -> Dataset:
-    """``n`` workspace poses labelled by the analytic schema (``q_a`` and ``J_inv``).
+def self_supervised_dataset(
+    robot: Robot, n: int, seed: int = 0, margin: float | np.ndarray = 0.0, within_limits: bool = False
+) -> Dataset:
+    """``n`` workspace poses labelled by the analytic schema (``q_a`` and ``J_inv``); ``within_limits``: only
+    poses inside every limit of the robot (:func:`~pkpmp.kinematics.safety.sample_safe_workspace`: the same
+    poses where the whole box is safe), so that a schema learns where the machine can go.
 
     Raises:
         BudgetError: the labels would not fit in the memory budget.
+        LimitError: ``within_limits`` and the box is almost entirely beyond the limits.
     """
     n = integer("number of samples", n, lo=1)
     per_sample = robot.n_pose + robot.n_act + robot.n_act * robot.n_pose
     # float64 labels, their float32 training copies and the split's index copies
     check_memory(n * per_sample * (8 + 4 + 8), f"{n} training samples", "use fewer samples")
-    poses = torch.as_tensor(sample_workspace(robot, n, seed=seed, margin=margin))
+    where = ""
+    if within_limits:
+        safe, fraction = sample_safe_workspace(robot, n, seed=seed, margin=margin)
+        poses = torch.as_tensor(safe)
+        where = f", inside every limit: {100 * fraction:.1f} % of the box"
+    else:
+        poses = torch.as_tensor(sample_workspace(robot, n, seed=seed, margin=margin))
     q, J = geometric_schema(robot).q_a_and_J_inv(poses)
-    return Dataset(poses, q, J, f"self-supervised from {robot.name} ({n} poses, seed {seed})")
+    return Dataset(poses, q, J, f"self-supervised from {robot.name} ({n} poses, seed {seed}{where})")
 
 
 #: measured actuator coordinates beyond the stroke by more than this fraction of the span are refused

@@ -57,6 +57,9 @@ class Recipe:
     epochs: int = 100
     jac_weight: float = 0.1
     jac_fraction: float = 1.0
+    #: self-supervised poses only inside every limit of the robot (passive joints, collisions, singularities,
+    #: efforts): a schema learns where the machine can go. The paper's recipe samples its whole box, as the paper.
+    within_limits: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -74,6 +77,8 @@ class Recipe:
         for name, low, high, lo_open, hi_open in fields:
             v = number(f"recipe {name}", getattr(self, name), lo=low, hi=high, lo_open=lo_open, hi_open=hi_open)
             object.__setattr__(self, name, v)
+        if not isinstance(self.within_limits, bool):
+            raise ConfigError(f"recipe within_limits must be true or false; got {self.within_limits!r}")
         if self.lr_final > self.lr:
             raise ConfigError(f"recipe lr_final {self.lr_final:g} must not exceed lr {self.lr:g}")
         if min(round(self.val_fraction * self.n_samples), self.n_samples - 1) < 1:
@@ -91,7 +96,7 @@ class Recipe:
 _SHARED: dict[str, Any] = {"lr": 3e-3, "batch_size": 1024, "weight_decay": 0.0, "jac_weight": 0.1, "jac_fraction": 0.25}
 
 RECIPES = {
-    "paper": Recipe("paper", n_samples=500_000),
+    "paper": Recipe("paper", n_samples=500_000, within_limits=False),
     "default": Recipe("default", n_samples=200_000, lr_final=1e-6, epochs=60, **_SHARED),
     "demo": Recipe("demo", n_samples=40_000, lr_final=1e-5, epochs=15, **_SHARED),
     "quick": Recipe("quick", n_samples=20_000, lr_final=1e-5, epochs=8, **{**_SHARED, "batch_size": 512}),
@@ -161,7 +166,7 @@ def train_schema(
         time_limit = number("time_limit", time_limit, lo=0.0, lo_open=True, unit="s")
     torch.manual_seed(seed)
     if data is None:
-        data = self_supervised_dataset(robot, recipe.n_samples, seed=seed)
+        data = self_supervised_dataset(robot, recipe.n_samples, seed=seed, within_limits=recipe.within_limits)
     elif (
         not isinstance(data, Dataset) or data.pose.shape[1:] != (robot.n_pose,) or data.q_a.shape[1:] != (robot.n_act,)
     ):
