@@ -51,8 +51,62 @@ def _cmd_check(args: argparse.Namespace) -> int:
     print(safety.summary())
     for kind, (c, margin, _pose, n) in workspace_worst(safety).items():
         print(f"  worst {kind:<11s} over {n} workspace poses: {c.describe(margin)}")
+    agrees = report.agrees
+    if args.plant == "mujoco":
+        agrees = _check_mujoco(robot, min(args.poses, 20), args.seed) and agrees
     print("result     " + verdict)
-    return 0 if report.agrees else 1
+    return 0 if agrees else 1
+
+
+#: MuJoCo's settled pose agrees with pkpmp's forward kinematics within this [m or rad]
+MUJOCO_AGREEMENT = 1e-6
+
+
+def _check_mujoco(robot: Robot, n: int, seed: int) -> bool:
+    """``check --plant mujoco``: MuJoCo as the fourth solver at ``n`` seeded workspace poses (gravity off)."""
+    import numpy as np
+    import torch
+
+    from pkpmp.kinematics.geometric import geometric_schema
+    from pkpmp.kinematics.sampling import sample_workspace
+    from pkpmp.sim import MujocoSolver
+
+    solver = MujocoSolver(robot)
+    for note in solver.export.notes:
+        print(f"mujoco     {note}")
+    poses = sample_workspace(robot, n, seed=seed)
+    with torch.no_grad():
+        q_a = geometric_schema(robot).q_a(torch.as_tensor(poses)).numpy()
+    worst, unsettled = 0.0, 0
+    for T, q in zip(poses, q_a):
+        res = solver.solve(q)
+        worst = max(worst, float(np.abs(res.pose - T).max()))
+        unsettled += not res.settled
+    ok = worst <= MUJOCO_AGREEMENT and not unsettled
+    print(
+        f"mujoco     settled output pose vs pkpmp's forward kinematics at {n} workspace poses (gravity off, servos "
+        f"holding q_a): worst {worst:.2e} (m or rad), {unsettled} not settled: "
+        + ("agrees" if ok else f"DISAGREES (limit {MUJOCO_AGREEMENT:g})")
+    )
+    return ok
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from pkpmp.outputs import check_writable
+    from pkpmp.sim import export_mjcf, mujoco_model, write_mjcf
+
+    check_writable([args.out], force=args.force)
+    robot = _load(args)
+    export = export_mjcf(robot, gravity=not args.no_gravity)
+    mujoco_model(export)  # MuJoCo compiles it before it is written
+    write_mjcf(export, args.out, force=args.force)
+    for note in export.notes:
+        print(f"note: {note}")
+    print(
+        f"wrote {args.out}: {robot.name} for MuJoCo at its assembled home; servo ctrl = q_a [m or rad], output site "
+        f"{export.output_site}, force/torque sensors {', '.join(export.sensors)}"
+    )
+    return 0
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -568,7 +622,30 @@ def _parser() -> argparse.ArgumentParser:
     _robot_arguments(c)
     c.add_argument("--poses", type=int, default=200, help="sampled workspace poses (default 200)")
     c.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    c.add_argument(
+        "--plant",
+        choices=["none", "mujoco"],
+        default="none",
+        help="mujoco: also solve with the robot exported to MuJoCo (gravity off, the servos holding q_a) at up to 20 "
+        "of the poses, against pkpmp's forward kinematics (needs mujoco: pip install 'pkpmp[sim]')",
+    )
     c.set_defaults(func=_cmd_check)
+
+    ex = sub.add_parser(
+        "export",
+        help="write a robot for another tool: export mjcf ROBOT --out robot.xml",
+        description="Write a robot pkpmp loads in another tool's format. mjcf: a MuJoCo model drawn at the "
+        "assembled home (bodies, hinge/slide/ball joints with ref at home, closures as equality constraints between "
+        "sites, inertias or stated defaults, joint ranges, one position servo per actuator whose ctrl is q_a, a tool "
+        "body with force/torque sensors at the output, implicitfast integrator); docs/physics.md.",
+    )
+    exs = ex.add_subparsers(dest="format", required=True, metavar="FORMAT")
+    mj = exs.add_parser("mjcf", help="a MuJoCo model (MJCF)")
+    _robot_arguments(mj)
+    mj.add_argument("--out", required=True, help="the MJCF file to write")
+    mj.add_argument("--no-gravity", action="store_true", help="gravity off in the model's options")
+    mj.add_argument("--force", action="store_true", help=_FORCE_HELP)
+    mj.set_defaults(func=_cmd_export)
 
     t = sub.add_parser(
         "train",

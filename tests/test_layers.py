@@ -4,7 +4,7 @@ modules, immutable things built once.
 Layers, bottom first (docs/architecture.md): the base utilities (errors, validation, file input and
 output), ``mechanism`` (Pinocchio maths, no files, no ``Robot``), ``robot`` (formats -> descriptions),
 ``kinematics``, then ``learn`` and ``pmp`` side by side (PMP depends on the body-schema protocol, never on
-learning), ``calibration``, ``bus`` (knows nothing of learning), the tools above them (``importer``,
+learning), ``calibration``, ``bus`` (knows nothing of learning), ``sim`` (MuJoCo), the tools above them (``importer``,
 ``viewer``, ``paper``, ``demo``) and ``cli`` at the top. A module may import its own layer and the layers
 this table allows; the package face ``pkpmp/__init__.py`` imports nothing eagerly but the errors and the
 version.
@@ -32,6 +32,7 @@ ALLOWED: dict[str, set[str]] = {
     "bus": {"mechanism", "robot", "kinematics", "pmp"},
     "importer": {"mechanism", "robot", "kinematics"},
     "workspace": {"mechanism", "robot", "kinematics"},
+    "sim": {"mechanism", "robot", "kinematics"},
     "viewer": {"mechanism", "robot", "kinematics", "pmp"},
     "paper": {"mechanism", "robot", "kinematics", "pmp"},
     "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer"},
@@ -45,6 +46,7 @@ ALLOWED: dict[str, set[str]] = {
         "bus",
         "importer",
         "workspace",
+        "sim",
         "viewer",
         "paper",
         "demo",

@@ -42,7 +42,7 @@ from pkpmp.kinematics.capsules import segment_distance
 from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.kinematics.legs import leg_geometry
 from pkpmp.kinematics.pinocchio_backend import ASSEMBLED, PinocchioKinematics
-from pkpmp.mechanism.joints import joint_axis_local, joint_kind
+from pkpmp.mechanism.joints import body_name, joint_axis_local, joint_kind
 from pkpmp.robot.collision import CollisionGeometry, read_collision_geometry
 from pkpmp.robot.description import Robot
 from pkpmp.robot.limits import Payload, RobotLimits
@@ -463,14 +463,6 @@ def _static_efforts(xp: Ops, pose: Array, J: Array, payload: Payload | None, R: 
 _Point = tuple[int, np.ndarray]
 
 
-def _body_name(model: pin.Model, jid: int) -> str:
-    if jid == 0:
-        return next((f.name for f in model.frames if f.parentJoint == 0 and f.type == pin.FrameType.BODY), "base")
-    return next(
-        (f.name for f in model.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY), model.names[jid]
-    )
-
-
 def _frame_with_z(z: np.ndarray) -> np.ndarray:
     """A rotation whose third column is the unit vector ``z`` (coal's capsules lie along their ``z`` axis)."""
     x = np.cross(z, [1.0, 0.0, 0.0])
@@ -536,9 +528,7 @@ class _PinocchioPath:
         seg = self._segments(d)
         self._flatten_pairs()
         d_home = self._pair_clearances(seg)
-        self.dropped = [
-            f"{_body_name(m, a)}-{_body_name(m, b)}" for (a, b), x in zip(pairs, d_home) if x < col.clearance
-        ]
+        self.dropped = [f"{body_name(m, a)}-{body_name(m, b)}" for (a, b), x in zip(pairs, d_home) if x < col.clearance]
         keep = [k for k, x in enumerate(d_home) if x >= col.clearance]
         self.pair_capsules = [self.pair_capsules[k] for k in keep]
         self.pair_objects = [self.pair_objects[k] for k in keep]
@@ -547,7 +537,7 @@ class _PinocchioPath:
             a, b = pairs[k]
             constraints_out.append(
                 Constraint(
-                    f"clearance {_body_name(m, a)}-{_body_name(m, b)}",
+                    f"clearance {body_name(m, a)}-{body_name(m, b)}",
                     "collision",
                     col.clearance,
                     -1,

@@ -21,6 +21,7 @@ __all__ = [
     "ONE_DOF",
     "JointKind",
     "axes_meet",
+    "body_name",
     "frame_id",
     "joint_axis_local",
     "joint_kind",
@@ -121,3 +122,13 @@ def frame_id(model: pin.Model, name: str) -> int:
         if model.existFrame(name, kind):
             return model.getFrameId(name, kind)
     return -1
+
+
+def body_name(model: pin.Model, jid: int) -> str:
+    """The name of the body joint ``jid`` carries: its URDF link (the first BODY frame on it), else the joint's
+    name; ``0``: the root link (``"base"`` when it has none)."""
+    if jid == 0:
+        return next((f.name for f in model.frames if f.parentJoint == 0 and f.type == pin.FrameType.BODY), "base")
+    return next(
+        (f.name for f in model.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY), model.names[jid]
+    )

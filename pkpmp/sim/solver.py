@@ -1,0 +1,101 @@
+"""MuJoCo as a fourth forward-kinematics solver: the exported model's servos hold the actuator coordinates and the
+mechanism settles, gravity off; the output site's pose is MuJoCo's answer.
+
+Each solve starts from the assembled home (``qpos0``), moves the servos' set-points from home to ``q_a`` on the
+paper's minimum-jerk profile over :data:`RAMP` s (a step would saturate the drives' force limits and excite the
+mechanism), then holds them until the pose moves less than :data:`SETTLED` per :data:`CHECK_EVERY` s (or
+:data:`MAX_HOLD` s). With ``q_a`` consistent with the closures no force is left at rest, so what remains is
+MuJoCo's own: its soft equality constraints (``solref``/``solimp`` of the export) and the settling. The tests hold
+it to 1 um and 1 urad of pkpmp's forward kinematics on every bundled robot and example.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from pkpmp.errors import LimitError
+from pkpmp.mechanism.coordinates import pose_vector
+from pkpmp.robot.description import Robot
+from pkpmp.sim.mjcf_export import EXPORT_DEFAULTS, ExportDefaults, MjcfExport, export_mjcf, mujoco_model, mujoco_module
+
+__all__ = ["MAX_HOLD", "RAMP", "SETTLED", "MujocoSolver", "MujocoSolve"]
+
+#: the set-points' minimum-jerk move from home to the target [s]
+RAMP = 1.0
+#: the hold ends when the pose moves less than this per check [m or rad]
+SETTLED = 1e-10
+#: how often the hold checks the pose [s]
+CHECK_EVERY = 0.1
+#: the longest hold [s]
+MAX_HOLD = 5.0
+_COORDINATES = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True)
+class MujocoSolve:
+    """One solve: the settled ``pose`` [m, rad], the simulated time it took [s], the largest equality violation
+    at the end [m or rad], and whether it settled within :data:`MAX_HOLD`."""
+
+    pose: np.ndarray
+    time: float
+    constraint_violation: float
+    settled: bool
+
+
+class MujocoSolver:
+    """The robot's exported MuJoCo model (gravity off) as a forward-kinematics solver (module docstring).
+
+    Raises:
+        PkpmpError: MuJoCo is missing, or the robot does not export.
+    """
+
+    def __init__(self, robot: Robot, defaults: ExportDefaults = EXPORT_DEFAULTS):
+        self.robot = robot
+        self.export: MjcfExport = export_mjcf(robot, gravity=False, defaults=defaults)
+        self.model = mujoco_model(self.export)
+        self._mj = mujoco_module()
+        self.data = self._mj.MjData(self.model)
+        self._out = self.model.site(self.export.output_site).id
+        self._ref = self.model.site(self.export.reference_site).id
+        self._cols = [_COORDINATES.index(c) for c in robot.task.coordinates] if len(robot.outputs) == 1 else None
+
+    def pose(self) -> np.ndarray:
+        """The output's pose in its reference frame at the current state (as pkpmp reads it)."""
+        d = self.data
+        Mo = pin.SE3(d.site_xmat[self._out].reshape(3, 3).copy(), d.site_xpos[self._out].copy())
+        Mr = pin.SE3(d.site_xmat[self._ref].reshape(3, 3).copy(), d.site_xpos[self._ref].copy())
+        full = pose_vector(Mr.inverse() * Mo)
+        return full if self._cols is None else full[self._cols]
+
+    def solve(self, q_a: Any) -> MujocoSolve:
+        """Settle at actuator coordinates ``q_a`` [m or rad] (module docstring).
+
+        Raises:
+            LimitError: ``q_a`` outside the strokes (the servos' control range would clip it).
+        """
+        mj, m, d, r = self._mj, self.model, self.data, self.robot
+        q_a = np.asarray(q_a, dtype=float).reshape(r.n_act)
+        if not (np.all(q_a >= r.stroke_lower) and np.all(q_a <= r.stroke_upper)):
+            raise LimitError(f"actuator coordinates {np.round(q_a, 6)} are outside the strokes: MuJoCo's servos clip")
+        mj.mj_resetData(m, d)
+        start, dt = r.home_q_a, m.opt.timestep
+        for k in range(int(round(RAMP / dt))):
+            s = min((k + 1) * dt / RAMP, 1.0)
+            d.ctrl[:] = start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (q_a - start)
+            mj.mj_step(m, d)
+        d.ctrl[:] = q_a
+        every = int(round(CHECK_EVERY / dt))
+        last, settled = self.pose(), False
+        for _ in range(int(round(MAX_HOLD / CHECK_EVERY))):
+            mj.mj_step(m, d, nstep=every)
+            now = self.pose()
+            if np.abs(now - last).max() < SETTLED:
+                settled = True
+                break
+            last = now
+        violation = float(np.abs(d.efc_pos[: d.ne]).max()) if d.ne else 0.0
+        return MujocoSolve(self.pose(), float(d.time), violation, settled)
