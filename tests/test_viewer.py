@@ -91,6 +91,16 @@ def browser_own_hosts(tmp_path_factory) -> set[str]:
     return _hosts(proxy.requests)
 
 
+#: Chromium's own background services (sign-in, component updates, safe browsing), whose requests come and go
+#: from run to run whatever the page (``android.clients.google.com`` appeared in a later run than the blank page's)
+_GOOGLE_SERVICES = (".google.com", ".googleapis.com", ".gstatic.com", ".gvt1.com")
+
+
+def _page_hosts(requests: list[str], browser_own: set[str]) -> set[str]:
+    """The hosts the page asked for: every host but the blank page's and Chromium's own services."""
+    return {h for h in _hosts(requests) - browser_own if not h.endswith(_GOOGLE_SERVICES)}
+
+
 def _drawn(img: np.ndarray) -> int:
     """Pixels of the middle half that are not the background (a vertical gradient: each row's edge colour)."""
     h, w, _ = img.shape
@@ -120,7 +130,7 @@ def test_the_offline_page_draws_the_robot_and_moves_it(trajectory, tmp_path, bro
         proxy.close()
     assert _drawn(a) > 500 and _drawn(b) > 500  # the robot is there
     assert (np.abs(a - b).sum(-1) > 40).sum() > 300  # and it moved between the two times
-    assert _hosts(proxy.requests) <= browser_own_hosts  # the page asked for nothing
+    assert not _page_hosts(proxy.requests, browser_own_hosts)  # the page asked for nothing
 
 
 @browser
@@ -135,7 +145,7 @@ def test_the_served_page_is_the_same_scene_on_localhost(tmp_path, browser_own_ho
     finally:
         server.shutdown()
         proxy.close()
-    assert _drawn(img) > 300 and _hosts(proxy.requests) <= browser_own_hosts
+    assert _drawn(img) > 300 and not _page_hosts(proxy.requests, browser_own_hosts)
 
 
 def test_a_busy_port_is_skipped_and_said():
