@@ -261,3 +261,33 @@ def test_fk_cross_check_and_exports(sps6, tmp_path):
         plot_tracking({"analytic": res}, robot, tmp_path / "fig5.png"),
     ):
         assert p.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_push_moves_the_equilibrium_by_the_wrench_admittance_and_the_motion_recovers():
+    """Holding home with K = 100, a 10 N push along x for 1.5 s: the platform yields to A_w f / K = 0.1 mm (the
+    metric admittance makes the spring's pose stiffness K, to first order) and comes back when it ends. A wrench
+    of the wrong shape is one clear error; an admittance unstable against a stated environment is refused."""
+    from pkpmp import load_robot
+    from pkpmp.errors import ConfigError
+
+    robot = load_robot("stewart_sim")
+    cf = ClosedFormKinematics(robot)
+    home = torch.as_tensor(robot.home_pose)
+    cfg = PMPConfig(K=100.0, duration=4.0, reference="constant")
+
+    def push(k, pose):
+        w = torch.zeros_like(pose)
+        if 250 <= k < 625:  # 1.0 s to 2.5 s
+            w[:, 0] = 10.0
+        return w
+
+    res = run_pmp(cf, cf.q_a(home[None]), home, cfg, wrench=push)
+    x = res.pose[:, 0, 0].numpy()
+    yielded = x[int(2.4 / 0.004)]
+    assert yielded == pytest.approx(cfg.wrench_admittance * 10.0 / 100.0, rel=0.02)
+    assert np.abs(res.pose[int(2.4 / 0.004), 0, 1:].numpy() - robot.home_pose[1:]).max() < 1e-6
+    assert abs(x[-1]) < 1e-7 and res.status == ("ok",)
+    with pytest.raises(ConfigError, match="the wrench callback must return"):
+        run_pmp(cf, cf.q_a(home[None]), home, cfg, wrench=lambda k, pose: torch.zeros(3))
+    with pytest.raises(UnstableGainError, match="largest stable wrench_admittance is 0.25"):
+        PMPConfig(wrench_admittance=1.0, environment_stiffness=1000.0)

@@ -61,6 +61,7 @@ __all__ = [
     "run_plan",
     "run_pmp",
     "stable_gain_limit",
+    "WrenchCallback",
 ]
 
 #: an array of either loop: a torch tensor (the batched loop) or a numpy array (the one-robot loop)
@@ -69,6 +70,9 @@ Array: TypeAlias = Any
 ArrayLike: TypeAlias = "torch.Tensor | np.ndarray | list[Any] | tuple[Any, ...] | float"
 #: ``measure(k, pose_k+1 (B, n_pose)) -> q (B, n_act)``: measured actuator coordinates for step ``k``
 MeasureCallback: TypeAlias = Callable[[int, torch.Tensor], Any]
+#: ``wrench(k, pose_k (B, n_pose)) -> w (B, n_pose)``: the external wrench on the output at step ``k`` in task
+#: coordinates [N along x, y, z; N m about the roll, pitch, yaw coordinates] (a force/torque sensor, a model)
+WrenchCallback: TypeAlias = Callable[[int, torch.Tensor], Any]
 #: what a loop returns: pose, q_a, force, rate (time-major tensors), statuses, valid steps, step time [s]
 LoopOutput: TypeAlias = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, list[str], np.ndarray, float]
 
@@ -115,6 +119,13 @@ class PMPConfig:
             * max(K)`` [m^2/s]: the pose force is ``-kappa grad U`` of the barrier potential ``U``
             (:meth:`~pkpmp.kinematics.safety.SafetyModel.potential`); the step control keeps every margin
             >= 0 whatever the gain.
+        wrench_admittance: ``A_w``, how fast an external wrench moves the pose (a run with ``wrench``):
+            ``dT += A_w w_ext``, scalar or ``(n_pose,)`` diagonal [m/(N s) for positions, rad/(N m s) for angles].
+            At equilibrium against the actuator spring a steady push ``f`` moves the pose by about ``A_w f / K``
+            (the metric admittance makes the spring's pose stiffness ``K``): the default 1e-3 yields 0.1 mm to a
+            10 N push at K = 100.
+        environment_stiffness: the stiffest contact the wrench may come from [N/m or N m/rad] (0: none stated):
+            the stability check requires ``dt A_w k_env <= 1`` (explicit Euler on ``dT = -A_w k_env T``).
 
     Every value is checked when the config is built (:class:`~pkpmp.errors.ConfigError` names the
     field, the value and the valid range): ``dt`` in (0, 1] s, ``duration`` and ``tau`` in
@@ -140,6 +151,8 @@ class PMPConfig:
     check_stability: bool = True
     divergence_factor: float = 10.0
     field_gain: float = 1e-4
+    wrench_admittance: float | tuple[float, ...] = 1e-3
+    environment_stiffness: float = 0.0
 
     def __post_init__(self) -> None:
         def choice(name: str, value: object, valid: tuple[str, ...]) -> None:
@@ -180,6 +193,17 @@ class PMPConfig:
             self, "divergence_factor", number("divergence_factor", self.divergence_factor, lo=0.0, lo_open=True, hi=1e6)
         )
         object.__setattr__(self, "field_gain", number("field_gain", self.field_gain, lo=0.0, hi=1e3, unit="m^2"))
+        gain("wrench_admittance", self.wrench_admittance)
+        object.__setattr__(
+            self, "environment_stiffness", number("environment_stiffness", self.environment_stiffness, lo=0.0, hi=1e12)
+        )
+        A_w = float(np.max(np.atleast_1d(self.wrench_admittance)))
+        if self.check_stability and self.dt * A_w * self.environment_stiffness > 1.0:
+            raise UnstableGainError(
+                f"wrench_admittance {A_w:g} against an environment of stiffness {self.environment_stiffness:g} is "
+                f"unstable at dt = {self.dt:g} s (dt A_w k_env = {self.dt * A_w * self.environment_stiffness:.3g} "
+                f"> 1); the largest stable wrench_admittance is {1.0 / (self.dt * self.environment_stiffness):.3g}"
+            )
         if not isinstance(self.check_stability, bool):
             raise ConfigError(f"check_stability must be True or False; got {self.check_stability!r}")
 
@@ -411,6 +435,16 @@ def stable_gain_limit(
     return torch.where(finite, limit, torch.zeros_like(limit))
 
 
+def _wrench(w: object, like: torch.Tensor) -> torch.Tensor:
+    """The wrench callback's answer as a ``like``-shaped tensor (a non-finite row: the guard stops that sample)."""
+    w_t = _as_float_tensor(w, "the wrench callback's w", like=like)
+    if w_t.numel() != like.numel():
+        raise ConfigError(
+            f"the wrench callback must return {tuple(like.shape)} values [N, N m]; got {tuple(w_t.shape)}"
+        )
+    return w_t.reshape(like.shape)
+
+
 def _as_float_tensor(x: object, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
     """A user array as a float tensor: integers and float16/bfloat16 become float64 (half precision with a
     warning stating the resolution it carried); float32 and float64 are kept (a float32 run is a choice);
@@ -455,6 +489,7 @@ def run_pmp(
     q0: ArrayLike | None = None,
     target_pose: ArrayLike | None = None,
     safety: SafetyModel | None = None,
+    wrench: WrenchCallback | None = None,
 ) -> PMPResult:
     """Generate PMP trajectories from start poses towards target actuator coordinates.
 
@@ -484,6 +519,10 @@ def run_pmp(
             each limit and a step control that keeps every margin >= 0 at every step; a target beyond a limit
             ends ``limited`` at the nearest safe pose the fields reach. ``None`` (the default): limits off, as
             in the paper.
+        wrench: ``wrench(k, pose_k) -> (B, n_pose)``, the external wrench on the output in task coordinates [N,
+            N m] (:data:`WrenchCallback`; a force/torque sensor, e.g. the MuJoCo plant's): the admittance term
+            ``dT += A_w w`` (``PMPConfig.wrench_admittance``), so a push moves the equilibrium and the motion
+            yields and recovers. Runs through the batched loop.
 
     Raises:
         ConfigError: wrong shapes, an empty batch, a config that does not fit the robot, a run that
@@ -493,7 +532,7 @@ def run_pmp(
         UnstableGainError: explicit Euler unstable at the start pose (``check_stability``); the
             message gives the largest stable gain for this ``dt``.
     """
-    return run_plan(plan_pmp(schema, q_target, pose0, cfg, measure, reference, q0, target_pose, safety))
+    return run_plan(plan_pmp(schema, q_target, pose0, cfg, measure, reference, q0, target_pose, safety, wrench))
 
 
 def plan_pmp(
@@ -506,6 +545,7 @@ def plan_pmp(
     q0: ArrayLike | None = None,
     target_pose: ArrayLike | None = None,
     safety: SafetyModel | None = None,
+    wrench: WrenchCallback | None = None,
 ) -> PMPPlan:
     """Everything a PMP run needs, validated and on the run's device and dtype: the first half of
     :func:`run_pmp` (same arguments, same errors), which :func:`run_plan` then executes.
@@ -581,6 +621,8 @@ def plan_pmp(
         J0=J0,
         safety=safety,
         repel=_repel(safety, target_pose, B),
+        wrench=wrench,
+        A_w=_vec(cfg.wrench_admittance, n_pose, targets, "wrench_admittance"),
     )
 
 
@@ -591,7 +633,7 @@ def run_plan(plan: PMPPlan) -> PMPResult:
     schema, q0 = plan.schema, plan.q0
     with torch.no_grad():
         one_robot = q0.shape[0] == 1 and q0.device.type == "cpu" and q0.dtype == torch.float64
-        if one_robot and isinstance(schema, PoseKernelSchema):
+        if one_robot and isinstance(schema, PoseKernelSchema) and plan.wrench is None:
             pose, qs, force, rate, status, valid, step_time = _loop_one_robot(plan, schema.pose_kernel())
         else:
             pose, qs, force, rate, status, valid, step_time = _loop_batched(plan)
@@ -740,6 +782,8 @@ class PMPPlan:
     J0: torch.Tensor  # (B, n_act, n_pose) J_inv at the start
     safety: SafetyModel | None = None  # the limits: fields and step control (None: off)
     repel: torch.Tensor | None = None  # (B,) whether the barrier field acts (off for a target pose inside the limits)
+    wrench: WrenchCallback | None = None  # the external wrench (None: none)
+    A_w: torch.Tensor | None = None  # (n_pose,) wrench admittance
 
     @property
     def damped(self) -> bool:
@@ -798,6 +842,9 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
         # solve_ex never raises: a singular or non-finite J gives NaN for that sample only, and the guard
         # stops it.
         dT, F = _pose_rate(_TorchOps, flags, cfg, S, D, J, F, A)
+        if plan.wrench is not None:
+            assert plan.A_w is not None
+            dT = dT + plan.A_w * _wrench(plan.wrench(k, T), T)
         if safety is not None:
             T_new, dT, F, margins_new = _limited_step(plan, kappa, v_max, T, J, F, dT, margins, alive)
         else:
