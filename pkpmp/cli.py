@@ -259,13 +259,47 @@ def _cmd_move(args: argparse.Namespace) -> int:
         else:
             try:
                 # From where the (fake) drives are, parked at home, to the run's start with a checked approach.
-                log = stream_result(robot, res, approach=True, drives_at=robot.home_q_a, **_bus_options(args))
+                plant = _plant(args, robot)
+                log = stream_result(robot, res, approach=True, drives_at=robot.home_q_a, plant=plant,
+                                    **_bus_options(args))  # fmt: skip
             except StreamInterrupted as e:
                 print(e.log.summary())
                 raise
             print(log.summary())
+            if log.plant_pose is not None:
+                _print_plant(robot, log.plant_pose, res.pose[-1, 0].double().numpy(), res.q_a[-1, 0].double().numpy())
     print(f"wrote {Path(args.out)}/trajectory.csv, trajectory.npz, motion.png")
     return 0 if res.status[0] == "ok" else 1
+
+
+def _plant(args: argparse.Namespace, robot: Robot) -> Any:
+    """``--plant mujoco``: the MuJoCo plant behind the fake drives (gravity on), or ``None``."""
+    if getattr(args, "plant", "none") != "mujoco":
+        return None
+    from pkpmp.errors import ConfigError
+
+    if args.interface != "virtual":
+        raise ConfigError(f"--plant mujoco drives the fake drives (interface 'virtual'); on {args.interface!r} the "
+                          "real machine answers")  # fmt: skip
+    from pkpmp.sim.plant import MujocoPlant
+
+    return MujocoPlant(robot)
+
+
+def _print_plant(robot: Robot, measured: Any, target: Any, q_a: Any) -> None:
+    """The plant's tracker at the end beside the target, and how much of the difference is gravity's sag (the
+    same actuator coordinates settled with gravity off)."""
+    import numpy as np
+
+    from pkpmp.sim import MujocoSolver
+
+    weightless = MujocoSolver(robot).solve(q_a).pose
+    names = robot.pose_names
+    fmt = lambda v: " ".join(f"{n} {x * (1e3 if n in 'xyz' else 57.29577951308232):+.4f}" for n, x in zip(names, v))  # noqa: E731
+    print(f"plant: tracker at the end  {fmt(measured)}  (mm, deg)")
+    print(f"plant: target              {fmt(target)}")
+    print(f"plant: difference          {fmt(np.asarray(measured) - target)}")
+    print(f"plant: of which gravity    {fmt(np.asarray(measured) - weightless)}  (the same q_a settled weightless)")
 
 
 def _bus_options(args: argparse.Namespace) -> dict:
@@ -304,6 +338,9 @@ def _add_bus_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=float, default=1e6, metavar="BIT/S",
                    help="the bus bit rate for the bus-load check (default 1000000; SocketCAN's is set with "
                         "ip link)")  # fmt: skip
+    p.add_argument("--plant", choices=["none", "mujoco"], default="none",
+                   help="mujoco: the fake drives move the robot exported to MuJoCo (gravity on; positions and the "
+                        "tracker from the simulation; needs pip install 'pkpmp[sim]')")  # fmt: skip
 
 
 def _cmd_stream(args: argparse.Namespace) -> int:
@@ -350,6 +387,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
             check_limits=False,  # checked above, before the first line
             approach=args.approach,
             drives_at=robot.home_q_a,  # the fake drives: a machine parked at home
+            plant=_plant(args, robot),
             **bus,
         )
     except StreamInterrupted as e:
@@ -357,6 +395,9 @@ def _cmd_stream(args: argparse.Namespace) -> int:
         write_log(e.log)
         raise
     print(log.summary())
+    if log.plant_pose is not None:
+        names = robot.pose_names
+        print("plant: tracker at the end  " + " ".join(f"{n} {x:.6f}" for n, x in zip(names, log.plant_pose)))
     write_log(log)
     return 0 if log.stopped_at is None else 1
 

@@ -392,6 +392,7 @@ def test_an_eds_without_limit_objects_is_run_with_a_note(stewart):
     assert log.counts()["acked"] == q.size
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_a_trajectory_away_from_the_drives_is_refused_or_approached_under_the_limits(stewart):
     """Drives parked at home, a trajectory starting 10 mm away: refused (nothing streamed beyond the enable
     sequence, drives quick-stopped) without ``approach``; with it, a PMP motion first, checked against every

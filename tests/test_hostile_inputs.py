@@ -199,6 +199,7 @@ def test_move_with_hostile_numbers(files, opts, pose, mapping):
 
 @SETTINGS
 @given(poses=number(st.integers(1, 20), invalid_beyond=100_000), seed=number(st.integers(0, 2**40)))
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_check_with_hostile_numbers(files, poses, seed):
     _run(["check", "delta_kr3_legs", f"--poses={poses}", f"--seed={seed}"], files)
 

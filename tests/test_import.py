@@ -46,6 +46,7 @@ def _loaded(name: str) -> pkpmp.Robot:  # digit_like takes seconds to size its w
 
 @pytest.mark.parametrize("name", LOADS)
 @needs_external
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_each_gepetto_file_loads_with_its_yaml_and_reports_what_it_inferred(name):
     robot = _gepetto(name)
     text = robot.summary()

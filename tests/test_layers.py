@@ -29,7 +29,7 @@ ALLOWED: dict[str, set[str]] = {
     "learn": {"mechanism", "robot", "kinematics"},
     "pmp": {"mechanism", "robot", "kinematics"},
     "calibration": {"mechanism", "robot", "kinematics", "learn"},
-    "bus": {"mechanism", "robot", "kinematics", "pmp"},
+    "bus": {"mechanism", "robot", "kinematics", "pmp", "sim"},
     "importer": {"mechanism", "robot", "kinematics"},
     "workspace": {"mechanism", "robot", "kinematics"},
     "sim": {"mechanism", "robot", "kinematics"},

@@ -166,6 +166,7 @@ def test_one_robot_guard_decides_as_batched_guard(sps6, cfg, reason):
     assert (one.pose[k + 1 :] == one.pose[k]).all() and (one.force[k:] == 0).all()
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_one_robot_singular_jacobian_is_stopped(sps6):
     robot, cf, q_t = sps6
 

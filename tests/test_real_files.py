@@ -355,6 +355,7 @@ def test_blocks_and_strokes_a_user_gets_wrong_are_refused_with_the_values(tmp_pa
 
 
 @needs_external
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_a_stewart_platform_whose_closures_live_in_simulator_code_loads_with_a_five_line_yaml(tmp_path):
     """mlayek21's Fusion 360 Stewart platform: its URDF has the six legs open (its PyBullet code welds each
     leg's end to the platform, ``JOINT_FIXED``); the user writes those five welds (the sixth leg carries the

@@ -269,6 +269,7 @@ def test_stream_refuses_a_trajectory_beyond_a_limit_before_anything_is_sent(caps
     assert re.search(r"trajectory refused before the first set-point: step \d+ \(t = [\d.]+ s\): leg\d ball cone", err)
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_stream_approaches_a_trajectory_that_starts_away_from_the_parked_drives(capsys, tmp_path, stewart):
     """The fake drives power up at home; a trajectory from an offset pose is refused without --approach (nothing
     streamed), and streamed after a checked approach with it."""

@@ -114,6 +114,7 @@ def test_imported_gepetto_robots_export_and_agree(name):
         assert res.settled and np.abs(res.pose - T).max() < 1e-6
 
 
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
 def test_cad_ball_joints_export_as_ball_joints_and_the_notes_say_what_was_assumed():
     """The serial-parallel leg's rods end in three revolutes on massless links (a CAD ball joint): one MuJoCo
     ball each; bodies without inertia get the stated default, and the export says so."""
@@ -134,3 +135,107 @@ def test_check_with_the_mujoco_plant(capsys):
     out = capsys.readouterr().out
     assert "mujoco     settled output pose vs pkpmp's forward kinematics at 3 workspace poses" in out
     assert "agrees" in out
+
+
+# --- the plant behind the CANopen drives -----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def stewart_motion():
+    from pkpmp.pmp import PMPConfig, run_pmp
+
+    robot = load_robot("stewart_sim")
+    target = robot.home_pose + np.array([0.01, 0.0, 0.01, 0.0, 0.03, 0.0])
+    res = run_pmp(geometric_schema(robot), target_pose=target, cfg=PMPConfig(duration=1.2, tau=0.8))
+    return robot, target, res.q_a[:, 0].numpy()
+
+
+@pytest.mark.slow  # several seconds: the slow suite (.ci/run runs it)
+def test_the_drives_move_the_mujoco_plant_and_its_tracker_ends_on_the_target(stewart_motion):
+    """Gravity off: every set-point acknowledged, the simulated joints reported as the drives' positions (within
+    the servo's lag of the set-points), the tracker within 10 um / urad of the target at the end (set-points are 1 um
+    counts). Gravity on: the same
+    motion ends lower by the servos' compliance under the platform's weight (microns, not millimetres)."""
+    from pkpmp.bus import stream_trajectory
+    from pkpmp.sim.plant import MujocoPlant
+
+    robot, target, q = stewart_motion
+    log = stream_trajectory(robot, q, 0.004, plant=MujocoPlant(robot, gravity=False))
+    c = log.counts()
+    assert log.stopped_at is None and c["acked"] == c["total"] == q.size
+    assert np.nanmax(np.abs(log.actual - log.commanded)) < 2e-3  # the lag, not a model mismatch
+    assert np.abs(log.plant_pose - target).max() < 1e-5  # set-points travel as 1 um counts
+    sag = stream_trajectory(robot, q, 0.004, plant=MujocoPlant(robot)).plant_pose - target
+    assert -1e-4 < sag[2] < -1e-6
+
+
+def test_a_servo_at_its_force_limit_falls_behind_and_the_drive_reports_a_following_error(stewart_motion):
+    """The plant's servos limited to 1 N (the platform's weight needs more): under gravity the legs give way, the
+    drives' following error window trips (EMCY 0x8611) and the host quick-stops, as on a real machine."""
+    from pkpmp.bus import FakeDrives, Streamer
+    from pkpmp.sim.plant import MujocoPlant
+
+    robot, _, q = stewart_motion
+    plant = MujocoPlant(robot)
+    plant.model.actuator_forcerange[:] = [-1.0, 1.0]
+    drives = FakeDrives(robot, channel="plant_sat", plant=plant, initial_reported=q[0])
+    streamer = Streamer(robot, channel="plant_sat", drives=drives, drive_following_window=0.002)
+    with drives, streamer:
+        log = streamer.stream(q, 0.004)
+    assert log.stopped_at is not None
+    assert any("0x8611" in e for _, e in log.events), log.events[:3]
+
+
+def test_the_tool_sensor_reads_a_push_as_the_external_wrench_in_task_coordinates():
+    """10 N pushed on the tool along +x of the base (MuJoCo's xfrc_applied) reads as +10 N along x (and the tool's
+    own 1 g weight along -z), after the servos settle."""
+    from pkpmp.sim.plant import MujocoPlant
+
+    robot = load_robot("stewart_sim")
+    plant = MujocoPlant(robot)
+    tool = plant.model.body("tool").id
+    plant.data.xfrc_applied[tool, :3] = [10.0, 0.0, 0.0]
+    plant.advance(1.0)
+    w = plant.task_wrench()
+    assert w[0] == pytest.approx(10.0, rel=1e-3) and w[2] == pytest.approx(-1e-3 * 9.81, rel=0.05)
+    assert np.abs(w[3:]).max() < 1e-3  # through the tool's centre: no torque
+
+
+@pytest.mark.slow  # a 3 s closed loop on the plant
+def test_a_force_limited_approach_stops_pressing_with_the_force_the_admittance_law_predicts():
+    """The platform rises onto a ceiling (a MuJoCo box), its PMP target 2 mm beyond it, the tool's measured wrench
+    in the admittance law: it stops at the surface (1 mm short of the target) pressing with the force at which the
+    law balances,
+    F = (1 - B_Q) K (z_target - z(q_measured)) / A_w (z(q_measured): the forward kinematics of the legs the drives
+    report; the mechanism's own compliance puts the tracker lower), within 2 %, instead of driving to the
+    target (33 N here); the stability check is given the surface's stiffness."""
+    from pkpmp.bus import FakeDrives, Streamer, run_pmp_on_bus
+    from pkpmp.kinematics import ClosedFormKinematics
+    from pkpmp.pmp import PMPConfig
+    from pkpmp.sim.plant import MujocoPlant
+
+    robot = load_robot("stewart_sim")
+    cf = ClosedFormKinematics(robot)
+    home = robot.home_pose
+    surface = home[2] + 0.01 + 0.003  # 3 mm above the tool sphere's top
+    plant = MujocoPlant(robot, obstacles=(((0.0, 0.0, surface + 0.05), (0.2, 0.2, 0.05)),))
+    target = home.copy()
+    target[2] = home[2] + 0.003 + 0.002  # 2 mm beyond the surface
+    # A_w = 0.01 chatters on this surface (the sensor is a period late, the servos lag 8 ms): 0.003 settles
+    cfg = PMPConfig(K=100.0, duration=3.0, tau=1.0, B_Q=0.02, wrench_admittance=0.003, environment_stiffness=5e4)
+    with (
+        FakeDrives(robot, channel="contact", plant=plant) as drives,
+        Streamer(robot, channel="contact", drives=drives) as s,
+    ):
+        res, _ = run_pmp_on_bus(
+            cf, cf.q_a(torch.as_tensor(target)[None]), torch.as_tensor(home), cfg, s,
+            wrench=lambda k, pose: torch.as_tensor(plant.task_wrench())[None],
+        )  # fmt: skip
+    assert res.status == ("ok",)
+    pressed = -plant.task_wrench()[2]  # what the tool presses on the surface [N]
+    from pkpmp.kinematics.casadi_fk import solve_fk
+
+    z_legs = solve_fk(robot, res.q_a[-1, 0].numpy()).pose[2]
+    predicted = (1 - cfg.B_Q) * cfg.K * (target[2] - z_legs) / cfg.wrench_admittance
+    assert pressed > 10.0 and pressed == pytest.approx(predicted, rel=0.02)
+    assert plant.tracker_pose()[2] < target[2] - 0.0005  # stopped at the surface, not at the target

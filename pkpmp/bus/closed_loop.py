@@ -18,15 +18,16 @@ from typing import Any
 import numpy as np
 import torch
 
+from pkpmp.bus.approach import approach_path
 from pkpmp.bus.dictionary import DRIVE_EDS, EdsSpec, period_frames
-from pkpmp.bus.drives import FakeDrives
+from pkpmp.bus.drives import FakeDrives, Plant
 from pkpmp.bus.faults import Fault
 from pkpmp.bus.streamer import NOT_SENT, Streamer, StreamInterrupted, StreamLog, account, validate_trajectory
 from pkpmp.bus.timing import check_bus_load
 from pkpmp.errors import ConfigError, LimitError
 from pkpmp.kinematics.safety import path_violation, safety_model
 from pkpmp.kinematics.schema import BodySchema
-from pkpmp.pmp.engine import PMPConfig, PMPResult, run_pmp
+from pkpmp.pmp.engine import PMPConfig, PMPResult, WrenchCallback, run_pmp
 from pkpmp.robot.description import Robot
 from pkpmp.validation import integer, vector
 
@@ -34,7 +35,12 @@ __all__ = ["run_pmp_on_bus", "collect_calibration"]
 
 
 def run_pmp_on_bus(
-    schema: BodySchema, q_target: torch.Tensor, pose0: torch.Tensor, cfg: PMPConfig, streamer: Streamer
+    schema: BodySchema,
+    q_target: torch.Tensor,
+    pose0: torch.Tensor,
+    cfg: PMPConfig,
+    streamer: Streamer,
+    wrench: WrenchCallback | None = None,
 ) -> tuple[PMPResult, StreamLog]:
     """PMP with measured feedback from the drives (one target; the bus carries one robot).
 
@@ -42,11 +48,27 @@ def run_pmp_on_bus(
     stream (reply watchdog, statusword, EMCY, heartbeat, reboot, host following limit); a set-point
     that is non-finite, out of stroke or faster than the drives allow is never sent. The run respects the
     robot's limits (its fields and step control, :func:`~pkpmp.pmp.run_pmp` with ``safety``) unless the
-    streamer was built with ``check_limits=False``.
+    streamer was built with ``check_limits=False``. Where the schema's set-point at ``pose0`` is more than one period's
+    motion (at the drives' velocity limit) from the drives' positions -- a model that is not the machine --, a
+    checked approach (:func:`~pkpmp.bus.approach.approach_path`) gets there first, and the log's first event says so.
+    ``wrench``: the measured external wrench (e.g. the MuJoCo plant's ``task_wrench`` through a lambda) in the
+    admittance law (:func:`~pkpmp.pmp.run_pmp`).
     """
     robot = schema.robot
     n = robot.n_act
     start = streamer.enable(cfg.dt)
+    vmax = min(lim.velocity for lim in streamer.axis_limits)  # what the drives were told (0x607F)
+    with torch.no_grad():
+        first = schema.q_a(torch.as_tensor(pose0).reshape(1, -1)).reshape(-1, n)[0].double().numpy()
+    approached = 0
+    if np.max(np.abs(first - start)) > vmax * cfg.dt:
+        # The schema's first set-point is where it believes pose0 is, not where the drives are (a model that is
+        # not the machine): get there with a checked approach instead of a jump the drives would refuse.
+        path = approach_path(robot, start, first, cfg.dt, vmax)
+        approach_log = streamer.stream(np.concatenate([path, first[None]]), cfg.dt, enable=False)
+        if approach_log.stopped_at is not None:
+            raise LimitError(f"the approach to the closed loop's start stopped: {approach_log.events[-1][1]}")
+        start, approached = streamer.actual.copy(), len(path) + 1
     steps = cfg.steps
     log = StreamLog(
         np.arange(steps) * cfg.dt,
@@ -67,7 +89,7 @@ def run_pmp_on_bus(
         with torch.no_grad():
             q_cmd = schema.q_a(pose).reshape(-1, n)[0].double().numpy()
         try:
-            validate_trajectory(robot, np.stack([last["q"], q_cmd]), cfg.dt, streamer.max_velocity)
+            validate_trajectory(robot, np.stack([last["q"], q_cmd]), cfg.dt, vmax)
         except LimitError as e:
             return stop(k, f"refused to send the set-point: {e}")
         log.commanded[k] = q_cmd
@@ -82,7 +104,9 @@ def run_pmp_on_bus(
     cfg = replace(cfg, feedback="measured")
     try:
         safety = safety_model(robot) if streamer.check_limits else None
-        res = run_pmp(schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start), safety=safety)
+        res = run_pmp(
+            schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start), safety=safety, wrench=wrench
+        )
     except BaseException as e:  # Ctrl-C or an error mid-run: the drives are stopped before anything else
         k = max(last["k"], 0)
         streamer.stop_after(log, k, len(streamer.frames), interrupted=isinstance(e, KeyboardInterrupt))
@@ -90,6 +114,9 @@ def run_pmp_on_bus(
             raise StreamInterrupted(log) from None
         raise
     log.frames, log.pdo_layouts = list(streamer.frames), dict(streamer.master.layouts)
+    if approached:
+        log.events.insert(0, (0, f"approach: {approached} steps from the drives' positions to the schema's first "
+                                 "set-point before the closed loop"))  # fmt: skip
     return res, log
 
 
@@ -133,13 +160,16 @@ def stream_trajectory(
     check_limits: bool = True,
     approach: bool = False,
     drives_at: np.ndarray | None = None,
+    plant: Plant | None = None,
 ) -> StreamLog:
     """Stream a set-point trajectory ``(steps, n_act)``; on the virtual bus, to fake drives started here
     (described by ``eds``, default the shipped generic servo, with ``node_ids``, default 1..n), powered up at
     ``drives_at`` [m or rad] (default: the first set-point). A trajectory that breaks one of the robot's limits
     is refused before anything is created (``check_limits=False``: the caller has checked it,
     :func:`~pkpmp.kinematics.safety.path_violation`). ``approach``: where the drives are elsewhere, first a
-    checked PMP motion to the first set-point (:meth:`~pkpmp.bus.streamer.Streamer.stream`).
+    checked PMP motion to the first set-point (:meth:`~pkpmp.bus.streamer.Streamer.stream`). ``plant``: the
+    physics behind the fake drives (:class:`~pkpmp.sim.plant.MujocoPlant`); the log's ``plant_pose`` is then the
+    output pose its tracker measured at the end.
 
     With a real ``interface`` (e.g. ``socketcan``) no fake drives are created: the real drives answer,
     configured through their ``eds`` (one file for all, or one per node).
@@ -173,6 +203,7 @@ def stream_trajectory(
             initial_reported=np.asarray(q)[0] if drives_at is None else drives_at,
             eds=eds,
             node_ids=node_ids,
+            plant=plant,
         )
     if clock == "wall" and drives is not None:
         drives.start()
@@ -189,7 +220,10 @@ def stream_trajectory(
         check_limits=False,  # checked above
     )
     try:
-        return streamer.stream(q, dt, recover=recover, approach=approach)
+        log = streamer.stream(q, dt, recover=recover, approach=approach)
+        if drives is not None and drives.plant is not None:
+            log.plant_pose = drives.tracker_pose()
+        return log
     finally:
         streamer.shutdown()
         if own and drives is not None:

@@ -44,7 +44,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import can
 import canopen
@@ -96,6 +96,26 @@ class DriveParams:
             object.__setattr__(self, name, number(name, getattr(self, name), lo=0.0, lo_open=True, hi=hi))
         object.__setattr__(self, "encoder_noise", number("encoder_noise", self.encoder_noise, lo=0.0, hi=1.0))
         object.__setattr__(self, "watchdog_syncs", integer("watchdog_syncs", self.watchdog_syncs, lo=1, hi=1_000_000))
+
+
+class Plant(Protocol):
+    """What the fake drives need of a physics plant (:class:`~pkpmp.sim.plant.MujocoPlant`)."""
+
+    held: np.ndarray
+
+    def positions(self) -> np.ndarray: ...
+
+    def command(self, axis: int, q_a: float) -> None: ...
+
+    def hold(self, axis: int) -> None: ...
+
+    def ctrl(self, axis: int) -> float: ...
+
+    def advance(self, duration: float) -> None: ...
+
+    def settle_at(self, q_a: np.ndarray) -> bool: ...
+
+    def tracker_pose(self) -> np.ndarray: ...
 
 
 class FakeDriveError(PkpmpError):
@@ -169,6 +189,8 @@ class FakeDrives:
         seed: seed of the encoder noise.
         eds: the EDS of every drive, or one per drive (default: the shipped generic servo).
         node_ids: the node id of each actuator's drive (default 1..n).
+        plant: the physics behind the drives (:class:`~pkpmp.sim.plant.MujocoPlant`): the machine's motion, its
+            positions and the tracker come from it; ``real_robot`` is then the plant's own robot.
     """
 
     def __init__(
@@ -184,8 +206,10 @@ class FakeDrives:
         seed: int = 0,
         eds: EdsSpec = DRIVE_EDS,
         node_ids: Iterable[int] | None = None,
+        plant: Plant | None = None,
     ):
         self.robot = robot
+        self.plant = plant
         self.real_robot = real_robot or robot
         if self.real_robot.n_act != robot.n_act:
             raise PkpmpError("the real robot must have as many actuators as the nominal one")
@@ -207,6 +231,9 @@ class FakeDrives:
         self.network = _DriveNetwork(self.bus, self._silent_id)
         if initial_reported is None:
             initial_reported = robot.home_q_a
+        machine = np.asarray(initial_reported, dtype=float) - self.offsets
+        if plant is not None and np.abs(machine - plant.positions()).max() > 1e-9:
+            plant.settle_at(machine)  # the machine where the drives say it is
         self.nodes: list[_Drive] = []
         for i, (od, nid, q) in enumerate(zip(ods, self.node_ids, np.asarray(initial_reported, float))):
             local = canopen.LocalNode(nid, od)
@@ -228,10 +255,17 @@ class FakeDrives:
     # --- what the machine really does ---------------------------------------------------------
     @property
     def true_positions(self) -> np.ndarray:
+        """The machine's actuator coordinates [m or rad] (the plant's simulated joints where there is one)."""
+        if self.plant is not None:
+            return self.plant.positions()
         return np.array([n.position for n in self.nodes])
 
     def tracker_pose(self, noise: float = 0.0) -> np.ndarray:
-        """The real platform pose an external tracker would measure (real-geometry FK) [m, rad]."""
+        """The real platform pose an external tracker would measure (real-geometry FK, or the plant's output
+        site) [m, rad]."""
+        if self.plant is not None:
+            pose = self.plant.tracker_pose()
+            return pose + (self.rng.normal(0, noise, pose.shape) if noise > 0 else 0.0)
         from pkpmp.kinematics.casadi_fk import solve_fk
 
         fk = solve_fk(self.real_robot, self.true_positions)
@@ -243,7 +277,8 @@ class FakeDrives:
         p = self.params
         if d.frozen is not None:
             return d.frozen
-        raw = d.position + self.offsets[d.index]
+        position = d.position if self.plant is None else float(self.plant.positions()[d.index])
+        raw = position + self.offsets[d.index]
         if p.encoder_noise > 0:
             raw += self.rng.normal(0, p.encoder_noise)
         return round(raw / p.encoder_resolution) * p.encoder_resolution
@@ -423,17 +458,32 @@ class FakeDrives:
         return got
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        """One SYNC: every drive that is not silent takes its set-point, moves and answers."""
+        """One SYNC: every drive that is not silent takes its set-point, moves and answers; with a plant, every
+        drive takes its set-point, the plant steps through the period, then every drive answers."""
         k = self.sync_count
-        for d in self.nodes:
-            if not self._silent(d):
-                self._sync_drive(d, k)
+        awake = [d for d in self.nodes if not self._silent(d)]
+        if self.plant is None:
+            for d in awake:
+                self._sync_command(d, k)
+                self._sync_report(d, k)
+        else:
+            for d in self.nodes:  # a silent drive's axis holds (a drive off the bus does not move its motor)
+                if d in awake:
+                    self._sync_command(d, k)
+                else:
+                    self.plant.hold(d.index)
+            self.plant.advance(self._settings(awake[0])[0] if awake else self._period_guess())
+            for d in awake:
+                self._sync_report(d, k)
         self._last_sync_time = self._now
         self.sync_count += 1
 
-    def _sync_drive(self, d: _Drive, k: int) -> None:
-        """One drive's period: scheduled faults, the RPDO and the state machine, the motion, the checks a
-        drive makes (set-point watchdog, stroke, following error), the TPDO and the heartbeat."""
+    def _period_guess(self) -> float:
+        return 0.004 if self._now is None or self._last_sync_time is None else self._now - self._last_sync_time
+
+    def _sync_command(self, d: _Drive, k: int) -> None:
+        """The first half of a drive's period: scheduled faults, the RPDO and the state machine, the checks on the
+        set-point (position and velocity limits), the motion (or, with a plant, the servo's set-point)."""
         if self._scheduled("reboot", d, k):
             self._boot(d)
         period, heartbeat_every, window, mode, (lo, hi, vmax) = self._settings(d)
@@ -453,7 +503,14 @@ class FakeDrives:
             self._fault(d, 0x8400)
         if target is not None and d.state == L.Statusword.OPERATION_ENABLED and mode == L.CSP:
             self._move(d, target - self.offsets[d.index], dt, vmax)
+        elif self.plant is not None:
+            self.plant.hold(d.index)
         d.previous = d.latched if d.state == L.Statusword.OPERATION_ENABLED else None
+
+    def _sync_report(self, d: _Drive, k: int) -> None:
+        """The second half: the encoder, the following error check, the TPDO and the heartbeat."""
+        period, heartbeat_every, window, mode, _ = self._settings(d)
+        operational = d.nmt == L.NMT.OPERATIONAL
         reported = self._encoder(d, k)
         if d.state == L.Statusword.OPERATION_ENABLED and d.latched is not None and abs(d.latched - reported) > window:
             self._fault(d, 0x8611)
@@ -483,10 +540,16 @@ class FakeDrives:
 
     def _move(self, d: _Drive, command: float, dt: float, max_profile_velocity: float) -> None:
         """The position loop over one period: a first-order lag towards ``command`` [m or rad, the machine's
-        coordinate], limited to the drive's maximum velocity and the host's maximum profile velocity 0x607F."""
+        coordinate], limited to the drive's maximum velocity and the host's maximum profile velocity 0x607F.
+        With a plant: the servo's set-point moves towards ``command`` at most that velocity times the period, and
+        the plant's physics moves the machine."""
         p = self.params
-        step = (command - d.position) * (1.0 - math.exp(-dt / p.lag_time))
         vmax = min(p.max_velocity, max_profile_velocity) * dt
+        if self.plant is not None:
+            now = self.plant.ctrl(d.index) if not self.plant.held[d.index] else self.plant.positions()[d.index]
+            self.plant.command(d.index, now + max(-vmax, min(vmax, command - now)))
+            return
+        step = (command - d.position) * (1.0 - math.exp(-dt / p.lag_time))
         d.position += max(-vmax, min(vmax, step))
 
     def _encoder(self, d: _Drive, k: int) -> float:

@@ -113,6 +113,7 @@ class StreamLog:
         pdo_layouts: COB-ID -> PDO mapping as read back from the drives by SDO.
         startup_time: how long the CANopen start-up took when this stream ran it [s], else ``None``.
         approach_steps: how many of the first steps are the approach to the trajectory's first set-point (0: none).
+        plant_pose: with a physics plant behind the drives, the output pose its tracker measured at the end.
     """
 
     time: np.ndarray
@@ -129,6 +130,7 @@ class StreamLog:
     pdo_layouts: dict = field(default_factory=dict)
     startup_time: float | None = None
     approach_steps: int = 0
+    plant_pose: np.ndarray | None = None
 
     def with_approach(self, path: np.ndarray, dt: float) -> StreamLog:
         """This log with the approach ``path`` ``(steps, n)`` before its steps (times shifted by its length)."""

@@ -137,8 +137,14 @@ def _joint_value(model: pin.Model, q: np.ndarray, jid: int) -> float:
     return float(q[j.idx_q])
 
 
-def export_mjcf(robot: Robot, gravity: bool = True, defaults: ExportDefaults = EXPORT_DEFAULTS) -> MjcfExport:
-    """The robot as MJCF (module docstring).
+def export_mjcf(
+    robot: Robot,
+    gravity: bool = True,
+    defaults: ExportDefaults = EXPORT_DEFAULTS,
+    obstacles: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = (),
+) -> MjcfExport:
+    """The robot as MJCF (module docstring); ``obstacles``: boxes ``(centre, half sizes)`` [m] in the base frame
+    that the tool touches (the robot's other bodies do not collide).
 
     Raises:
         PkpmpError: a joint MuJoCo has no equivalent for (the message names it).
@@ -163,6 +169,10 @@ def export_mjcf(robot: Robot, gravity: bool = True, defaults: ExportDefaults = E
     ET.SubElement(default, "geom", contype="0", conaffinity="0", rgba="0.6 0.6 0.65 1")
     ET.SubElement(default, "site", size="0.004", rgba="0.9 0.3 0.2 1")
     world = ET.SubElement(root, "worldbody")
+    for k, (box_centre, box_half) in enumerate(obstacles):
+        ET.SubElement(world, "geom", name=f"obstacle{k}", type="box", pos=_num(box_centre), size=_num(box_half),
+                      contype="1", conaffinity="1", rgba="0.8 0.5 0.2 0.5", solref=_num(defaults.solref),
+                      solimp=_num(defaults.solimp))  # fmt: skip  # a stiff surface: contacts as tight as closures
     bodies: dict[int, ET.Element] = {0: world}
     defaulted: list[str] = []
     balls = _ball_triples(robot)

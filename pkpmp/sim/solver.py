@@ -22,7 +22,7 @@ from pkpmp.mechanism.coordinates import pose_vector
 from pkpmp.robot.description import Robot
 from pkpmp.sim.mjcf_export import EXPORT_DEFAULTS, ExportDefaults, MjcfExport, export_mjcf, mujoco_model, mujoco_module
 
-__all__ = ["MAX_HOLD", "RAMP", "SETTLED", "MujocoSolver", "MujocoSolve"]
+__all__ = ["MAX_HOLD", "RAMP", "SETTLED", "MujocoRobot", "MujocoSolver", "MujocoSolve", "settle"]
 
 #: the set-points' minimum-jerk move from home to the target [s]
 RAMP = 1.0
@@ -46,16 +46,16 @@ class MujocoSolve:
     settled: bool
 
 
-class MujocoSolver:
-    """The robot's exported MuJoCo model (gravity off) as a forward-kinematics solver (module docstring).
+class MujocoRobot:
+    """A robot exported to MuJoCo, compiled, with its state and the output's pose as pkpmp reads it.
 
     Raises:
         PkpmpError: MuJoCo is missing, or the robot does not export.
     """
 
-    def __init__(self, robot: Robot, defaults: ExportDefaults = EXPORT_DEFAULTS):
+    def __init__(self, robot: Robot, gravity: bool, defaults: ExportDefaults = EXPORT_DEFAULTS, obstacles: tuple = ()):
         self.robot = robot
-        self.export: MjcfExport = export_mjcf(robot, gravity=False, defaults=defaults)
+        self.export: MjcfExport = export_mjcf(robot, gravity=gravity, defaults=defaults, obstacles=obstacles)
         self.model = mujoco_model(self.export)
         self._mj = mujoco_module()
         self.data = self._mj.MjData(self.model)
@@ -64,12 +64,19 @@ class MujocoSolver:
         self._cols = [_COORDINATES.index(c) for c in robot.task.coordinates] if len(robot.outputs) == 1 else None
 
     def pose(self) -> np.ndarray:
-        """The output's pose in its reference frame at the current state (as pkpmp reads it)."""
+        """The output's pose in its reference frame at the current state (as pkpmp reads it) [m, rad]."""
         d = self.data
         Mo = pin.SE3(d.site_xmat[self._out].reshape(3, 3).copy(), d.site_xpos[self._out].copy())
         Mr = pin.SE3(d.site_xmat[self._ref].reshape(3, 3).copy(), d.site_xpos[self._ref].copy())
         full = pose_vector(Mr.inverse() * Mo)
         return full if self._cols is None else full[self._cols]
+
+
+class MujocoSolver(MujocoRobot):
+    """The robot's exported MuJoCo model (gravity off) as a forward-kinematics solver (module docstring)."""
+
+    def __init__(self, robot: Robot, defaults: ExportDefaults = EXPORT_DEFAULTS):
+        super().__init__(robot, gravity=False, defaults=defaults)
 
     def solve(self, q_a: Any) -> MujocoSolve:
         """Settle at actuator coordinates ``q_a`` [m or rad] (module docstring).
@@ -77,25 +84,37 @@ class MujocoSolver:
         Raises:
             LimitError: ``q_a`` outside the strokes (the servos' control range would clip it).
         """
-        mj, m, d, r = self._mj, self.model, self.data, self.robot
-        q_a = np.asarray(q_a, dtype=float).reshape(r.n_act)
-        if not (np.all(q_a >= r.stroke_lower) and np.all(q_a <= r.stroke_upper)):
-            raise LimitError(f"actuator coordinates {np.round(q_a, 6)} are outside the strokes: MuJoCo's servos clip")
-        mj.mj_resetData(m, d)
-        start, dt = r.home_q_a, m.opt.timestep
-        for k in range(int(round(RAMP / dt))):
-            s = min((k + 1) * dt / RAMP, 1.0)
-            d.ctrl[:] = start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (q_a - start)
-            mj.mj_step(m, d)
-        d.ctrl[:] = q_a
-        every = int(round(CHECK_EVERY / dt))
-        last, settled = self.pose(), False
-        for _ in range(int(round(MAX_HOLD / CHECK_EVERY))):
-            mj.mj_step(m, d, nstep=every)
-            now = self.pose()
-            if np.abs(now - last).max() < SETTLED:
-                settled = True
-                break
-            last = now
+        self._mj.mj_resetData(self.model, self.data)
+        settled = settle(self.robot, self.model, self.data, self.robot.home_q_a, q_a, self.pose)
+        d = self.data
         violation = float(np.abs(d.efc_pos[: d.ne]).max()) if d.ne else 0.0
         return MujocoSolve(self.pose(), float(d.time), violation, settled)
+
+
+def settle(robot: Robot, model: Any, data: Any, start: np.ndarray, q_a: Any, pose: Any) -> bool:
+    """Move the servos' set-points from ``start`` to ``q_a`` [m or rad] on the minimum-jerk profile over :data:`RAMP`,
+    then hold until ``pose()`` moves less than :data:`SETTLED` per :data:`CHECK_EVERY` (at most :data:`MAX_HOLD`);
+    whether it settled.
+
+    Raises:
+        LimitError: ``q_a`` outside the strokes (the servos' control range would clip it).
+    """
+    mj = mujoco_module()
+    q_a = np.asarray(q_a, dtype=float).reshape(robot.n_act)
+    if not (np.all(q_a >= robot.stroke_lower) and np.all(q_a <= robot.stroke_upper)):
+        raise LimitError(f"actuator coordinates {np.round(q_a, 6)} are outside the strokes: MuJoCo's servos clip")
+    dt = model.opt.timestep
+    for k in range(int(round(RAMP / dt))):
+        s = min((k + 1) * dt / RAMP, 1.0)
+        data.ctrl[:] = start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (q_a - start)
+        mj.mj_step(model, data)
+    data.ctrl[:] = q_a
+    every = int(round(CHECK_EVERY / dt))
+    last = pose()
+    for _ in range(int(round(MAX_HOLD / CHECK_EVERY))):
+        mj.mj_step(model, data, nstep=every)
+        now = pose()
+        if np.abs(now - last).max() < SETTLED:
+            return True
+        last = now
+    return False
