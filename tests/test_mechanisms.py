@@ -246,6 +246,7 @@ def _with_third_motor() -> pkpmp.Robot:
 def test_redundant_actuation_drives_pmp_with_a_rectangular_J_inv():
     robot = _with_third_motor()  # three motors for two task coordinates
     assert robot.n_act == 3 and robot.n_pose == 2 and robot.mobility.actuated == 3
+    assert any("'elbow1'>: an actuator; its stroke limits it" in n for n in robot.limits.notes)  # its block range
     pk = PinocchioKinematics(robot)
     target = robot.home_pose + 0.005
     assert pk.J_inv(torch.as_tensor(target)).shape == (3, 2)

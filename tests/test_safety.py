@@ -213,10 +213,22 @@ def test_a_home_beyond_a_limit_is_refused_with_the_values():
 
 
 def test_placeholder_ranges_are_reported_not_trusted():
-    robot = load_robot("five_bar")
+    """The five-bar example without the ranges its block states: its URDF's +-pi placeholders are reported, not
+    trusted; with them (as shipped) every passive joint is limited, with the stated source."""
+    import re as regex
+
+    from pkpmp.robot.block import parse_robot
+    from pkpmp.robot.examples import example_urdf
+
+    text = regex.sub(
+        r'\s*<joint name="[^"]+" min="[^"]+" max="[^"]+" source="pkpmp example[^"]*"/>', "", example_urdf("five_bar")
+    )
+    robot = parse_robot(text.replace("<limits>\n    </limits>", ""), source="test")
     assert any("placeholder" in n for n in robot.limits.notes)
     assert all(not j.limited for j in robot.limits.joints)
     assert "placeholder" in SafetyModel(robot).summary()
+    shipped = load_robot("five_bar")
+    assert all(j.limited and j.source.startswith("pkpmp example: its range") for j in shipped.limits.joints)
 
 
 # --- the commands ----------------------------------------------------------------------------------------------

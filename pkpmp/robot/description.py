@@ -328,7 +328,8 @@ class Robot:
             for j in self.passive_joint_ids
             if (kind := joint_kind(self.model, j)) in kinds
         )
-        return read_limits(self.urdf_xml, passive, self.ball_joints, tuple(a.joint for a in self.actuators))
+        merged = {n: group[-1] for group in self.sphericals for n in group}
+        return read_limits(self.urdf_xml, passive, self.ball_joints, tuple(a.joint for a in self.actuators), merged)
 
     def frame_id(self, name: str) -> int:
         """Pinocchio frame id of a link, joint or fixed frame (a link first when names collide)."""

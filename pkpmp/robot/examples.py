@@ -17,7 +17,10 @@ between any two frames).
   at the other: two idle spins); task ``x y z roll pitch`` of the foot.
 
 Every example is drawn at its home configuration (the closures exact at zero) with every link frame
-aligned with the base, so the joint origins are the differences of the joint positions. ``write_examples``
+aligned with the base, so the joint origins are the differences of the joint positions. Its passive revolute
+joints carry a stated range in the block (``<limits><joint>``): the values they take over the workspace box
+plus 15 deg on each side (:func:`_with_passive_ranges`), where the drawing's URDF ``<limit>`` is a +-pi
+placeholder. ``write_examples``
 writes them into ``urdf/examples`` and a test proves the committed files equal the generator output.
 The Gepetto collection's files these replace are read where they are (``../shared/external_robots``).
 """
@@ -372,7 +375,48 @@ def example_urdf(name: str) -> str:
         raise RobotDescriptionError(renamed_message(name))
     if name not in EXAMPLES:
         raise RobotDescriptionError(f"unknown example {name!r}; examples: {', '.join(EXAMPLES)}")
-    return EXAMPLES[name]()
+    return _with_passive_ranges(EXAMPLES[name]())
+
+
+#: the margin the examples' passive-joint ranges leave beyond the values the joints take over the workspace [rad]
+RANGE_MARGIN = math.radians(15.0)
+
+
+def _with_passive_ranges(text: str) -> str:
+    """The example with a range for every passive revolute joint in its block (``<limits><joint>``): the values the
+    joint takes over the workspace box (its corners and 300 seeded poses, assembled from home) widened by
+    :data:`RANGE_MARGIN` on each side, a stated default where the drawing gives none; a joint whose widened range
+    would cover a whole turn stays unlimited (a pin joint that turns through)."""
+    from pkpmp.mechanism.analysis import ASSEMBLY_TOL
+    from pkpmp.mechanism.joints import joint_kind
+    from pkpmp.mechanism.sampling import box_corners, sample_box
+    from pkpmp.robot.block import parse_robot
+
+    robot = parse_robot(text, source="example")
+    mech, m = robot.build_mechanism(), robot.model
+    lo, hi = robot.workspace_lower, robot.workspace_upper
+    poses = np.concatenate([box_corners(lo, hi), sample_box(lo, hi, 300, np.random.default_rng(0))])
+    ids = [j for j in robot.passive_joint_ids if joint_kind(m, j) == "revolute"]
+    values = {j: [float(robot.home_q[m.joints[j].idx_q])] for j in ids}
+    for x in poses:
+        sol = mech.solve(robot.home_q, task=x, max_iter=30)
+        if sol.residual < ASSEMBLY_TOL:
+            for j in ids:
+                values[j].append(float(sol.q[m.joints[j].idx_q]))
+    entries = []
+    for j in ids:
+        a, b = min(values[j]) - RANGE_MARGIN, max(values[j]) + RANGE_MARGIN
+        if b - a < 2 * math.pi - 1e-9:
+            entries.append(
+                f'      <joint name="{m.names[j]}" min="{number_text(round(a, 4))}" max="{number_text(round(b, 4))}" '
+                'source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>'
+            )
+    if not entries:
+        return text
+    if "<limits>" in text:
+        head, tail = text.split("<limits>", 1)
+        return head + "<limits>\n" + "\n".join(entries) + "\n      " + tail.replace("</limits>", "\n    </limits>", 1)
+    return text.replace("  </pkpmp>", "    <limits>\n" + "\n".join(entries) + "\n    </limits>\n  </pkpmp>", 1)
 
 
 def renamed_message(name: str) -> str:

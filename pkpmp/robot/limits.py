@@ -232,6 +232,7 @@ def read_limits(
     passive: tuple[tuple[str, str], ...],
     balls: tuple[str, ...],
     actuators: tuple[str, ...],
+    merged: dict[str, str] | None = None,
 ) -> RobotLimits:
     """The limits of a description.
 
@@ -240,6 +241,8 @@ def read_limits(
         passive: ``(joint name, "revolute" | "prismatic")`` of every moving passive one-DoF joint.
         balls: the names of the ball joints (3-D closures, spherical joints).
         actuators: the actuator joint names.
+        merged: revolute joints merged into a spherical joint (``<spherical>``) -> that spherical joint: a range the
+            block gives them is noted and not used (the ball's cone limits the joint).
 
     Raises:
         RobotDescriptionError: a limit that is not valid (negative cone, min > max, not finite, an unknown
@@ -258,6 +261,13 @@ def read_limits(
     given: dict[str, ET.Element] = {}
     for el in el_limits.findall("joint"):
         name = el.get("name", "")
+        if merged and name in merged and name not in kinds:
+            notes.append(f"<limits><joint name={name!r}>: part of the spherical joint {merged[name]!r}; its cone "
+                         "limits it, the range is not used")  # fmt: skip
+            continue
+        if name in actuators and name not in kinds:
+            notes.append(f"<limits><joint name={name!r}>: an actuator; its stroke limits it, the range is not used")
+            continue
         if name not in kinds:
             raise RobotDescriptionError(
                 f"<limits><joint name={name!r}>: not a passive revolute or prismatic joint; "

@@ -396,5 +396,43 @@
     <actuator joint="leg4_slider" min="-0.06" max="0.06"/>
     <actuator joint="leg5_slider" min="-0.06" max="0.06"/>
     <actuator joint="leg6_slider" min="-0.06" max="0.06"/>
+    <limits>
+      <joint name="leg1_base_rx" min="-0.3826" max="0.3916" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg1_base_ry" min="-0.3689" max="0.3459" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg1_base_rz" min="-0.3593" max="0.3498" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg1_top_rx" min="-0.4608" max="0.4667" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg1_top_ry" min="-0.4392" max="0.4438" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg1_top_rz" min="-0.3872" max="0.3809" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg2_base_rx" min="-0.3916" max="0.3826" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg2_base_ry" min="-0.3689" max="0.3459" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg2_base_rz" min="-0.3498" max="0.3593" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg2_top_rx" min="-0.4667" max="0.4608" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg2_top_ry" min="-0.4392" max="0.4438" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg2_top_rz" min="-0.3809" max="0.3872" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg3_base_rx" min="-0.3347" max="0.3538" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg3_base_ry" min="-0.3886" max="0.4026" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg3_base_rz" min="-0.3577" max="0.3597" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg3_top_rx" min="-0.4403" max="0.4259" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg3_top_ry" min="-0.4771" max="0.4701" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg3_top_rz" min="-0.3782" max="0.4032" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg4_base_rx" min="-0.3752" max="0.3945" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg4_base_ry" min="-0.3578" max="0.3775" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg4_base_rz" min="-0.3496" max="0.3567" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg4_top_rx" min="-0.4701" max="0.4667" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg4_top_ry" min="-0.4538" max="0.4397" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg4_top_rz" min="-0.3829" max="0.3937" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg5_base_rx" min="-0.3945" max="0.3752" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg5_base_ry" min="-0.3578" max="0.3775" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg5_base_rz" min="-0.3567" max="0.3496" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg5_top_rx" min="-0.4667" max="0.4701" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg5_top_ry" min="-0.4538" max="0.4397" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg5_top_rz" min="-0.3937" max="0.3829" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg6_base_rx" min="-0.3538" max="0.3347" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg6_base_ry" min="-0.3886" max="0.4026" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg6_base_rz" min="-0.3597" max="0.3577" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg6_top_rx" min="-0.4259" max="0.4403" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg6_top_ry" min="-0.4771" max="0.4701" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="leg6_top_rz" min="-0.4032" max="0.3782" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+    </limits>
   </pkpmp>
 </robot>

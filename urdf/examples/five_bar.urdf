@@ -60,5 +60,10 @@
     <closure name="loop1" frame_a="tip1" frame_b="tip2" type="6d"/>
     <actuator joint="mot1" min="-0.35" max="0.35"/>
     <actuator joint="mot2" min="-0.35" max="0.35"/>
+    <limits>
+      <joint name="elbow1" min="-0.5696" max="0.5222" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="elbow2" min="-0.5277" max="0.5547" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="pivot" min="-0.4145" max="0.3822" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+    </limits>
   </pkpmp>
 </robot>

@@ -58,5 +58,9 @@
     <closure name="loop1" frame_a="tip1" frame_b="tip2" type="3d"/>
     <actuator joint="mot1" min="-0.35" max="0.35"/>
     <actuator joint="mot2" min="-0.35" max="0.35"/>
+    <limits>
+      <joint name="elbow1" min="-0.5306" max="0.5452" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="elbow2" min="-0.5621" max="0.524" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+    </limits>
   </pkpmp>
 </robot>

@@ -177,6 +177,22 @@
     <closure name="loop5" frame_a="end2b" frame_b="carriage2b" type="6d"/>
     <actuator joint="mot1" min="-0.3" max="0.3"/>
     <actuator joint="mot2" min="-0.3" max="0.3"/>
-    <limits><collision radius="0.004" source="assumed: bars of this example"/></limits>
+    <limits>
+      <joint name="knee1" min="-0.5312" max="0.5135" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="elbow1a" min="-0.3609" max="0.3745" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="wrist1a" min="-0.3745" max="0.3609" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="elbow1b" min="-0.3609" max="0.3745" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="wrist1b" min="-0.3745" max="0.3609" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="knee2" min="-0.5336" max="0.5096" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="elbow2a" min="-0.3617" max="0.3732" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="wrist2a" min="-0.3732" max="0.3617" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="elbow2b" min="-0.3617" max="0.3732" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="wrist2b" min="-0.3732" max="0.3617" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="pivot1" min="-0.5135" max="0.5312" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="knee1p" min="-0.5312" max="0.5135" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="pivot2" min="-0.5096" max="0.5336" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="knee2p" min="-0.5336" max="0.5096" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <collision radius="0.004" source="assumed: bars of this example"/>
+    </limits>
   </pkpmp>
 </robot>

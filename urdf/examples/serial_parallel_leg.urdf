@@ -146,6 +146,16 @@
     <actuator joint="hip_pitch" min="-0.3" max="0.3"/>
     <actuator joint="motor_knee" min="-0.3" max="0.3"/>
     <actuator joint="motor_ankle" min="-0.3" max="0.3"/>
-    <limits><collision radius="0.008" source="assumed: bars of this example"/></limits>
+    <limits>
+      <joint name="knee" min="-0.3877" max="0.3646" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="ankle" min="-0.4627" max="0.4485" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="ankle_rod_ball_rx" min="-0.2618" max="0.2618" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="ankle_rod_ball_ry" min="-0.4855" max="0.4852" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="ankle_rod_ball_rz" min="-0.2618" max="0.2618" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="knee_rod_ball_rx" min="-0.2618" max="0.2618" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="knee_rod_ball_ry" min="-0.2727" max="0.2914" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <joint name="knee_rod_ball_rz" min="-0.2618" max="0.2618" source="pkpmp example: its range over the workspace box plus 15 deg each side, a stated default"/>
+      <collision radius="0.008" source="assumed: bars of this example"/>
+    </limits>
   </pkpmp>
 </robot>
