@@ -1,0 +1,98 @@
+"""Physics benchmark: the MuJoCo plant behind the CANopen drives, against the kinematic fake drives of the same run.
+
+    python benchmarks/physics.py [--repeats 3]
+
+1. Real-time factor at 250 Hz x 6 axes: a 3 s stewart_sim trajectory streamed in lockstep onto the plant (gravity
+   on), simulated time over wall time; the same stream onto the kinematic fake drives as the peer (their ratio is
+   what the physics costs).
+2. MuJoCo as the fourth solver, per bundled robot and example: the worst settled-pose difference from pkpmp's
+   forward kinematics over 5 seeded poses (gravity off), and the wall time per solve.
+3. Closed-loop PMP on the plant (gravity on, nominal model): the tracker's final distance from the target.
+Medians over repeats. Results: benchmarks/results/physics.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+from record import write_results
+
+from pkpmp import load_robot
+from pkpmp.bus import FakeDrives, Streamer, run_pmp_on_bus, stream_trajectory
+from pkpmp.kinematics import ClosedFormKinematics
+from pkpmp.kinematics.geometric import geometric_schema
+from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.pmp import PMPConfig, run_pmp
+from pkpmp.sim import MujocoSolver
+from pkpmp.sim.plant import MujocoPlant
+
+ROBOTS = ("stewart_sim", "sps6_prototype", "delta_kr3_legs", "delta_rotary", "five_bar", "five_bar_3d",
+          "robot_delta", "cad_hexapod", "serial_parallel_leg")  # fmt: skip
+
+
+def _median(fn, repeats: int) -> float:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    robot = load_robot("stewart_sim")
+    target = robot.home_pose + np.array([0.01, 0.02, 0.014, 0.05, -0.03, 0.08])
+    q = run_pmp(geometric_schema(robot), target_pose=target, cfg=PMPConfig(duration=3.0)).q_a[:, 0].numpy()
+    simulated = (len(q) - 1) * 0.004
+    t_plant = _median(lambda: stream_trajectory(robot, q, 0.004, plant=MujocoPlant(robot)), args.repeats)
+    t_kin = _median(lambda: stream_trajectory(robot, q, 0.004), args.repeats)
+    res: dict = {
+        "stream_250hz_6_axes": {
+            "simulated_s": simulated,
+            "plant_wall_s": t_plant,
+            "kinematic_drives_wall_s": t_kin,
+            "plant_real_time_factor": simulated / t_plant,
+            "kinematic_real_time_factor": simulated / t_kin,
+            "plant_per_kinematic": t_plant / t_kin,
+        }
+    }
+    agreement = {}
+    for name in ROBOTS:
+        r = load_robot(name)
+        solver = MujocoSolver(r)
+        poses = sample_workspace(r, 5, seed=1)
+        q_a = geometric_schema(r).q_a(torch.as_tensor(poses)).numpy()
+        t0 = time.perf_counter()
+        worst = max(float(np.abs(solver.solve(qi).pose - T).max()) for T, qi in zip(poses, q_a))
+        agreement[name] = {"worst_m_or_rad": worst, "solve_wall_s": (time.perf_counter() - t0) / len(poses)}
+    res["fourth_solver"] = agreement
+    cf = ClosedFormKinematics(robot)
+    plant = MujocoPlant(robot)
+    with (
+        FakeDrives(robot, channel="bench", plant=plant) as drives,
+        Streamer(robot, channel="bench", drives=drives) as s,
+    ):
+        out, _ = run_pmp_on_bus(
+            cf, cf.q_a(torch.as_tensor(target)[None]), torch.as_tensor(robot.home_pose), PMPConfig(duration=3.0), s
+        )
+    err = plant.tracker_pose() - target
+    res["closed_loop_on_plant"] = {
+        "status": out.status[0],
+        "position_error_m": float(np.linalg.norm(err[:3])),
+        "orientation_error_rad": float(np.abs(err[3:]).max()),
+    }
+    for k, v in res.items():
+        print(k, v)
+    print("wrote", write_results("physics", res))
+
+
+if __name__ == "__main__":
+    main()
