@@ -23,20 +23,11 @@ import time
 
 import numpy as np
 import torch
-from record import write_results
+from record import median_time, write_results
 
 from pkpmp import load_robot
 from pkpmp.kinematics import ClosedFormKinematics, PinocchioKinematics, sample_workspace
 from pkpmp.kinematics.casadi_fk import CasadiFK
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _warm_us(kernel, robot, n: int = 1500) -> float:
@@ -127,14 +118,14 @@ def main() -> None:
     cf = ClosedFormKinematics(robot)
     pk = PinocchioKinematics(robot)
     Tt = torch.as_tensor(T)
-    t_cf = _median_time(lambda: cf.q_a_and_J_inv(Tt), args.repeats) / args.poses
+    t_cf = median_time(lambda: cf.q_a_and_J_inv(Tt), args.repeats) / args.poses
     sub = T[: args.pin_poses]
 
     def pin_loop():
         asm = pk.assemble(sub)
         pk.J_inv_constraints(asm.q)
 
-    t_pin = _median_time(pin_loop, max(1, args.repeats // 2)) / args.pin_poses
+    t_pin = median_time(pin_loop, max(1, args.repeats // 2)) / args.pin_poses
     # Pinocchio with the closed-form-free frame method needs the assembly too; report IFT only.
     print(f"robot {robot.name}, torch threads {torch.get_num_threads()}")
     print(f"q_a + J_inv   closed form batched   {t_cf * 1e6:9.3f} us/pose  ({args.poses} poses)")
@@ -145,9 +136,9 @@ def main() -> None:
     fk = CasadiFK(robot)
     fk.solve(q[:2])  # build the mapped function once outside the timing
     fk.solve(q, mapped=True)
-    t_map = _median_time(lambda: fk.solve(q, mapped=True), args.repeats) / len(q)
+    t_map = median_time(lambda: fk.solve(q, mapped=True), args.repeats) / len(q)
     n_loop = min(200, len(q))
-    t_loop = _median_time(lambda: fk.solve(q[:n_loop], mapped=False), args.repeats) / n_loop
+    t_loop = median_time(lambda: fk.solve(q[:n_loop], mapped=False), args.repeats) / n_loop
     res = fk.solve(q, mapped=True)
     err = np.abs(res.pose - T[: args.fk_targets]).max()
     print(

@@ -14,12 +14,11 @@ Medians over repeats. Results: benchmarks/results/physics.json.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import numpy as np
 import torch
-from record import write_results
+from record import median_time, write_results
 
 from pkpmp import load_robot
 from pkpmp.bus import FakeDrives, Streamer, run_pmp_on_bus, stream_trajectory
@@ -34,15 +33,6 @@ ROBOTS = ("stewart_sim", "sps6_prototype", "delta_kr3_legs", "delta_rotary", "fi
           "robot_delta", "cad_hexapod", "serial_parallel_leg")  # fmt: skip
 
 
-def _median(fn, repeats: int) -> float:
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
@@ -52,8 +42,8 @@ def main() -> None:
     target = robot.home_pose + np.array([0.01, 0.02, 0.014, 0.05, -0.03, 0.08])
     q = run_pmp(geometric_schema(robot), target_pose=target, cfg=PMPConfig(duration=3.0)).q_a[:, 0].numpy()
     simulated = (len(q) - 1) * 0.004
-    t_plant = _median(lambda: stream_trajectory(robot, q, 0.004, plant=MujocoPlant(robot)), args.repeats)
-    t_kin = _median(lambda: stream_trajectory(robot, q, 0.004), args.repeats)
+    t_plant = median_time(lambda: stream_trajectory(robot, q, 0.004, plant=MujocoPlant(robot)), args.repeats)
+    t_kin = median_time(lambda: stream_trajectory(robot, q, 0.004), args.repeats)
     res: dict = {
         "stream_250hz_6_axes": {
             "simulated_s": simulated,

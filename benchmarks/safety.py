@@ -17,12 +17,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
-import time
 
 import numpy as np
 import torch
-from record import write_results
+from record import median_time, write_results
 
 from pkpmp import load_robot
 from pkpmp.kinematics import ClosedFormKinematics
@@ -30,15 +28,6 @@ from pkpmp.kinematics.arrays import NumpyOps, TorchOps
 from pkpmp.kinematics.safety import SafetyModel
 from pkpmp.pmp import PMPConfig, run_pmp
 from pkpmp.workspace import classify
-
-
-def _median(fn, repeats: int) -> float:
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
 
 
 def main() -> None:
@@ -56,20 +45,21 @@ def main() -> None:
     one = Tt[:1]
     res: dict = {"robot": r.name, "constraints": len(closed.constraints)}
     with torch.no_grad():
-        t_schema_batch = _median(lambda: schema.q_a_and_J_inv(Tt), args.repeats)
-        t_margin_batch = _median(lambda: closed._impl.margins(Tt, TorchOps), args.repeats)
-        t_schema_one = _median(lambda: [schema.q_a_and_J_inv(one) for _ in range(20)], args.repeats) / 20
-        t_margin_one = _median(lambda: [closed.margins(one) for _ in range(20)], args.repeats) / 20
+        t_schema_batch = median_time(lambda: schema.q_a_and_J_inv(Tt), args.repeats)
+        t_margin_batch = median_time(lambda: closed._impl.margins(Tt, TorchOps), args.repeats)
+        t_schema_one = median_time(lambda: [schema.q_a_and_J_inv(one) for _ in range(20)], args.repeats) / 20
+        t_margin_one = median_time(lambda: [closed.margins(one) for _ in range(20)], args.repeats) / 20
         t_margin_one_torch = (
-            _median(lambda: [closed._impl.margins(one, TorchOps) for _ in range(20)], args.repeats) / 20
+            median_time(lambda: [closed._impl.margins(one, TorchOps) for _ in range(20)], args.repeats) / 20
         )
         impl = closed._impl
         P = impl._geometry(TorchOps, Tt, impl._buf(Tt))[1]
-        t_col_batch = _median(lambda: impl._clearances(TorchOps, impl._buf(Tt), P), args.repeats)
+        t_col_batch = median_time(lambda: impl._clearances(TorchOps, impl._buf(Tt), P), args.repeats)
         P1 = impl._geometry(NumpyOps, T[:1], impl._np)[1]
-        t_col_one = _median(lambda: [impl._clearances(NumpyOps, impl._np, P1) for _ in range(50)], args.repeats) / 50
-        t_pin = _median(lambda: pin_path.margins(Tt[:20]), args.repeats) / 20
-        t_classify = _median(lambda: classify(closed, T), args.repeats)
+        fifty = lambda: [impl._clearances(NumpyOps, impl._np, P1) for _ in range(50)]  # noqa: E731
+        t_col_one = median_time(fifty, args.repeats) / 50
+        t_pin = median_time(lambda: pin_path.margins(Tt[:20]), args.repeats) / 20
+        t_classify = median_time(lambda: classify(closed, T), args.repeats)
     res["batch_1000"] = {
         "schema_s": t_schema_batch,
         "margins_s": t_margin_batch,
@@ -91,9 +81,9 @@ def main() -> None:
     far = torch.tensor([0.01, 0.0, 0.46, 0.0, math.radians(5.0), 0.0], dtype=torch.float64)
     tilt = torch.tensor([0.0, 0.0, 0.45, 0.0, math.radians(60.0), 0.0], dtype=torch.float64)
     cfg = PMPConfig(duration=2.0)
-    off = _median(lambda: run_pmp(sch, target_pose=far, cfg=cfg), 3)
-    on = _median(lambda: run_pmp(sch, target_pose=far, cfg=cfg, safety=closed), 3)
-    limited = _median(lambda: run_pmp(sch, target_pose=tilt, cfg=cfg, safety=closed), 1)
+    off = median_time(lambda: run_pmp(sch, target_pose=far, cfg=cfg), 3)
+    on = median_time(lambda: run_pmp(sch, target_pose=far, cfg=cfg, safety=closed), 3)
+    limited = median_time(lambda: run_pmp(sch, target_pose=tilt, cfg=cfg, safety=closed), 1)
     status = run_pmp(sch, target_pose=tilt, cfg=cfg, safety=closed).status[0]
     res["pmp_run_500_steps"] = {
         "limits_off_s": off,
