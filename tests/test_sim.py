@@ -79,6 +79,34 @@ def test_the_export_is_the_same_mechanism_joint_for_joint(name):
 @pytest.mark.parametrize(
     "name",
     [
+        "five_bar",
+        pytest.param("stewart_sim", marks=pytest.mark.slow),
+        pytest.param("delta_rotary", marks=pytest.mark.slow),
+    ],
+)
+def test_an_exported_file_reimports_as_the_same_mechanism(name, tmp_path, capsys):
+    """``pkpmp export mjcf`` then ``pkpmp check robot.xml``: the file loads through pkpmp's MJCF importer (the
+    servos' ctrl offset read back as the actuator coordinate's), and at 20 seeded poses of the original's
+    workspace its Pinocchio assembly gives the same q_a and J_inv as the original's (1e-9: assembly tolerance)."""
+    from pkpmp.kinematics import PinocchioKinematics
+
+    robot = load_robot(name)
+    path = tmp_path / f"{name}.xml"
+    assert main(["export", "mjcf", name, "--out", str(path)]) == 0
+    assert main(["check", str(path), "--poses", "20"]) == 0
+    assert "all methods agree" in capsys.readouterr().out
+    again = load_robot(path)
+    assert again.task.coordinates == robot.task.coordinates and again.n_act == robot.n_act
+    assert np.allclose(again.stroke_lower, robot.stroke_lower) and np.allclose(again.stroke_upper, robot.stroke_upper)
+    poses = torch.as_tensor(sample_workspace(robot, 20, seed=0))
+    q_a, J_inv = PinocchioKinematics(robot).q_a_and_J_inv(poses)
+    q_a2, J_inv2 = PinocchioKinematics(again).q_a_and_J_inv(poses)
+    assert float((q_a - q_a2).abs().max()) < 1e-9 and float((J_inv - J_inv2).abs().max()) < 1e-9
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
         "stewart_sim",
         "five_bar",
         pytest.param("sps6_prototype", marks=pytest.mark.slow),
@@ -239,3 +267,27 @@ def test_a_force_limited_approach_stops_pressing_with_the_force_the_admittance_l
     predicted = (1 - cfg.B_Q) * cfg.K * (target[2] - z_legs) / cfg.wrench_admittance
     assert pressed > 10.0 and pressed == pytest.approx(predicted, rel=0.02)
     assert plant.tracker_pose()[2] < target[2] - 0.0005  # stopped at the surface, not at the target
+
+
+def test_a_revolute_triple_s_start_values_become_the_merged_ball_joint_s():
+    """The exported Stewart platform's virtual yaw, pitch, roll revolutes meet in a point and re-import as one ball
+    joint: the ball's start value (merged_start) puts the platform where the three revolutes' values put it."""
+    from pathlib import Path
+
+    from pkpmp.mechanism.spherical import merge_sphericals, merged_start
+    from pkpmp.robot.block import start_configuration
+    from pkpmp.robot.mjcf import read_mjcf
+
+    src = read_mjcf(Path("s.xml"), export_mjcf(load_robot("stewart_sim")).text)
+    model = pin.buildModelFromXML(src.urdf_text)
+    group = ("pose_yaw", "pose_pitch", "pose_roll")
+    start = {"pose_z": 0.4, "pose_yaw": 0.3, "pose_pitch": -0.2, "pose_roll": 0.25}
+    merged, _ = merge_sphericals(model, [group])
+    values = merged_start(model, [group], start)
+    assert set(values) == {"pose_z", "pose_roll"} and isinstance(values["pose_roll"], tuple)
+    placements = []
+    for m, v in ((model, start), (merged, values)):
+        d = m.createData()
+        pin.framesForwardKinematics(m, d, start_configuration(m, v, ()))
+        placements.append(d.oMf[m.getFrameId("platform")])
+    assert np.abs((placements[0].inverse() * placements[1]).toActionMatrix() - np.eye(6)).max() < 1e-12

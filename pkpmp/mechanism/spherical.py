@@ -13,13 +13,15 @@ frame on one of them is refused.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pinocchio as pin
 
 from pkpmp.errors import RobotDescriptionError
 from pkpmp.mechanism.joints import axes_meet, joint_axis_local, joint_kind
 
-__all__ = ["SPHERICAL_TOL", "merge_sphericals", "spherical_candidates"]
+__all__ = ["SPHERICAL_TOL", "merge_sphericals", "merged_start", "spherical_candidates"]
 
 #: how far apart the three axes of a spherical joint may pass [m] (CAD tolerance)
 SPHERICAL_TOL = 1e-6
@@ -108,6 +110,33 @@ def merge_sphericals(model: pin.Model, groups: list[tuple[str, str, str]]) -> tu
             raise RobotDescriptionError(f"spherical {group}: the three axes are not independent (nearly coplanar)")
         ids[a] = (b, c, pin.SE3(F3.rotation, centre), pin.SE3(np.eye(3), F3.rotation.T @ (F3.translation - centre)))
     return _rebuild(model, ids)
+
+
+def merged_start(model: pin.Model, groups: list[tuple[str, str, str]], start: dict[str, Any]) -> dict[str, Any]:
+    """Start values of ``model`` (before :func:`merge_sphericals`) for the merged model: a group's three revolute
+    values become the spherical joint's (named after the third) roll, pitch, yaw [rad], the rotation the three make
+    (``R_s = F3^T A1 R1 A2 R2 A3 R3``, ``F3`` the merged joint's frame: the third revolute's at zero); a group none
+    of whose joints has a start value is left out (neutral), one whose third has roll, pitch, yaw already (an MJCF
+    ball joint) is kept."""
+    out = dict(start)
+    for a, b, c in groups:
+        if not any(n in start for n in (a, b, c)) or (
+            isinstance(start.get(c), tuple) and a not in start and b not in start
+        ):
+            continue  # neutral, or already the ball's (a reader that wrote a ball joint as the triple)
+        M = pin.SE3.Identity()
+        F3 = pin.SE3.Identity()
+        for n in (a, b, c):
+            j = model.getJointId(n)
+            value = out.pop(n, 0.0)
+            if isinstance(value, tuple):
+                raise RobotDescriptionError(f"start value of revolute {n!r}: one angle, got {value}")
+            A = model.jointPlacements[j]
+            M = M * A * pin.SE3(pin.exp3(joint_axis_local(model, j) * float(value)), np.zeros(3))
+            F3 = F3 * A
+        rpy = pin.rpy.matrixToRpy(F3.rotation.T @ M.rotation)
+        out[c] = (float(rpy[0]), float(rpy[1]), float(rpy[2]))
+    return out
 
 
 def _rebuild(model: pin.Model, merges: dict) -> tuple[pin.Model, list[str]]:

@@ -55,7 +55,7 @@ from pkpmp.mechanism.coordinates import ANGULAR, TASK_COORDINATES, TRANSLATIONS,
 from pkpmp.mechanism.joints import ONE_DOF, frame_id, joint_kind, joint_values
 from pkpmp.mechanism.linalg import independent_rows, inverse_condition_number
 from pkpmp.mechanism.mechanism import Mechanism, Output
-from pkpmp.mechanism.spherical import merge_sphericals, spherical_candidates
+from pkpmp.mechanism.spherical import merge_sphericals, merged_start, spherical_candidates
 from pkpmp.robot.block import start_configuration
 from pkpmp.robot.description import HeldJoint
 from pkpmp.robot.inference import worst_closure
@@ -288,10 +288,12 @@ def build_pkpmp_text(
     for g in groups[len(src.sphericals) :]:
         inferred[f"spherical {g[-1]}"] = (f"revolutes {' '.join(g)} meet in a point and are joined by massless links: "
                                           "one ball joint")  # fmt: skip
-    model = merge_sphericals(model, groups)[0] if groups else model
+    start = {**src.start, **options.home}
+    if groups:  # the revolutes' start values as the ball joints' (an MJCF file drawn with a triple turned)
+        start = merged_start(model, groups, start)
+        model = merge_sphericals(model, groups)[0]
     specs = tuple(ClosureSpec(frame_id(model, a), frame_id(model, b), k) for a, b, k in src.closures)
     loops = loop_joints(model, [(c.frame_a, c.frame_b) for c in specs])
-    start = {**src.start, **options.home}
     if src.start_source and any(np.any(np.asarray(v) != 0.0) for v in src.start.values()):
         inferred["start"] = f"{src.start_source}, then assembled"
     if options.home:
@@ -373,12 +375,14 @@ def build_pkpmp_text(
     stroke_lines = []
     for i, m in enumerate(motors):
         limit = limits[m]
+        off = src.offsets.get(m, 0.0)  # strokes are actuator coordinates: joint value + offset
         if m in options.strokes:
             (lo, hi), how = options.strokes[m], "given"
         elif limit is not None:
-            (lo, hi), how = limit, "the source's joint limits"
+            (lo, hi), how = (limit[0] + off, limit[1] + off), "the source's joint limits"
         else:
             lo, hi, how = _default_stroke(float(a[i]), float(a0[i]), kinds[i], conditioning)
+            lo, hi = lo + off, hi + off
         inferred[f"stroke {m}"] = how
         stroke_lines.append((m, lo, hi, how))
     # the block starts where this assembly ended (the branch it chose, restarts included): loading the text
@@ -454,8 +458,9 @@ def _serial_appendages(
 def _motor_limits(
     m: str, src: ImportSource, options: LoadOptions, joints: dict[str, ET.Element]
 ) -> tuple[float, float] | None:
-    if m in options.strokes:
-        return options.strokes[m]
+    if m in options.strokes:  # actuator coordinates; the source's limits are joint values
+        lo, hi = options.strokes[m]
+        return lo - src.offsets.get(m, 0.0), hi - src.offsets.get(m, 0.0)
     if m in src.limits:
         return src.limits[m]
     return urdf_limits(joints, m)
@@ -848,7 +853,10 @@ def _block_xml(
                      f'type="{loop.kind}"{rows}/>')  # fmt: skip
     for m, lo, hi, how in strokes:
         lines.append(f"{ind}<!-- stroke of {m}: {xml_comment(how)} -->")
-        lines.append(f'{ind}<actuator joint="{m}" min="{float(lo)!r}" max="{float(hi)!r}"/>')
+        offset = f' offset="{src.offsets[m]!r}"' if src.offsets.get(m, 0.0) else ""
+        if offset:
+            lines.append(f"{ind}<!-- offset of {m}: {xml_comment(src.inferred.get(f'offset {m}', 'the source'))} -->")
+        lines.append(f'{ind}<actuator joint="{m}"{offset} min="{float(lo)!r}" max="{float(hi)!r}"/>')
     for jn, v in held.items():
         if f"held {jn}" in inferred:
             lines.append(f"{ind}<!-- held {jn}: {xml_comment(inferred[f'held {jn}'])} -->")

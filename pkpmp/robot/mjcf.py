@@ -2,9 +2,11 @@
 
 What is read: the body tree with ``hinge``, ``slide`` and ``ball`` joints, ``<equality><connect>`` (a 3-D
 closure) and ``<weld>`` (a 6-D closure), and the joints the ``<actuator>`` elements drive (the motors, in
-order). The tree is written out as URDF (ball joints as three revolutes merged by a ``<spherical>``
-element, equality anchors as fixed links named ``<equality>_a`` / ``_b``) so that the pkpmp loader reads
-it like any other description, and ``pkpmp import`` can write it as an editable file.
+order; an affine position servo's ``ctrl`` is the actuator coordinate, offset included: ``pkpmp export mjcf``
+writes one, and its files re-import as the same mechanism). The tree is written out as URDF (ball joints as
+three revolutes merged by a ``<spherical>`` element, equality anchors as fixed links named ``<equality>_a`` /
+``_b``) so that the pkpmp loader reads it like any other description, and ``pkpmp import`` can write it as an
+editable file.
 
 Before Pinocchio sees the file, pkpmp resolves what Pinocchio 4.1's parser mishandles (measured):
 
@@ -372,6 +374,28 @@ def _check_supported(root: ET.Element) -> list[str]:
     return motors
 
 
+def _servo_offsets(root: ET.Element) -> dict[str, float]:
+    """The actuator coordinate of each joint driven by an affine position servo, as MuJoCo defines its ``ctrl``: a
+    ``<general gaintype="fixed" biastype="affine">`` with ``gainprm = kp`` and ``biasprm = (b0, -kp, b2)`` pushes
+    with ``kp (ctrl - length) + b0 + b2 dq``, so it holds ``length = ctrl + b0 / kp``: ``ctrl`` is the joint value
+    plus ``-b0 / kp`` (``gear`` 1). pkpmp's actuator coordinate is that ``ctrl`` (a ``<position>`` servo: the joint
+    value)."""
+    out: dict[str, float] = {}
+    act = root.find("actuator")
+    for el in act if act is not None else []:
+        if el.tag != "general" or el.get("joint") is None or el.get("biastype") != "affine":
+            continue
+        if el.get("gaintype", "fixed") != "fixed":
+            continue
+        what = f"MJCF actuator {el.get('name', el.get('joint'))!r}"
+        gain = (_numbers(el, "gainprm", what) or [1.0])[0]
+        bias = _numbers(el, "biasprm", what) + [0.0] * 3
+        gear = (_numbers(el, "gear", what) or [1.0])[0]
+        if gain != 0.0 and gear == 1.0 and math.isclose(bias[1], -gain, rel_tol=1e-9) and bias[0] != 0.0:
+            out[el.get("joint", "")] = -bias[0] / gain
+    return out
+
+
 def _origin(M: pin.SE3) -> str:
     xyz = " ".join(repr(float(v)) for v in M.translation)
     rpy = " ".join(repr(float(v)) for v in pin.rpy.matrixToRpy(M.rotation))
@@ -509,9 +533,13 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
     for a, (b, m, o) in mimics.items():
         inferred[f"mimic {a}"] = f"<equality><joint>: {a} = {m:g} {b} + {o:g} (a mimic joint)"
     home = {n: _home_value(v) for n, v in start.items() if n not in mimics}
+    offsets = {m: v for m, v in _servo_offsets(root).items() if m in motors}
+    for m, v in offsets.items():
+        inferred[f"offset {m}"] = (f"the position servo's ctrl: {m} + {v:g} (its biasprm b0 = -kp x {v:g}), the "
+                                   "actuator coordinate")  # fmt: skip
     return ImportSource(name=name, source=str(path), urdf_text=urdf, closures=closures, motors=motors,
                         sphericals=groups, inferred=inferred, limits={m: ranges.get(m) for m in motors},
-                        start=home, start_source=start_source, fixed=fixed, body_names=body_names,
+                        start=home, start_source=start_source, fixed=fixed, body_names=body_names, offsets=offsets,
                         header=f"imported by pkpmp from the MJCF file {path.name}")  # fmt: skip
 
 

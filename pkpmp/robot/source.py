@@ -60,6 +60,8 @@ class ImportSource:
         fixed: joints the source fixes at a value (MJCF ``<equality><joint>`` without a second joint).
         body_names: the source's name of a body whose link the importer named otherwise (an MJCF body's
             link is named after its joint): outputs inferred on that body carry the source's name.
+        offsets: a motor's actuator coordinate minus its joint value [m or rad] where the source defines one
+            (an MJCF position servo whose ``ctrl`` is the joint plus a bias); ``limits`` stay joint values.
     """
 
     name: str
@@ -75,6 +77,7 @@ class ImportSource:
     start_source: str = ""
     fixed: dict[str, float] = field(default_factory=dict)
     body_names: dict[str, str] = field(default_factory=dict)
+    offsets: dict[str, float] = field(default_factory=dict)
 
 
 def parse_task(spec: str | None) -> tuple[str, tuple[str, ...]] | None:
