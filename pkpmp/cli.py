@@ -177,6 +177,11 @@ def _cmd_move(args: argparse.Namespace) -> int:
     from pkpmp.pmp import PMPConfig, compute_metrics, fk_cross_check, run_pmp, write_csv, write_npz
     from pkpmp.pmp.plots import plot_motion
 
+    if not args.bus and (args.plant != "none" or args.payload is not None or args.obstacle):
+        from pkpmp.errors import ConfigError
+
+        raise ConfigError("--plant, --payload and --obstacle are the fake drives' machine: add --bus")
+    _check_plant_options(args)
     csv_path, npz_path, png_path = plan_outputs(
         args.out, ("trajectory.csv", "trajectory.npz", "motion.png"), force=args.force
     )
@@ -254,6 +259,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
     if args.bus:
         from pkpmp.bus import stream_result
 
+        stopped = False
         if res.status[0] != "ok":
             print("bus: not streamed: the run did not reach its target")
         else:
@@ -266,40 +272,70 @@ def _cmd_move(args: argparse.Namespace) -> int:
                 print(e.log.summary())
                 raise
             print(log.summary())
+            stopped = log.stopped_at is not None
             if log.plant_pose is not None:
-                _print_plant(robot, log.plant_pose, res.pose[-1, 0].double().numpy(), res.q_a[-1, 0].double().numpy())
+                _print_plant(robot, plant, log.plant_pose, res.pose[-1, 0].double().numpy(),
+                             None if stopped else res.q_a[-1, 0].double().numpy())  # fmt: skip
     print(f"wrote {Path(args.out)}/trajectory.csv, trajectory.npz, motion.png")
-    return 0 if res.status[0] == "ok" else 1
+    return 0 if res.status[0] == "ok" and not (args.bus and stopped) else 1
+
+
+def _check_plant_options(args: argparse.Namespace) -> None:
+    """``--payload`` and ``--obstacle`` need ``--plant mujoco``, which needs the fake drives (before anything runs)."""
+    from pkpmp.errors import ConfigError
+
+    physical = [f"--{k}" for k in ("payload", "obstacle") if getattr(args, k, None) is not None]
+    if args.plant != "mujoco" and physical:
+        raise ConfigError(f"{' and '.join(physical)}: physical faults of the MuJoCo plant; add --plant mujoco")
+    if args.plant == "mujoco" and args.interface != "virtual":
+        raise ConfigError(f"--plant mujoco drives the fake drives (interface 'virtual'); on {args.interface!r} the "
+                          "real machine answers")  # fmt: skip
 
 
 def _plant(args: argparse.Namespace, robot: Robot) -> Any:
-    """``--plant mujoco``: the MuJoCo plant behind the fake drives (gravity on), or ``None``."""
-    if getattr(args, "plant", "none") != "mujoco":
+    """``--plant mujoco``: the MuJoCo plant behind the fake drives (gravity on, ``--payload``, ``--obstacle``), or
+    ``None``."""
+    _check_plant_options(args)
+    if args.plant != "mujoco":
         return None
-    from pkpmp.errors import ConfigError
-
-    if args.interface != "virtual":
-        raise ConfigError(f"--plant mujoco drives the fake drives (interface 'virtual'); on {args.interface!r} the "
-                          "real machine answers")  # fmt: skip
     from pkpmp.sim.plant import MujocoPlant
 
-    return MujocoPlant(robot)
+    obstacles = tuple((tuple(o[:3]), tuple(o[3:])) for o in args.obstacle or ())
+    plant = MujocoPlant(robot, obstacles=obstacles, payload=args.payload or 0.0)
+    for note in plant.export.notes:
+        if "payload" in note:
+            print(f"plant: {note}")
+    for k, (centre, half) in enumerate(obstacles):
+        print(f"plant: obstacle {k + 1}, a box at {' '.join(f'{v * 1e3:g}' for v in centre)} mm, half sizes "
+              f"{' '.join(f'{v * 1e3:g}' for v in half)} mm (the tool touches it)")  # fmt: skip
+    return plant
 
 
-def _print_plant(robot: Robot, measured: Any, target: Any, q_a: Any) -> None:
-    """The plant's tracker at the end beside the target, and how much of the difference is gravity's sag (the
-    same actuator coordinates settled with gravity off)."""
+def _print_plant(robot: Robot, plant: Any, measured: Any, target: Any, q_a: Any | None) -> None:
+    """The plant's tracker at the end beside the target, how much of the difference is gravity's sag (the same
+    actuator coordinates settled with gravity off; a payload's and a contact's included), and the tool's wrench."""
     import numpy as np
 
     from pkpmp.sim import MujocoSolver
 
-    weightless = MujocoSolver(robot).solve(q_a).pose
     names = robot.pose_names
     fmt = lambda v: " ".join(f"{n} {x * (1e3 if n in 'xyz' else 57.29577951308232):+.4f}" for n, x in zip(names, v))  # noqa: E731
     print(f"plant: tracker at the end  {fmt(measured)}  (mm, deg)")
     print(f"plant: target              {fmt(target)}")
     print(f"plant: difference          {fmt(np.asarray(measured) - target)}")
-    print(f"plant: of which gravity    {fmt(np.asarray(measured) - weightless)}  (the same q_a settled weightless)")
+    if q_a is None:
+        print("plant: the stream stopped before the end: the machine is where the quick stop left it")
+    else:
+        weightless = MujocoSolver(robot).solve(q_a).pose
+        print(f"plant: of which gravity    {fmt(np.asarray(measured) - weightless)}  (the same q_a settled "
+              "weightless; a payload's and a contact's included)")  # fmt: skip
+    _print_tool_wrench(plant)
+
+
+def _print_tool_wrench(plant: Any) -> None:
+    w = -plant.wrench()  # what the world (weight, payload, contact) exerts on the tool, tool frame
+    print(f"plant: tool sensor         force {' '.join(f'{v:+.3f}' for v in w[:3])} N, torque "
+          f"{' '.join(f'{v:+.4f}' for v in w[3:])} N m (what the world exerts on the tool, tool frame)")  # fmt: skip
 
 
 def _bus_options(args: argparse.Namespace) -> dict:
@@ -341,6 +377,10 @@ def _add_bus_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", choices=["none", "mujoco"], default="none",
                    help="mujoco: the fake drives move the robot exported to MuJoCo (gravity on; positions and the "
                         "tracker from the simulation; needs pip install 'pkpmp[sim]')")  # fmt: skip
+    p.add_argument("--payload", type=float, metavar="KG", help="--plant mujoco: a mass the tool carries [kg]")
+    p.add_argument("--obstacle", type=float, nargs=6, action="append", metavar=("CX", "CY", "CZ", "HX", "HY", "HZ"),
+                   help="--plant mujoco: a box the tool touches, centre and half sizes [m] in the base frame "
+                        "(repeatable)")  # fmt: skip
 
 
 def _cmd_stream(args: argparse.Namespace) -> int:
@@ -353,6 +393,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
 
     if args.log:
         check_writable([args.log], force=args.force)  # before anything moves
+    _check_plant_options(args)
     robot = _load(args)
     traj = read_trajectory(robot, args.trajectory, sample=args.sample)
     faults = [Fault.parse(f, period=traj.dt) for f in args.fault]
@@ -387,7 +428,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
             check_limits=False,  # checked above, before the first line
             approach=args.approach,
             drives_at=robot.home_q_a,  # the fake drives: a machine parked at home
-            plant=_plant(args, robot),
+            plant=(plant := _plant(args, robot)),
             **bus,
         )
     except StreamInterrupted as e:
@@ -398,6 +439,7 @@ def _cmd_stream(args: argparse.Namespace) -> int:
     if log.plant_pose is not None:
         names = robot.pose_names
         print("plant: tracker at the end  " + " ".join(f"{n} {x:.6f}" for n, x in zip(names, log.plant_pose)))
+        _print_tool_wrench(plant)
     write_log(log)
     return 0 if log.stopped_at is None else 1
 

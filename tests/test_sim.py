@@ -11,6 +11,7 @@ import torch
 from conftest import GEPETTO, needs_external
 
 from pkpmp.cli import main
+from pkpmp.errors import ConfigError
 from pkpmp.kinematics import PinocchioKinematics
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
@@ -231,12 +232,12 @@ def test_the_tool_sensor_reads_a_push_as_the_external_wrench_in_task_coordinates
 
 @pytest.mark.slow  # a 3 s closed loop on the plant
 def test_a_force_limited_approach_stops_pressing_with_the_force_the_admittance_law_predicts():
-    """The platform rises onto a ceiling (a MuJoCo box), its PMP target 2 mm beyond it, the tool's measured wrench
-    in the admittance law: it stops at the surface (1 mm short of the target) pressing with the force at which the
-    law balances,
+    """The platform rises onto a ceiling (a rigid MuJoCo box), its PMP target 0.5 mm beyond it, the tool's measured
+    wrench in the admittance law: it stops at the surface pressing with the force at which the law balances,
     F = (1 - B_Q) K (z_target - z(q_measured)) / A_w (z(q_measured): the forward kinematics of the legs the drives
-    report; the mechanism's own compliance puts the tracker lower), within 2 %, instead of driving to the
-    target (33 N here); the stability check is given the surface's stiffness."""
+    report; the mechanism's own compliance puts the tracker lower), within 2 %, and stays there (the last 0.4 s
+    within 1 %); the stability check is given the stiffness from the commanded pose to the contact force (servos,
+    mechanism and surface in series: 3.2e5 N/m measured by settling the plant against the box)."""
     from pkpmp.bus import FakeDrives, Streamer, run_pmp_on_bus
     from pkpmp.kinematics import ClosedFormKinematics
     from pkpmp.pmp import PMPConfig
@@ -248,25 +249,30 @@ def test_a_force_limited_approach_stops_pressing_with_the_force_the_admittance_l
     surface = home[2] + 0.01 + 0.003  # 3 mm above the tool sphere's top
     plant = MujocoPlant(robot, obstacles=(((0.0, 0.0, surface + 0.05), (0.2, 0.2, 0.05)),))
     target = home.copy()
-    target[2] = home[2] + 0.003 + 0.002  # 2 mm beyond the surface
-    # A_w = 0.01 chatters on this surface (the sensor is a period late, the servos lag 8 ms): 0.003 settles
-    cfg = PMPConfig(K=100.0, duration=3.0, tau=1.0, B_Q=0.02, wrench_admittance=0.003, environment_stiffness=5e4)
+    target[2] = home[2] + 0.003 + 0.0005  # 0.5 mm beyond the surface
+    cfg = PMPConfig(K=100.0, duration=3.0, tau=1.0, B_Q=0.02, wrench_admittance=2e-4, environment_stiffness=3.2e5)
+    pressing = []
+
+    def wrench(k, pose):
+        w = plant.task_wrench()
+        pressing.append(-w[2])
+        return torch.as_tensor(w)[None]
+
     with (
         FakeDrives(robot, channel="contact", plant=plant) as drives,
         Streamer(robot, channel="contact", drives=drives) as s,
     ):
-        res, _ = run_pmp_on_bus(
-            cf, cf.q_a(torch.as_tensor(target)[None]), torch.as_tensor(home), cfg, s,
-            wrench=lambda k, pose: torch.as_tensor(plant.task_wrench())[None],
-        )  # fmt: skip
+        res, _ = run_pmp_on_bus(cf, cf.q_a(torch.as_tensor(target)[None]), torch.as_tensor(home), cfg, s, wrench=wrench)
     assert res.status == ("ok",)
+    last = np.array(pressing[-100:])
+    assert last.max() - last.min() < 0.01 * last.mean()
     pressed = -plant.task_wrench()[2]  # what the tool presses on the surface [N]
     from pkpmp.kinematics.casadi_fk import solve_fk
 
     z_legs = solve_fk(robot, res.q_a[-1, 0].numpy()).pose[2]
     predicted = (1 - cfg.B_Q) * cfg.K * (target[2] - z_legs) / cfg.wrench_admittance
-    assert pressed > 10.0 and pressed == pytest.approx(predicted, rel=0.02)
-    assert plant.tracker_pose()[2] < target[2] - 0.0005  # stopped at the surface, not at the target
+    assert pressed > 100.0 and pressed == pytest.approx(predicted, rel=0.02)
+    assert plant.tracker_pose()[2] < target[2] - 0.0004  # stopped at the surface, not at the target
 
 
 def test_a_revolute_triple_s_start_values_become_the_merged_ball_joint_s():
@@ -291,3 +297,45 @@ def test_a_revolute_triple_s_start_values_become_the_merged_ball_joint_s():
         pin.framesForwardKinematics(m, d, start_configuration(m, v, ()))
         placements.append(d.oMf[m.getFrameId("platform")])
     assert np.abs((placements[0].inverse() * placements[1]).toActionMatrix() - np.eye(6)).max() < 1e-12
+
+
+def test_a_payload_sags_the_platform_as_the_servos_stiffness_predicts():
+    """10 kg on the tool: the sensor reads its weight, and the platform sinks by what the servos' stiffness mapped
+    through pkpmp's J_inv predicts, (J_inv^T diag(kp) J_inv)^-1 w (within 5 %: the closures' own softness and the
+    legs' weight shift are the rest)."""
+    from pkpmp.kinematics import PinocchioKinematics
+    from pkpmp.sim.plant import MujocoPlant
+
+    robot = load_robot("stewart_sim")
+    plants = [MujocoPlant(robot, payload=m) for m in (0.0, 10.0)]
+    for p in plants:
+        p.settle_at(robot.home_q_a)
+    assert plants[1].task_wrench()[2] - plants[0].task_wrench()[2] == pytest.approx(-10.0 * 9.81, rel=1e-3)
+    sag = plants[1].tracker_pose() - plants[0].tracker_pose()
+    kp = plants[0].model.actuator_gainprm[:, 0]
+    _, J_inv = PinocchioKinematics(robot).q_a_and_J_inv(torch.as_tensor(robot.home_pose)[None])
+    J = J_inv[0].numpy()
+    predicted = np.linalg.solve(J.T @ np.diag(kp) @ J, [0.0, 0.0, -10.0 * 9.81, 0.0, 0.0, 0.0])
+    assert sag[2] == pytest.approx(predicted[2], rel=0.05) and sag[2] < -1e-4
+    assert any("payload 10 kg" in n for n in plants[1].export.notes)
+    with pytest.raises(ConfigError, match="payload"):
+        MujocoPlant(robot, payload=float("nan"))
+    with pytest.raises(ConfigError, match="half sizes"):
+        MujocoPlant(robot, obstacles=(((0.0, 0.0, 0.5), (0.1, 0.0, 0.1)),))
+
+
+@pytest.mark.slow  # a 6 s move onto the plant
+def test_an_obstacle_in_the_path_stops_the_stream_on_the_following_error(tmp_path, capsys):
+    """``move --bus --plant mujoco --obstacle``: a rigid box 8 mm above the tool's top, the move 14 mm up: the tool
+    meets it, the servos press, the legs fall behind their set-points beyond the following limit and the host
+    quick-stops; the command says so, shows the contact force, and exits 1."""
+    args = ["move", "stewart_sim", "--target-pose", "0.01", "0.02", "0.47", "3", "-2", "5", "--bus", "--plant",
+            "mujoco", "--out", str(tmp_path), "--obstacle", "0", "0", "0.524", "0.2", "0.2", "0.05"]  # fmt: skip
+    assert main(args) == 1
+    out = capsys.readouterr().out
+    assert "quick stop" in out and "the stream stopped before the end" in out
+    force = [line for line in out.splitlines() if line.startswith("plant: tool sensor")][0]
+    assert float(force.split("force ")[1].split()[2]) < -50.0  # the box pushes the tool down, tens of N
+    assert main(["move", "stewart_sim", "--target-pose", "0", "0", "0.46", "0", "0", "0", "--out", str(tmp_path),
+                 "--force", "--payload", "3"]) == 2  # fmt: skip
+    assert "add --bus" in capsys.readouterr().err

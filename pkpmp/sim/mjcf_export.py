@@ -54,12 +54,13 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from pkpmp.errors import PkpmpError
+from pkpmp.errors import ConfigError, PkpmpError
 from pkpmp.mechanism.joints import axes_meet, body_name, joint_axis_local, joint_kind
 from pkpmp.mechanism.spherical import spherical_candidates
 from pkpmp.outputs import atomic_write
 from pkpmp.robot.description import Robot
 from pkpmp.robot.importing import MASSLESS_KG
+from pkpmp.validation import number, vector
 
 __all__ = [
     "EXPORT_DEFAULTS",
@@ -142,13 +143,25 @@ def export_mjcf(
     gravity: bool = True,
     defaults: ExportDefaults = EXPORT_DEFAULTS,
     obstacles: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = (),
+    payload: float = 0.0,
 ) -> MjcfExport:
-    """The robot as MJCF (module docstring); ``obstacles``: boxes ``(centre, half sizes)`` [m] in the base frame
-    that the tool touches (the robot's other bodies do not collide).
+    """The robot as MJCF (module docstring).
+
+    Args:
+        obstacles: boxes ``(centre, half sizes)`` [m] in the base frame that the tool touches (the robot's other
+            bodies do not collide).
+        payload: a mass carried by the tool [kg], a 50 mm solid sphere at the output frame; added after the
+            servo gains are set (a payload does not retune the drives).
 
     Raises:
         PkpmpError: a joint MuJoCo has no equivalent for (the message names it).
+        ConfigError: a payload or an obstacle that is not finite, a negative payload, an obstacle of no size.
     """
+    payload = number("payload", payload, lo=0.0, hi=1e6, unit="kg")
+    for k, (box_centre, box_half) in enumerate(obstacles):
+        vector(f"obstacle {k + 1} centre", box_centre, 3, unit="m")
+        if min(vector(f"obstacle {k + 1} half sizes", box_half, 3, lo=0.0, unit="m")) <= 0.0:
+            raise ConfigError(f"obstacle {k + 1}: half sizes {tuple(box_half)} must all be > 0 m")
     m, d = robot.model, robot.model.createData()
     q = robot.home_q
     pin.forwardKinematics(m, d, q)
@@ -271,10 +284,10 @@ def export_mjcf(
     fo = m.frames[robot.frame_id(task.frame)]
     tool = ET.SubElement(bodies[fo.parentJoint], "body", name="tool")
     _pose_attrs(tool, fo.placement)
-    ET.SubElement(tool, "inertial", pos="0 0 0", mass=_num(1e-3), diaginertia=_num([1e-8] * 3))
+    tool_inertial = ET.SubElement(tool, "inertial", pos="0 0 0", mass=_num(1e-3), diaginertia=_num([1e-8] * 3))
     ET.SubElement(tool, "site", name="tool_site")
     ET.SubElement(tool, "geom", name="tool_geom", type="sphere", size="0.01", contype="1", conaffinity="1",
-                  rgba="0.2 0.6 0.9 1")  # fmt: skip
+                  rgba="0.2 0.6 0.9 1", solref=_num(defaults.solref), solimp=_num(defaults.solimp))  # fmt: skip
 
     # servos (gains set below, once the model's inertia is known)
     act = ET.SubElement(root, "actuator")
@@ -304,6 +317,11 @@ def export_mjcf(
         f"({' '.join(f'{x:.3g}' for x in m_eff)} kg or kg m^2) plus the drive's armature "
         f"({defaults.armature_ratio:g} x that); kv = m k / tau, kp = kv / tau, k = {defaults.stiffness_ratio:g}"
     )
+    if payload > 0.0:
+        mass = 1e-3 + payload
+        tool_inertial.set("mass", _num(mass))
+        tool_inertial.set("diaginertia", _num([1e-8 + 0.4 * payload * 0.025**2] * 3))
+        notes.append(f"payload {payload:g} kg at the output frame (a 50 mm sphere), not in the servo gains")
     header = f"<!-- {robot.name} exported by pkpmp (geometry {robot.geometry_hash}) at its assembled home -->\n"
     return MjcfExport(header + ET.tostring(root, encoding="unicode") + "\n", tuple(notes), out_site, ref_site,
                       actuators=tuple(el.get("name", "") for el, _ in servos))  # fmt: skip

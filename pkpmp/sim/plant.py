@@ -34,13 +34,21 @@ class MujocoPlant(MujocoRobot):
         robot: the robot the plant is (its geometry; a calibrated or perturbed description makes another machine).
         gravity: gravity on (the default: the sag is part of what the plant shows).
         defaults: the export's stated values.
-        obstacles: boxes ``((centre), (half sizes))`` [m, base frame] the tool can touch.
+        obstacles: boxes ``((centre), (half sizes))`` [m, base frame] the tool can touch (an obstacle the robot
+            touches: the servos press, and a following error beyond the drives' window faults them).
+        payload: a mass the tool carries [kg] (the sag grows with it; beyond the servos' force limit the legs give
+            way and the drives fault on their following error).
     """
 
     def __init__(
-        self, robot: Robot, gravity: bool = True, defaults: ExportDefaults = EXPORT_DEFAULTS, obstacles: tuple = ()
+        self,
+        robot: Robot,
+        gravity: bool = True,
+        defaults: ExportDefaults = EXPORT_DEFAULTS,
+        obstacles: tuple = (),
+        payload: float = 0.0,
     ):
-        super().__init__(robot, gravity=gravity, defaults=defaults, obstacles=obstacles)
+        super().__init__(robot, gravity=gravity, defaults=defaults, obstacles=obstacles, payload=payload)
         self._ids = np.array([self.model.actuator(n).id for n in self.export.actuators])
         self._offsets = robot.actuator_offsets
         self._mj.mj_forward(self.model, self.data)

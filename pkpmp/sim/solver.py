@@ -53,9 +53,16 @@ class MujocoRobot:
         PkpmpError: MuJoCo is missing, or the robot does not export.
     """
 
-    def __init__(self, robot: Robot, gravity: bool, defaults: ExportDefaults = EXPORT_DEFAULTS, obstacles: tuple = ()):
+    def __init__(
+        self,
+        robot: Robot,
+        gravity: bool,
+        defaults: ExportDefaults = EXPORT_DEFAULTS,
+        obstacles: tuple = (),
+        payload: float = 0.0,
+    ):
         self.robot = robot
-        self.export: MjcfExport = export_mjcf(robot, gravity=gravity, defaults=defaults, obstacles=obstacles)
+        self.export: MjcfExport = export_mjcf(robot, gravity, defaults, obstacles, payload)
         self.model = mujoco_model(self.export)
         self._mj = mujoco_module()
         self.data = self._mj.MjData(self.model)
