@@ -8,6 +8,9 @@
 2. MuJoCo as the fourth solver, per bundled robot and example: the worst settled-pose difference from pkpmp's
    forward kinematics over 5 seeded poses (gravity off), and the wall time per solve.
 3. Closed-loop PMP on the plant (gravity on, nominal model): the tracker's final distance from the target.
+4. A plant that is not the model (the simulated truth exported to MuJoCo): calibration from the plant's tracker
+   through the bus, then closed-loop PMP with the nominal and the calibrated model (the nominal's error over the
+   calibrated's is the ratio).
 Medians over repeats. Results: benchmarks/results/physics.json.
 """
 
@@ -21,11 +24,13 @@ import torch
 from record import median_time, write_results
 
 from pkpmp import load_robot
-from pkpmp.bus import FakeDrives, Streamer, run_pmp_on_bus, stream_trajectory
+from pkpmp.bus import FakeDrives, Streamer, collect_calibration, run_pmp_on_bus, stream_trajectory
+from pkpmp.calibration import identify
+from pkpmp.calibration.truth import simulated_truth
 from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
-from pkpmp.pmp import PMPConfig, run_pmp
+from pkpmp.pmp import PMPConfig, min_jerk_reference, run_pmp
 from pkpmp.sim import MujocoSolver
 from pkpmp.sim.plant import MujocoPlant
 
@@ -33,9 +38,58 @@ ROBOTS = ("stewart_sim", "sps6_prototype", "delta_kr3_legs", "delta_rotary", "fi
           "robot_delta", "cad_hexapod", "serial_parallel_leg")  # fmt: skip
 
 
+def calibrated_on_plant(n_waypoints: int) -> dict:
+    """The plant is a machine that is not the nominal model: the simulated truth of stewart_sim (joint centres
+    +-2 mm, encoder zeros +-1 mm, tilts +-2 mrad; pkpmp.calibration.truth) exported to MuJoCo, gravity on. A
+    scanning path streamed onto it records (tracker pose, reported q) pairs; the parametric calibration fits 300
+    of them; closed-loop PMP on the bus then goes to 5 targets with the nominal and the calibrated model, and the
+    plant's tracker says how far each lands."""
+    robot = load_robot("stewart_sim")
+    truth = simulated_truth(robot, seed=0)
+    cf = ClosedFormKinematics(robot)
+    plant = MujocoPlant(truth.true)
+    with (
+        FakeDrives(robot, channel="bench-cal", plant=plant, initial_reported=truth.true.home_q_a) as drives,
+        Streamer(robot, channel="bench-cal", drives=drives) as streamer,
+    ):
+        P = torch.as_tensor(sample_workspace(robot, n_waypoints, seed=1))
+        cur = torch.as_tensor(drives.true_positions)
+        t = torch.arange(0, 1.5, 0.004, dtype=torch.float64)  # 1.5 s segments: within the legs' 0.25 m/s
+        segs = []
+        for q in cf.q_a(P):
+            seg, _ = min_jerk_reference(cur, q, t, 1.4)
+            segs.append(seg)
+            cur = q
+        poses, q_meas = collect_calibration(streamer, drives, torch.cat(segs).numpy(), 0.004)
+        pick = np.linspace(0, len(poses) - 1, 300).astype(int)  # 300 of the pairs, spread along the path
+        cal = identify(robot, poses[pick], q_meas[pick])
+        calibrated = ClosedFormKinematics(cal.calibrated_robot())
+        print(f"calibration on the plant: {len(poses)} pairs, {len(cal.parameters)} parameters, held-out residual "
+              f"{cal.heldout_after * 1e6:.1f} um")  # fmt: skip
+        targets = sample_workspace(robot, 5, seed=7, margin=-0.5 * (robot.workspace_upper - robot.workspace_lower) / 2)
+        errs: dict[str, list[float]] = {"nominal": [], "calibrated": []}
+        for T in targets:
+            for name, schema in (("nominal", cf), ("calibrated", calibrated)):
+                start = torch.as_tensor(drives.tracker_pose())  # PMP starts where the machine is
+                cfg = PMPConfig(K=50.0, duration=3.0, B_Q=0.02)
+                run_pmp_on_bus(schema, schema.q_a(torch.as_tensor(T)), start, cfg, streamer)
+                errs[name].append(float(np.linalg.norm(drives.tracker_pose()[:3] - T[:3])))
+    for name, e in errs.items():
+        print(f"closed loop on the plant, {name:10s} model: tracker position error mean {np.mean(e) * 1e3:.4f} mm, "
+              f"max {np.max(e) * 1e3:.4f} mm")  # fmt: skip
+    return {
+        "pairs": len(poses),
+        "parameters": len(cal.parameters),
+        "heldout_residual_m": cal.heldout_after,
+        "target_position_error_m": {n: {"mean": float(np.mean(e)), "max": float(np.max(e))} for n, e in errs.items()},
+        "nominal_per_calibrated": float(np.mean(errs["nominal"]) / np.mean(errs["calibrated"])),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--waypoints", type=int, default=40, help="poses of the calibration scan (1.5 s each)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     robot = load_robot("stewart_sim")
@@ -79,6 +133,7 @@ def main() -> None:
         "position_error_m": float(np.linalg.norm(err[:3])),
         "orientation_error_rad": float(np.abs(err[3:]).max()),
     }
+    res["calibrated_on_plant"] = calibrated_on_plant(args.waypoints)
     for k, v in res.items():
         print(k, v)
     print("wrote", write_results("physics", res))

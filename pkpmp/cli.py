@@ -448,7 +448,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from pkpmp.demo import run_demo
 
     robot = _load(args) if _has_load_options(args) else args.robot
-    run_demo(robot, out=args.out, seed=args.seed, device=args.device, retrain=args.retrain, force=args.force)
+    run_demo(robot, out=args.out, seed=args.seed, device=args.device, retrain=args.retrain, force=args.force,
+             plant=args.plant)  # fmt: skip
     return 0
 
 
@@ -691,6 +692,9 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0, help="seed of the targets and the training (default 0)")
     d.add_argument("--device", default="cpu", help="torch device for training and PMP (default cpu)")
     d.add_argument("--retrain", action="store_true", help="train a new PINN even if one is cached")
+    d.add_argument("--plant", choices=["none", "mujoco"], default="none",
+                   help="mujoco: the fake drives move the robot exported to MuJoCo (gravity on); the table adds "
+                        "the simulated tracker's distance from each final pose")  # fmt: skip
     d.add_argument("--force", action="store_true", help=_FORCE_HELP)
     d.set_defaults(func=_cmd_demo)
 

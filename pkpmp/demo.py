@@ -7,6 +7,9 @@
    PINN and with the analytic schema;
 4. cross-check every final pose with CasADi FK;
 5. stream the PINN trajectories over CANopen to fake CiA 402 drives (lockstep) and account for every set-point;
+   with ``plant="mujoco"`` the drives move the robot exported to MuJoCo (gravity on) and the table adds how far
+   the simulated tracker ends from where the final set-points put a rigid machine (CasADi FK): the sag and lag a
+   kinematic model leaves out;
 6. print one table and write trajectories (CSV, NPZ), plots (PNG) and ``report.md`` into a folder.
 """
 
@@ -17,13 +20,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 import torch
 
 from pkpmp.bus import stream_result
-from pkpmp.errors import LimitError, PkpmpError
+from pkpmp.errors import ConfigError, LimitError, PkpmpError
+from pkpmp.kinematics.casadi_fk import solve_fk
 from pkpmp.kinematics.crosscheck import cross_check
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.limits import check_stroke, workspace_violations
@@ -50,9 +55,17 @@ class DemoRow:
     settling: float
     fk_disagreement: float
     bus: dict[str, int] | None
+    plant_error: float = math.nan  # max |tracker - FK(final q_a)| over x, y, z at the end [m] (plant="mujoco")
 
 
 _SCHEMAS = ("PINN", "analytic")
+
+
+def _mujoco_plant(robot: Robot) -> Any:
+    """The MuJoCo plant (imported only when asked for: MuJoCo is an optional extra)."""
+    from pkpmp.sim.plant import MujocoPlant
+
+    return MujocoPlant(robot)
 
 
 def _check_device(device: str) -> None:
@@ -138,15 +151,25 @@ def run_demo(
     recipe: str = "demo",
     print_fn: Callable[..., None] = print,
     force: bool = False,
+    plant: str = "none",
 ) -> Path:
     """Run the demo and return the output folder (see the module docstring).
 
+    Args:
+        plant: ``"mujoco"``: the fake drives move a MuJoCo model of the robot (``pip install "pkpmp[sim]"``).
+
     Raises:
-        PkpmpError: an unknown device or robot; :class:`~pkpmp.errors.OutputError` when ``out`` is a
+        PkpmpError: an unknown device, robot or plant; :class:`~pkpmp.errors.OutputError` when ``out`` is a
             file or holds files of the same names that pkpmp did not write (``force`` replaces them).
     """
     t_start = time.perf_counter()
     _check_device(device)
+    if plant not in ("none", "mujoco"):
+        raise ConfigError(f"plant {plant!r}: valid: 'none' (kinematic fake drives), 'mujoco'")
+    if plant == "mujoco":
+        from pkpmp.sim.mjcf_export import mujoco_module
+
+        mujoco_module()  # says what to install before anything trains
     out = Path(out)
     robot = robot_name if isinstance(robot_name, Robot) else load_robot(robot_name)
     targets = demo_targets(robot, seed)
@@ -185,7 +208,7 @@ def run_demo(
                 continue
             m = compute_metrics(res, analytic, schema=None if schema is analytic else schema, tracking_window=cfg.tau)
             x = fk_cross_check(robot, res)
-            bus = None
+            bus, plant_error = None, math.nan
             stem = f"{name.replace(' ', '')}_{sname}"
             write_csv(res, robot, out / f"trajectory_{stem}.csv", force=force)
             write_npz(res, robot, out / f"trajectory_{stem}.npz", force=force)
@@ -193,7 +216,13 @@ def run_demo(
                 plot_motion(res, robot, out / f"motion_{stem}.png", force=force)
                 if res.status[0] == "ok":
                     try:
-                        bus = stream_result(robot, res, channel=f"demo-{stem}").counts()
+                        machine = _mujoco_plant(robot) if plant == "mujoco" else None
+                        log = stream_result(robot, res, channel=f"demo-{stem}", plant=machine)
+                        bus = log.counts()
+                        if log.plant_pose is not None:
+                            xyz = [i for i, n in enumerate(robot.pose_names) if n in ("x", "y", "z")]
+                            rigid = solve_fk(robot, res.q_a[-1, 0].double().cpu().numpy()).pose  # what a rigid
+                            plant_error = float(np.abs(log.plant_pose - rigid)[xyz].max())  # machine reaches
                     except LimitError as e:  # the drives refuse it (too fast): said, not streamed
                         print_fn(f"bus refused {sname} to {name}: {e}")
                 motion_poses[f"final {name}"] = res.final_pose[0].cpu().numpy()
@@ -207,6 +236,7 @@ def run_demo(
                     float(m.settling_time[0]),
                     float(x.position_disagreement[0]),
                     bus,
+                    plant_error,
                 )
             )
     _plot_robot(robot, motion_poses, out / "robot_3d.png", force=force)
@@ -223,7 +253,7 @@ def run_demo(
 
     head = (
         f"{'schema':9s} {'target':9s} {'status':7s} {'final err':>10s} {'track MAE':>10s} {'settle':>7s} "
-        f"{'FK dp':>9s} {'bus sent/acked/lost':>20s}"
+        f"{'FK dp':>9s} {'bus sent/acked/lost':>20s}" + (f" {'plant dp':>9s}" if plant == "mujoco" else "")
     )
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -233,11 +263,18 @@ def run_demo(
         lines.append(
             f"{r.schema:9s} {r.target:9s} {status:7s} {r.final_error * s:10.2e} {r.tracking_mae * s:10.4f} "
             f"{settle:>7s} {r.fk_disagreement * 1e3:9.1e} {frames:>20s}"
+            + (f" {r.plant_error * 1e3:9.4f}" if plant == "mujoco" and np.isfinite(r.plant_error) else "")
         )
     table = "\n".join(lines)
     print_fn(
         f"\nPMP, K = {cfg.K:g}, dt = {cfg.dt * 1e3:g} ms, min-jerk {cfg.tau} s; errors in {unit}, "
         "FK dp in mm (CasADi FK of the target vs the PMP final pose)"
+        + (
+            "; plant dp in mm (MuJoCo's tracker at the end vs CasADi FK of the final set-points: gravity sag, "
+            "servo lag)"
+            if plant == "mujoco"
+            else ""
+        )  # fmt: skip
     )
     print_fn(table)
     elapsed = time.perf_counter() - t_start
@@ -259,7 +296,12 @@ def run_demo(
         "## PMP results",
         "",
         f"Errors in {unit}; final error = max |q_target - q_analytic(final pose)|;",
-        "tracking MAE over the 1.5 s reference; FK dp = CasADi FK of the target vs the final pose [mm].",
+        "tracking MAE over the 1.5 s reference; FK dp = CasADi FK of the target vs the final pose [mm]"
+        + (
+            "; plant dp = the MuJoCo plant's tracker at the end vs CasADi FK of the final set-points [mm]."
+            if plant == "mujoco"
+            else "."
+        ),
         "",
         "```",
         table,

@@ -176,9 +176,18 @@ def test_demo_runs_end_to_end(tmp_path, monkeypatch):
         assert (out / name).is_file(), name
     lines.clear()
     run_demo(
-        out=tmp_path / "demo", recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3), print_fn=lines.append
+        out=tmp_path / "demo",
+        recipe=RECIPES["quick"].with_overrides(n_samples=8000, epochs=3),
+        print_fn=lines.append,
+        plant="mujoco",
     )
-    assert "reused from cache" in "\n".join(lines)
+    text = "\n".join(lines)
+    assert "reused from cache" in text and "plant dp" in text
+    # the PINN rows streamed onto the MuJoCo plant: its tracker ends within 0.1 mm of where the final set-points put a
+    # rigid machine (the sag under the platform's weight is microns)
+    rows = [line.split() for line in text.splitlines() if line.startswith("PINN ") and "ok" in line.split()]
+    assert rows and all(0.0 < float(r[-1]) < 0.1 for r in rows), rows
+    assert "plant dp" in (tmp_path / "demo" / "report.md").read_text()
 
 
 def test_train_bad_input(tmp_path, capsys):

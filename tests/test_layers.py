@@ -35,7 +35,7 @@ ALLOWED: dict[str, set[str]] = {
     "sim": {"mechanism", "robot", "kinematics"},
     "viewer": {"mechanism", "robot", "kinematics", "pmp"},
     "paper": {"mechanism", "robot", "kinematics", "pmp"},
-    "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer"},
+    "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer", "sim"},
     "cli": {
         "mechanism",
         "robot",
