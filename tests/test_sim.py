@@ -339,3 +339,40 @@ def test_an_obstacle_in_the_path_stops_the_stream_on_the_following_error(tmp_pat
     assert main(["move", "stewart_sim", "--target-pose", "0", "0", "0.46", "0", "0", "0", "--out", str(tmp_path),
                  "--force", "--payload", "3"]) == 2  # fmt: skip
     assert "add --bus" in capsys.readouterr().err
+
+
+def test_the_descriptions_collision_geometry_exports_and_touches_obstacles_only(tmp_path):
+    """A five-bar whose cranks carry <collision> spheres and whose base carries a box: each becomes a MuJoCo geom at the
+    placement Pinocchio's GeometryModel gives it at home (1e-12 m); an obstacle through one sphere makes a contact
+    with it, and the robot's geoms never touch each other."""
+    import probes
+
+    from pkpmp.robot.collision import read_collision_geometry
+
+    sphere = '<collision><origin xyz="0.1 0 0"/><geometry><sphere radius="0.02"/></geometry></collision>'
+    box = '<collision><origin xyz="0 0 -0.03"/><geometry><box size="0.02 0.04 0.02"/></geometry></collision>'
+    urdf, yaml = probes.five_bar_urdf(collisions={"crank1": sphere, "crank2": sphere, "base": box})
+    (tmp_path / "fb.yaml").write_text(yaml)
+    (tmp_path / "fb.urdf").write_text(urdf)
+    robot = load_robot(tmp_path / "fb.urdf", home={k: float(v) for k, v in probes.FIVE_BAR_HOME.items()})
+    geometry = read_collision_geometry(robot.model, robot.urdf_xml, robot.source)
+    gdata = pin.GeometryData(geometry.model)
+    pin.updateGeometryPlacements(robot.model, robot.model.createData(), geometry.model, gdata, robot.home_q)
+    export = export_mjcf(robot, gravity=False)
+    assert any("collision geometry on base, crank1, crank2" in n for n in export.notes), export.notes
+    model = mujoco.MjModel.from_xml_string(export.text)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.ncon == 0  # the cranks' spheres overlap the base box at home: the robot does not collide with itself
+    for k, o in enumerate(geometry.model.geometryObjects):
+        g = model.geom(f"collision_{k}_{o.name}").id
+        assert np.abs(data.geom_xpos[g] - gdata.oMg[k].translation).max() < 1e-12
+        assert np.abs(data.geom_xmat[g].reshape(3, 3) - gdata.oMg[k].rotation).max() < 1e-12
+    on_crank1 = [o.parentJoint for o in geometry.model.geometryObjects].index(robot.model.getJointId("mot1"))
+    centre = gdata.oMg[on_crank1].translation
+    touching = export_mjcf(robot, gravity=False, obstacles=((tuple(centre + [0.0, 0.0, 0.025]), (0.01, 0.01, 0.01)),))
+    model = mujoco.MjModel.from_xml_string(touching.text)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    pairs = {tuple(sorted((model.geom(c.geom1).name, model.geom(c.geom2).name))) for c in data.contact}
+    assert len(pairs) == 1 and "obstacle0" in next(iter(pairs)) and "crank1" in str(pairs), pairs

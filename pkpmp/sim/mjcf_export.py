@@ -35,8 +35,12 @@ What is written, from the robot's Pinocchio model (so every description pkpmp re
   ``ref^-1 * out``, ``x y z roll pitch yaw``); a rigid child body ``tool`` at the output frame carrying a
   force and a torque sensor at its site (a sensor on a body loaded only through equality constraints reads
   0, so the tool hangs off the output body through the tree);
+- **collision geometry**: the description's own ``<collision>`` elements (primitives, STL/OBJ meshes) as geoms on
+  their bodies, and the tool's sphere: they touch obstacles (``contype`` 2 against the obstacles' ``conaffinity``
+  2), never each other (pkpmp's clearance limits keep the links apart); pkpmp's generated capsules are not
+  exported;
 - **options**: ``integrator="implicitfast"``, ``timestep``, gravity ``-z`` of the base (off with
-  ``gravity=False``), no contacts between the robot's own bodies (``contype``/``conaffinity`` 0 on its geoms).
+  ``gravity=False``).
 
 Facts relied on (MuJoCo 4.1, measured): a moving body of zero mass is refused at compile time ("mass and
 inertia of moving bodies must be larger than mjMINVAL"); site-based ``connect`` and ``weld`` constrain the two
@@ -58,6 +62,7 @@ from pkpmp.errors import ConfigError, PkpmpError
 from pkpmp.mechanism.joints import axes_meet, body_name, joint_axis_local, joint_kind
 from pkpmp.mechanism.spherical import spherical_candidates
 from pkpmp.outputs import atomic_write
+from pkpmp.robot.collision import read_collision_geometry
 from pkpmp.robot.description import Robot
 from pkpmp.robot.importing import MASSLESS_KG
 from pkpmp.validation import number, vector
@@ -184,7 +189,7 @@ def export_mjcf(
     world = ET.SubElement(root, "worldbody")
     for k, (box_centre, box_half) in enumerate(obstacles):
         ET.SubElement(world, "geom", name=f"obstacle{k}", type="box", pos=_num(box_centre), size=_num(box_half),
-                      contype="1", conaffinity="1", rgba="0.8 0.5 0.2 0.5", solref=_num(defaults.solref),
+                      **_OBSTACLE_BITS, rgba="0.8 0.5 0.2 0.5", solref=_num(defaults.solref),
                       solimp=_num(defaults.solimp))  # fmt: skip  # a stiff surface: contacts as tight as closures
     bodies: dict[int, ET.Element] = {0: world}
     defaulted: list[str] = []
@@ -263,6 +268,8 @@ def export_mjcf(
     if robot.limits.balls:
         notes.append("ball-joint cones are not MuJoCo limits (pkpmp checks them): the ball joints are free")
 
+    notes.extend(_collision_geoms(robot, root, bodies, skipped, defaults))
+
     # sites: closure frames, the output and its reference
     sites: dict[str, str] = {}
 
@@ -286,8 +293,8 @@ def export_mjcf(
     _pose_attrs(tool, fo.placement)
     tool_inertial = ET.SubElement(tool, "inertial", pos="0 0 0", mass=_num(1e-3), diaginertia=_num([1e-8] * 3))
     ET.SubElement(tool, "site", name="tool_site")
-    ET.SubElement(tool, "geom", name="tool_geom", type="sphere", size="0.01", contype="1", conaffinity="1",
-                  rgba="0.2 0.6 0.9 1", solref=_num(defaults.solref), solimp=_num(defaults.solimp))  # fmt: skip
+    ET.SubElement(tool, "geom", name="tool_geom", type="sphere", size="0.01", **_ROBOT_BITS, rgba="0.2 0.6 0.9 1",
+                  solref=_num(defaults.solref), solimp=_num(defaults.solimp))  # fmt: skip
 
     # servos (gains set below, once the model's inertia is known)
     act = ET.SubElement(root, "actuator")
@@ -327,6 +334,59 @@ def export_mjcf(
                       actuators=tuple(el.get("name", "") for el, _ in servos))  # fmt: skip
 
 
+#: the collision bits: the robot's geoms (and the tool's) collide with obstacles only
+_ROBOT_BITS = {"contype": "2", "conaffinity": "0"}
+_OBSTACLE_BITS = {"contype": "1", "conaffinity": "2"}
+_MESH_FORMATS = (".stl", ".obj", ".msh")
+
+
+def _collision_geoms(
+    robot: Robot, root: ET.Element, bodies: dict[int, ET.Element], skipped: set[int], defaults: ExportDefaults
+) -> list[str]:
+    """The description's own ``<collision>`` geometry (:func:`~pkpmp.robot.collision.read_collision_geometry`) as
+    geoms on their bodies: box, cylinder, sphere and capsule as MuJoCo primitives, a mesh (STL, OBJ) as a mesh asset
+    (MuJoCo collides with its convex hull); they touch obstacles, not each other. Returns the notes."""
+    import coal
+
+    geometry = read_collision_geometry(robot.model, robot.urdf_xml, robot.source)
+    notes = list(geometry.notes)
+    left_out: list[str] = []
+    meshes = 0
+    asset = None
+    for k, o in enumerate(geometry.model.geometryObjects):
+        g, body = o.geometry, bodies.get(o.parentJoint) if o.parentJoint not in skipped else None
+        attrs: dict[str, str] = {}
+        if isinstance(g, coal.Box):
+            attrs = {"type": "box", "size": _num(g.halfSide)}
+        elif isinstance(g, coal.Sphere):
+            attrs = {"type": "sphere", "size": _num(g.radius)}
+        elif isinstance(g, coal.Cylinder | coal.Capsule):
+            attrs = {"type": "cylinder" if isinstance(g, coal.Cylinder) else "capsule",
+                     "size": _num([g.radius, g.halfLength])}  # fmt: skip
+        elif o.meshPath and o.meshPath.lower().endswith(_MESH_FORMATS):
+            if asset is None:
+                asset = ET.Element("asset")
+                root.insert(list(root).index(root.find("worldbody")), asset)  # type: ignore[arg-type]
+            name = f"collision_mesh{k}"
+            ET.SubElement(asset, "mesh", name=name, file=o.meshPath, scale=_num(o.meshScale))
+            attrs = {"type": "mesh", "mesh": name}
+            meshes += 1
+        if body is None or not attrs:
+            left_out.append(f"{o.name} ({'on a merged ball link' if body is None else type(g).__name__})")
+            continue
+        el = ET.SubElement(body, "geom", name=f"collision_{k}_{o.name}", **attrs, **_ROBOT_BITS, rgba="0.5 0.7 0.5 0.6",
+                           solref=_num(defaults.solref), solimp=_num(defaults.solimp))  # fmt: skip
+        _pose_attrs(el, o.placement)
+    if geometry.links:
+        notes.append(
+            f"the description's collision geometry on {', '.join(geometry.links)} as geoms that touch obstacles"
+            + (f" ({meshes} mesh(es): MuJoCo collides with their convex hulls)" if meshes else "")
+        )
+    if left_out:
+        notes.append(f"collision geometry not exported: {', '.join(left_out)}")
+    return notes
+
+
 def _ball_triples(robot: Robot) -> dict[int, tuple[int, int, int]]:
     """Third joint -> the three joints of each chain of revolutes meeting in a point whose first two links are
     massless and carry no frame pkpmp uses (a CAD ball joint), with no actuator, held or pose-chain joint among
@@ -349,11 +409,12 @@ def _ball_triples(robot: Robot) -> dict[int, tuple[int, int, int]]:
 
 def _actuator_inertia(text: str, joints: list[str]) -> np.ndarray:
     """``(n_act,)`` the closed mechanism's inertia at ``qpos0`` seen by each actuator joint: a unit generalized force
-    on that joint alone, gravity off, no actuator force: ``1 / qacc`` of that joint (constrained forward dynamics)."""
+    on that joint alone, gravity off, no actuator force, no contact (an obstacle at home is not the mechanism's
+    inertia): ``1 / qacc`` of that joint (constrained forward dynamics)."""
     mujoco = mujoco_module()
     model = mujoco.MjModel.from_xml_string(text)
     model.opt.gravity[:] = 0.0
-    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION | mujoco.mjtDisableBit.mjDSBL_CONTACT
     data = mujoco.MjData(model)
     out = np.empty(len(joints))
     for k, name in enumerate(joints):
