@@ -133,10 +133,20 @@ def test_mujoco_as_the_fourth_solver_agrees_within_a_micrometre(name):
 
 @needs_external
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["robot_delta", "cassie_like", "wl16_like"])
+@pytest.mark.parametrize(
+    "name",
+    ["robot_delta", "cassie_like", "wl16_like", "digit_like", "talos_like", "5bar_linkage", "5bar_linkage_iso3d",
+     "5bar_linkage_iso6d"],
+)  # fmt: skip
 def test_imported_gepetto_robots_export_and_agree(name):
+    """Every Gepetto robot pkpmp loads (kangaroo_like and disney_like it refuses, with reasons) exports and MuJoCo
+    agrees within 1 um; the 5bar_linkage's description gives two links 6.5e5 kg and its drives 1 N m: the export
+    says its servos saturate (the fourth solver runs without force limits, the plant with them)."""
     robot = load_robot(GEPETTO / name / "robot.urdf")
     solver = MujocoSolver(robot)
+    if name == "5bar_linkage":
+        assert any("the description gives sphere 6.54e+05 kg" in n for n in solver.export.notes)
+        assert sum("the plant's servo saturates" in n for n in solver.export.notes) == 2
     poses = sample_workspace(robot, 2, seed=1)
     for T, q in zip(poses, geometric_schema(robot).q_a(torch.as_tensor(poses)).numpy()):
         res = solver.solve(q)

@@ -319,6 +319,19 @@ def export_mjcf(
         kp = kv / defaults.lag_time
         el.set("gainprm", _num(kp))
         el.set("biasprm", _num([-kp * off, -kp, -kv]))
+    for a, dl, inertia in zip(robot.actuators, robot.limits.drives, m_eff):
+        accel = dl.effort / (inertia * (1.0 + defaults.armature_ratio))
+        if accel < 1.0:  # the drive can hardly move what the description says it carries
+            unit = ("N", "kg", "m/s^2") if a.kind == "prismatic" else ("N m", "kg m^2", "rad/s^2")
+            notes.append(
+                f"actuator {a.joint}: its effort limit {dl.effort:g} {unit[0]} accelerates the {inertia:.3g} {unit[1]} "
+                f"it moves at home (with armature) by only {accel:.3g} {unit[2]}: the plant's servo saturates (check "
+                "the description's masses and effort limits)"
+            )
+    heavy = [(body_name(m, j), m.inertias[j].mass) for j in range(1, m.njoints) if m.inertias[j].mass > 1e3]
+    if heavy:
+        notes.append("the description gives " + ", ".join(f"{n} {w:.3g} kg" for n, w in heavy[:4])
+                     + " (exported as given; a CAD density in the wrong unit?)")  # fmt: skip
     notes.append(
         f"servos: first-order lag {defaults.lag_time * 1e3:g} ms for the inertia each actuator moves at home "
         f"({' '.join(f'{x:.3g}' for x in m_eff)} kg or kg m^2) plus the drive's armature "
@@ -349,7 +362,7 @@ def _collision_geoms(
     import coal
 
     geometry = read_collision_geometry(robot.model, robot.urdf_xml, robot.source)
-    notes = list(geometry.notes)
+    notes = [n.replace("; generated capsules are used for those links", " (not exported)") for n in geometry.notes]
     left_out: list[str] = []
     meshes = 0
     asset = None

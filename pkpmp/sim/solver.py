@@ -5,8 +5,9 @@ Each solve starts from the assembled home (``qpos0``), moves the servos' set-poi
 paper's minimum-jerk profile over :data:`RAMP` s (a step would saturate the drives' force limits and excite the
 mechanism), then holds them until the pose moves less than :data:`SETTLED` per :data:`CHECK_EVERY` s (or
 :data:`MAX_HOLD` s). With ``q_a`` consistent with the closures no force is left at rest, so what remains is
-MuJoCo's own: its soft equality constraints (``solref``/``solimp`` of the export) and the settling. The tests hold
-it to 1 um and 1 urad of pkpmp's forward kinematics on every bundled robot and example.
+MuJoCo's own: its soft equality constraints (``solref``/``solimp`` of the export) and the settling. The servos'
+force limits are off (a kinematic check; the plant keeps them). The tests hold it to 1 um and 1 urad of pkpmp's
+forward kinematics on every bundled robot and example.
 """
 
 from __future__ import annotations
@@ -84,6 +85,10 @@ class MujocoSolver(MujocoRobot):
 
     def __init__(self, robot: Robot, defaults: ExportDefaults = EXPORT_DEFAULTS):
         super().__init__(robot, gravity=False, defaults=defaults)
+        # A kinematic check: the servos' force limits off (the plant keeps them). Measured: the Gepetto 5bar_linkage
+        # (links of 25 kg and 6.5e5 kg in its description, drives of 1 N m) never settles with them, and agrees to
+        # 1e-14 m without.
+        self.model.actuator_forcelimited[:] = 0
 
     def solve(self, q_a: Any) -> MujocoSolve:
         """Settle at actuator coordinates ``q_a`` [m or rad] (module docstring).
