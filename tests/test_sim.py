@@ -386,3 +386,20 @@ def test_the_descriptions_collision_geometry_exports_and_touches_obstacles_only(
     mujoco.mj_forward(model, data)
     pairs = {tuple(sorted((model.geom(c.geom1).name, model.geom(c.geom2).name))) for c in data.contact}
     assert len(pairs) == 1 and "obstacle0" in next(iter(pairs)) and "crank1" in str(pairs), pairs
+
+
+@pytest.mark.slow  # a 6 s move onto the plant each
+@pytest.mark.parametrize(
+    "robot, target",
+    [("delta_rotary", ["0.05", "-0.03", "-0.75"]), ("five_bar", ["0.01", "-0.21"]),
+     pytest.param("gepetto/robot_delta", ["0.002", "-0.041"], marks=needs_external)],
+)  # fmt: skip
+def test_move_over_the_bus_onto_the_plant_on_other_kinds_of_robot(robot, target, tmp_path, capsys):
+    """The issue's move on a rotary Delta, a planar five-bar and an imported Gepetto robot: every set-point acked,
+    the tracker ends within 0.1 mm of the target (the sag under gravity: tens of um)."""
+    spec = str(GEPETTO.parent / robot / "robot.urdf") if robot.startswith("gepetto/") else robot
+    assert main(["move", spec, "--target-pose", *target, "--bus", "--plant", "mujoco", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "lost 0, not sent 0" in out and "plant: of which gravity" in out
+    diff = [line for line in out.splitlines() if line.startswith("plant: difference")][0].split()[2:]
+    assert max(abs(float(v)) for v in diff[1::2]) < 0.1, diff  # mm
