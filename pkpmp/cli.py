@@ -118,16 +118,39 @@ def _cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     curve = [out.parent / f"{out.stem}_curve.csv", out.parent / f"{out.stem}_curve.png"]
     check_writable([out, *curve], force=args.force)  # before the training, not after it
+    if args.learn_geometry and (args.model != "pinn" or not args.data):
+        from pkpmp.errors import ConfigError
+
+        raise ConfigError("--learn-geometry trains the PINN's geometry from measured pairs: use --model pinn and "
+                          "--data PAIRS.csv (x,y,z,roll,pitch,yaw [m, rad], q1..qn)")  # fmt: skip
     robot = _load(args)
     data = load_measured(robot, args.data) if args.data else None
-    recipe = RECIPES[args.recipe].with_overrides(epochs=args.epochs, n_samples=args.samples)
-    result = train_schema(robot, build_model(robot, args.model, seed=args.seed), recipe, data=data, seed=args.seed)
-    path = save_schema(result, out, force=args.force)
-    csv, png = write_curve(result, path.parent, stem=path.stem + "_curve", force=args.force)
     scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
+    if args.learn_geometry:
+        from pkpmp.learn.geometry import train_geometry_schema
+
+        assert data is not None
+        result = train_geometry_schema(robot, data, seed=args.seed, residual_epochs=args.epochs or 600)
+        fit = result.extra["geometry"]
+        extra = {"geometry": {"names": list(fit.names), "values_m": fit.values.tolist(), "sigma_m": fit.sigma.tolist(),
+                              "rms_before_m": fit.rms_before, "rms_after_m": fit.rms_after}}  # fmt: skip
+        path = save_schema(result, out, extra=extra, force=args.force)
+        print(f"learned geometry: {len(fit.names)} parameters (anchor, pivot, zero of each leg); RMS residual "
+              f"{fit.rms_before * 1e6:.1f} -> {fit.rms_after * 1e6:.2f} um over {len(data)} pairs; largest: "
+              + "; ".join(fit.summary()))  # fmt: skip
+        kept, alone = result.extra["residual_kept"], result.extra["geometric_val_rmse"] * 1e6
+        with_it = f", {result.val_rmse * 1e6:.2f} um with it ({result.extra['residual_epochs']} epochs)" if kept else ""
+        print(f"residual network: {'kept' if kept else 'left at zero'} (held-out RMSE {alone:.2f} um with geometry "
+              f"alone{with_it})")  # fmt: skip
+    else:
+        recipe = RECIPES[args.recipe].with_overrides(epochs=args.epochs, n_samples=args.samples)
+        model = build_model(robot, args.model, seed=args.seed)
+        result = train_schema(robot, model, recipe, data=data, seed=args.seed)
+        path = save_schema(result, out, force=args.force)
+    csv, png = write_curve(result, path.parent, stem=path.stem + "_curve", force=args.force)
     jrel = "n/a (measured data)" if result.J_rel_error is None else f"{result.J_rel_error:.2e}"
     print(
-        f"trained {args.model} on {result.data_source} in {result.seconds:.1f} s: validation RMSE "
+        f"trained {result.model.kind} on {result.data_source} in {result.seconds:.1f} s: validation RMSE "
         f"{result.val_rmse * scale:.4f} {unit}, max {result.val_max * scale:.4f} {unit}, J_inv rel error {jrel}"
     )
     print(f"checkpoint {path}\ncurve      {csv}, {png}")
@@ -745,6 +768,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--model", choices=["ann", "pinn", "legwise"], default="pinn")
     t.add_argument("--recipe", choices=["paper", "default", "demo", "quick"], default="default")
     t.add_argument("--data", help="measured pairs (.csv or .npz) instead of self-supervised labels")
+    t.add_argument("--learn-geometry", action="store_true",
+                   help="with --model pinn --data: learn the legs' anchors, pivots and zeros first, then a residual "
+                        "network for what geometry leaves (length legs: Stewart / SPS platforms); --epochs: the "
+                        "residual's most epochs (default 600)")  # fmt: skip
     t.add_argument("--epochs", type=int, help="override the recipe's epochs")
     t.add_argument("--samples", type=int, help="override the recipe's number of poses")
     t.add_argument("--seed", type=int, default=0)

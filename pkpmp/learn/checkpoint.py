@@ -157,7 +157,7 @@ def load_schema(path: str | Path, robot: Robot) -> LearnedSchema:
     model = build_model(robot, arch["kind"], hidden=tuple(arch["hidden"]))
     # The normalisation buffers are computed from the robot (strokes, workspace, output points): stored ones
     # that disagree would silently replace this robot's strokes or workspace with someone else's.
-    for name, built in model.state_dict().items():
+    for name, built in model.named_buffers():  # buffers only: a learned geometry's parameters are learned
         if name.startswith("net.") or name not in state:
             continue
         stored = state[name]

@@ -16,6 +16,10 @@ transform layer's own Jacobian (3x cheaper per PMP step; tests prove both equal)
   shared by all legs, fed each leg's anchor vector ``P_g,i - B_i`` expressed in that leg's
   mount frame and a one-hot leg identity, so every leg learns from every sample and
   leg-specific deviations (calibration) stay learnable.
+- :class:`GeometryPINNSchema` -- the PINN with **learnable geometry**: the transform layer places learned
+  output-body points, the actuator coordinate is analytic in learned base pivots and actuator zeros, and a
+  residual network (initialised at zero) learns only what geometry cannot explain; trained from measured pairs
+  by :func:`pkpmp.learn.geometry.train_geometry_schema` (geometry first, then the residual).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ __all__ = [
     "ANNSchema",
     "PINNSchema",
     "LegwiseSchema",
+    "GeometryPINNSchema",
     "MODELS",
     "build_model",
 ]
@@ -395,15 +400,151 @@ class LegwiseSchema(_AnchorSchema):
         return kernel
 
 
+class GeometryPINNSchema(_AnchorSchema):
+    """The PINN with learnable geometry (length legs: Stewart / SPS platforms)::
+
+        q_a,i = (l0_i + dl_i) + s_i L_i + r_i net(L_i, P_g, e_i),   L_i = |P_i(T) - (B_i + dB_i)|,
+        P_i(T) = t(T) + R(T) (A_i + dA_i)
+
+    ``A_i`` (output frame), ``B_i`` (reference frame), ``l0_i``, ``s_i``: each leg's anchor, pivot, length base and
+    sign as the closed form reads them from the description (:mod:`pkpmp.kinematics.legs`); ``dA``, ``dB``, ``dl``
+    the learned geometry (parameters ``d_anchor``, ``d_pivot``, ``d_zero``, zero at start); ``P_i(T)`` placed by the
+    transform layer (:meth:`~pkpmp.learn.transform.TransformLayer.place`). The residual is one network shared by
+    the legs (as the leg-wise schema's), fed each leg's own length ``L_i``, all placed anchors ``P_g`` (normalised)
+    and the leg's one-hot identity ``e_i``: an actuator's own errors (a screw's lead error is a function of its
+    length, a compliance of the load the pose puts on it) with every leg's samples teaching every leg. ``r_i =
+    1e-3`` x the stroke scales it; its last layer starts at zero, so a fresh model *is* the geometric schema.
+    float64 throughout (micrometres on a half-metre machine).
+
+    Raises:
+        PkpmpError: a robot whose legs are not all length legs (the message says what is supported).
+    """
+
+    kind = "pinn_geometry"
+    anchor0: torch.Tensor
+    pivot0: torch.Tensor
+    base0: torch.Tensor
+    sign: torch.Tensor
+    r_span: torch.Tensor
+    p_mean: torch.Tensor
+    p_std: torch.Tensor
+    l_mean: torch.Tensor
+    l_std: torch.Tensor
+    leg_id: torch.Tensor
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (32, 32)):
+        from pkpmp.errors import KinematicsError
+        from pkpmp.kinematics.closed_form import ClosedFormKinematics
+
+        try:
+            geometry = ClosedFormKinematics(robot).geometry
+        except KinematicsError as e:
+            raise PkpmpError(f"learnable geometry needs the closed form's leg geometry; {robot.name}: {e}") from None
+        if any(g.kind != "length" for g in geometry):
+            raise PkpmpError(
+                f"learnable geometry is implemented for length legs (Stewart / SPS platforms: q_a from |P - B|); "
+                f"{robot.name}'s legs are {sorted({g.kind for g in geometry})}: train 'pinn' without it, or calibrate "
+                "the geometry (pkpmp calibrate)"
+            )
+        super().__init__(robot, hidden, "direct")
+        f64 = torch.float64
+        n = len(geometry)
+        self.register_buffer("anchor0", torch.as_tensor(np.array([g.anchor for g in geometry]), dtype=f64))
+        self.register_buffer("pivot0", torch.as_tensor(np.array([g.pivot for g in geometry]), dtype=f64))
+        self.register_buffer("base0", torch.as_tensor([g.length_base for g in geometry], dtype=f64))
+        self.register_buffer("sign", torch.as_tensor([g.length_sign for g in geometry], dtype=f64))
+        self.register_buffer("r_span", 1e-3 * self.q_span.double())
+        self.register_buffer("leg_id", torch.eye(n, dtype=f64))
+        self.d_anchor = nn.Parameter(torch.zeros(n, 3, dtype=f64))
+        self.d_pivot = nn.Parameter(torch.zeros(n, 3, dtype=f64))
+        self.d_zero = nn.Parameter(torch.zeros(n, dtype=f64))
+        with torch.no_grad():
+            P = self.transform.place(torch.as_tensor(_workspace_grid(robot), dtype=f64), self.anchor0)
+            length = torch.linalg.vector_norm(P - self.pivot0, dim=-1)
+            P = P.reshape(len(P), -1)
+        self.register_buffer("p_mean", P.mean(0))
+        self.register_buffer("p_std", P.std(0).clamp_min(1e-6))
+        self.register_buffer("l_mean", length.mean(0))
+        self.register_buffer("l_std", length.std(0).clamp_min(1e-6))
+        self.net = mlp(*self.network_io(robot), self.hidden)
+        with torch.no_grad():
+            self.net[-1].weight.zero_()
+            self.net[-1].bias.zero_()
+        self.double()
+
+    @classmethod
+    def network_io(cls, robot: Robot) -> tuple[int, int]:
+        return 1 + 4 * robot.n_act, 1
+
+    @property
+    def geometry_parameters(self) -> list[nn.Parameter]:
+        """The learned geometry: ``d_anchor`` (n, 3) [m, output frame], ``d_pivot`` (n, 3) [m, reference frame],
+        ``d_zero`` (n,) [m]."""
+        return [self.d_anchor, self.d_pivot, self.d_zero]
+
+    def network_parameters(self) -> list[nn.Parameter]:
+        return list(self.net.parameters())
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.from_anchors(self.transform.place(pose, self.anchor0 + self.d_anchor))
+
+    def _inputs(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The legs' vectors ``P - B``, lengths, and the residual network's inputs ``(..., n, 1 + 4 n)``."""
+        d = P - (self.pivot0 + self.d_pivot)
+        length = torch.linalg.vector_norm(d, dim=-1)
+        n = P.shape[-2]
+        shared = ((P.flatten(-2) - self.p_mean) / self.p_std).unsqueeze(-2).expand(*P.shape[:-2], n, 3 * n)
+        ids = self.leg_id.expand(*P.shape[:-2], n, n)
+        return d, length, torch.cat([((length - self.l_mean) / self.l_std).unsqueeze(-1), shared, ids], -1)
+
+    def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
+        """``q_a`` from the placed (learned) anchors ``P (..., n, 3)``."""
+        _, length, x = self._inputs(P)
+        return self.base0 + self.d_zero + self.sign * length + self.r_span * self.net(x).squeeze(-1)
+
+    def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_a`` and ``dq_a/dP (..., n_act, n, 3)``: each leg's length on its own anchor, and the residual's on its
+        leg's length and on every anchor."""
+        d, length, x = self._inputs(P)
+        n = P.shape[-2]
+        z, dz = mlp_with_jacobian(mlp_params(self.net), x)  # (..., n, 1), (..., n, 1, 1 + 4 n)
+        dz = dz[..., 0, :]
+        u = d / length.unsqueeze(-1)  # dL_i/dP_i
+        eye = torch.eye(n, dtype=P.dtype, device=P.device)
+        own = eye.unsqueeze(-1) * u.unsqueeze(-3)  # (..., n, n, 3): leg i on anchor i
+        shared = (dz[..., 1 : 1 + 3 * n] / self.p_std).reshape(*dz.shape[:-1], n, 3)
+        dres = (dz[..., :1] / self.l_std.unsqueeze(-1)).unsqueeze(-1) * own + shared
+        q = self.base0 + self.d_zero + self.sign * length + self.r_span * z.squeeze(-1)
+        return q, self.sign.unsqueeze(-1).unsqueeze(-1) * own + self.r_span.unsqueeze(-1).unsqueeze(-1) * dres
+
+    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        if create_graph or not self.transform.prismatic_first:
+            return LearnedSchema.q_a_and_J_inv(self, pose, create_graph)
+        x = pose.detach().to(self._model_dtype())
+        with torch.no_grad():
+            P, dP = self.transform.forward_with_jacobian(x, anchors=self.anchor0 + self.d_anchor)
+            q, dq_dP = self.from_anchors_with_jacobian(P)
+            J = torch.einsum("...anc,...ncp->...ap", dq_dP, dP)
+        return q.to(pose.dtype), J.to(pose.dtype)
+
+    def pose_kernel(self) -> PoseKernel:
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            q, J = self.q_a_and_J_inv(torch.as_tensor(T, dtype=torch.float64)[None])
+            return q[0].cpu().numpy(), J[0].cpu().numpy()
+
+        return kernel
+
+
 def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:
     """The fixed poses the normalisation statistics are computed on (seed 12345, not the training seed)."""
     return sample_workspace(robot, n, seed=12345)
 
 
-MODELS: dict[str, type[ANNSchema] | type[PINNSchema] | type[LegwiseSchema]] = {
+MODELS: dict[str, type[ANNSchema] | type[PINNSchema] | type[LegwiseSchema] | type[GeometryPINNSchema]] = {
     "ann": ANNSchema,
     "pinn": PINNSchema,
     "legwise": LegwiseSchema,
+    "pinn_geometry": GeometryPINNSchema,
 }
 
 

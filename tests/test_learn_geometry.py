@@ -1,0 +1,87 @@
+"""The PINN with learnable geometry: a fresh model is the closed form, its chain-rule Jacobian is autograd's, and
+trained from pairs measured on a simulated true robot it matches that robot's leg lengths (the truth, not the
+measurements) at fresh poses within micrometres."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pkpmp.calibration.truth import simulated_truth
+from pkpmp.cli import main
+from pkpmp.errors import PkpmpError
+from pkpmp.kinematics import ClosedFormKinematics
+from pkpmp.kinematics.sampling import sample_workspace
+from pkpmp.learn import build_model, load_schema
+from pkpmp.learn.data import Dataset
+from pkpmp.learn.geometry import train_geometry_schema
+from pkpmp.robot.loader import load_robot
+
+
+@pytest.mark.parametrize("name", ["stewart_sim", "sps6_prototype", "cad_hexapod"])
+def test_a_fresh_geometry_pinn_is_the_closed_form_and_its_jacobian_is_autograds(name):
+    robot = load_robot(name)
+    model = build_model(robot, "pinn_geometry")
+    T = torch.as_tensor(sample_workspace(robot, 30, seed=3))
+    q, J = ClosedFormKinematics(robot).q_a_and_J_inv(T)
+    q_m, J_m = model.q_a_and_J_inv(T)
+    assert float((q - q_m).abs().max()) < 1e-12 and float((J - J_m).abs().max()) < 1e-12
+    with torch.no_grad():  # any weights and geometry: the chain rule (inference) against autograd (training)
+        for p in model.parameters():
+            p.add_(1e-3 * torch.randn_like(p) if p.dim() < 2 or p.shape[-1] == 3 else 0.1 * torch.randn_like(p))
+    q_c, J_c = model.q_a_and_J_inv(T)
+    q_g, J_g = (x.detach() for x in model.q_a_and_J_inv(T, create_graph=True))
+    assert float((q_c - q_g).abs().max()) < 1e-13 and float((J_c - J_g).abs().max()) < 1e-12
+    kernel = model.pose_kernel()
+    q_k, J_k = kernel(T[0].numpy())
+    assert np.abs(q_k - q_c[0].numpy()).max() < 1e-13 and np.abs(J_k - J_c[0].numpy()).max() < 1e-13
+
+
+def test_learned_geometry_matches_the_true_robot_within_five_micrometres():
+    """The issue's target: the true Stewart platform of the calibration benchmark (seed 0: centres +-2 mm, zeros
+    +-1 mm, tilts +-2 mrad), 200 pairs with 10 um / 20 urad tracker noise: leg lengths within 5 um RMS of the truth
+    at 200 fresh poses (the nominal model is off by a millimetre)."""
+    torch.set_num_threads(1)
+    robot = load_robot("stewart_sim")
+    truth = simulated_truth(robot, seed=0)
+    poses, q = truth.measure(200, seed=1)
+    result = train_geometry_schema(robot, Dataset(torch.as_tensor(poses), torch.as_tensor(q), None, "truth"))
+    T = sample_workspace(robot, 200, seed=99)
+    truth_q = truth.true_q_a(T)
+    rms = lambda a: float(np.sqrt(np.mean((a - truth_q) ** 2)))  # noqa: E731
+    nominal = rms(ClosedFormKinematics(robot).q_a(torch.as_tensor(T)).numpy())
+    learned = rms(result.model.q_a(torch.as_tensor(T)).detach().numpy())
+    assert nominal > 5e-4 and learned < 5e-6, (nominal, learned)
+    fit = result.extra["geometry"]
+    assert fit.rms_after < 2e-5 < fit.rms_before and np.all(fit.sigma > 0) and len(fit.names) == 42
+
+
+@pytest.mark.slow  # trains, then a PMP move with the checkpoint
+def test_train_learn_geometry_from_a_csv_then_move_with_the_checkpoint(tmp_path, capsys):
+    """``pkpmp train stewart_sim --model pinn --data PAIRS.csv --learn-geometry --out p.pt`` on pairs measured from
+    a perturbed robot (pkpmp.calibration.truth, seed 0), then ``pkpmp move --schema p.pt``; the checkpoint loads
+    back as the same schema; without --data it is refused, and a robot without length legs is refused."""
+    robot = load_robot("stewart_sim")
+    truth = simulated_truth(robot, seed=0)
+    poses, q = truth.measure(200, seed=1)
+    csv = tmp_path / "pairs.csv"
+    header = ",".join([*robot.pose_names, *[f"q{i + 1}" for i in range(robot.n_act)]])
+    np.savetxt(csv, np.hstack([poses, q]), delimiter=",", header=header, comments="", fmt="%.12g")
+    ckpt = tmp_path / "p.pt"
+    args = ["train", "stewart_sim", "--model", "pinn", "--data", str(csv), "--learn-geometry", "--out", str(ckpt)]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "learned geometry: 42 parameters" in out and "trained pinn_geometry" in out
+    model = load_schema(ckpt, robot)
+    T = torch.as_tensor(sample_workspace(robot, 50, seed=7))
+    again = train_geometry_schema(robot, Dataset(torch.as_tensor(poses), torch.as_tensor(q), None, "truth"))
+    assert float((model.q_a(T) - again.model.q_a(T)).abs().max()) < 1e-9  # the CSV's 12 digits
+    assert float(np.sqrt(np.mean((model.q_a(T).detach().numpy() - truth.true_q_a(T.numpy())) ** 2))) < 5e-6
+    move = ["move", "stewart_sim", "--schema", str(ckpt), "--target-pose", "0.01", "0", "0.46", "0", "2", "0"]
+    assert main([*move, "--out", str(tmp_path / "m")]) == 0
+    assert "status ok" in capsys.readouterr().out
+    assert main(["train", "stewart_sim", "--learn-geometry", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "--data PAIRS.csv" in capsys.readouterr().err
+    with pytest.raises(PkpmpError, match="length legs"):
+        build_model(load_robot("delta_rotary"), "pinn_geometry")
