@@ -6,7 +6,8 @@ encoder zeros +-1 mm or mrad, tilts +-2 mrad) and measured at workspace poses wi
 amplitude (lead 0.1 m) and a compliance of 2e-7 m/N under a 50 kg payload (about 20 um), measured at more
 poses (800: what a scan on the bus collects in a minute; 200 do not separate a compliance from geometry on
 sps6_prototype, whose compliance is 31 um per leg and largely representable by geometry). Every method sees
-the same pairs; the held-out error is measured against the truth at 200 fresh poses (noise-free,
+the same pairs (the PINN with learnable geometry too, on the length-leg robots); the held-out error is measured
+against the truth at 200 fresh poses (noise-free,
 including the non-geometric errors), the parameter error against the true values.
 
     python benchmarks/calibration.py [--poses 200] [--poses-non-geometric 800] [--epochs 60]
@@ -31,6 +32,7 @@ from pkpmp.kinematics import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
 from pkpmp.learn import RECIPES, build_model, train_schema
 from pkpmp.learn.data import Dataset
+from pkpmp.learn.geometry import train_geometry_schema
 from pkpmp.robot.loader import load_robot
 
 NON_GEOMETRIC = {"screw_amplitude": 2e-5, "screw_lead": 0.1, "compliance": 2e-7}
@@ -41,7 +43,9 @@ def _rms(a, b) -> float:
     return float(np.sqrt(np.mean((a[ok] - b[ok]) ** 2)))
 
 
-def scenario(name: str, non_geometric: bool, n: int, epochs: int, learned: bool = True) -> dict:
+def scenario(
+    name: str, non_geometric: bool, n: int, epochs: int, learned: bool = True, geometry_pinn: bool = True
+) -> dict:
     robot = load_robot(name)
     truth = simulated_truth(robot, seed=0)
     poses, q = truth.measure(n, seed=1, **(NON_GEOMETRIC if non_geometric else {}))
@@ -63,6 +67,12 @@ def scenario(name: str, non_geometric: bool, n: int, epochs: int, learned: bool 
             res = train_schema(robot, build_model(robot, kind), RECIPES["quick"].with_overrides(epochs=epochs),
                                data=data, progress=False)  # fmt: skip
             score(f"{kind} (measured pairs)", res.model.double(), time.perf_counter() - t0)
+    if geometry_pinn:  # the PINN whose transform layer's geometry is learned (pkpmp.learn.geometry)
+        data = Dataset(torch.as_tensor(poses), torch.as_tensor(q), None, "simulated measurements")
+        t0 = time.perf_counter()
+        res = train_geometry_schema(robot, data)
+        kept = {"residual_kept": res.extra["residual_kept"], "residual_epochs": res.extra["residual_epochs"]}
+        score("pinn, learnable geometry", res.model, time.perf_counter() - t0, kept)
     t0 = time.perf_counter()
     cal = identify(robot, poses, q)
     seconds = time.perf_counter() - t0
@@ -126,7 +136,8 @@ def main() -> None:
     for name in ("delta_rotary", "cad_hexapod"):  # a rotary Delta; a CAD-drawn hexapod of the general model
         print(f"== {name} geometric, {args.poses} poses ==")
         try:
-            results[f"{name} geometric"] = scenario(name, False, args.poses, args.epochs, learned=False)
+            results[f"{name} geometric"] = scenario(name, False, args.poses, args.epochs, learned=False,
+                                                    geometry_pinn=False)  # fmt: skip
         except CalibrationError as e:  # reported, not hidden: the fit's own verdict
             print(f"  not calibrated: {e}")
             results[f"{name} geometric"] = {"error": str(e)}

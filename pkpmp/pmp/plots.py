@@ -7,6 +7,7 @@ from types import ModuleType
 
 import numpy as np
 
+from pkpmp.kinematics.schema import BodySchema
 from pkpmp.mechanism.coordinates import is_angular
 from pkpmp.outputs import save_figure
 from pkpmp.pmp.engine import PMPResult
@@ -28,8 +29,20 @@ def _scale(robot: Robot) -> tuple[float, str]:
     return (1e3, "mm") if robot.actuator_kind == "prismatic" else (180 / np.pi, "deg")
 
 
-def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int = 0, force: bool = False) -> Path:
-    """Fig. 3: platform height and actuator coordinates over time, and the final error per actuator."""
+def plot_motion(
+    result: PMPResult,
+    robot: Robot,
+    path: str | Path,
+    sample: int = 0,
+    force: bool = False,
+    reference: BodySchema | None = None,
+) -> Path:
+    """Fig. 3: platform height and actuator coordinates over time, and the final error per actuator.
+
+    The final-error panel shows, per actuator, ``|q_target - q_ref(T_final)|`` (the PMP metrics' final error:
+    where the motion ended, seen through ``reference``, the description's geometric schema by default) beside
+    the schema's own residual ``|q_target - q_schema(T_final)|`` (what the schema believes; for the geometric
+    schema the two are the same), in the actuators' unit."""
     plt = _plt()
     s, unit = _scale(robot)
     t = result.time.cpu().numpy()
@@ -51,10 +64,21 @@ def plot_motion(result: PMPResult, robot: Robot, path: str | Path, sample: int =
         ax[1].plot(t, qr[:, i], "k:", lw=0.8)
     ax[1].set(xlabel="t [s]", ylabel=f"actuator [{unit}]", title="actuators (dotted: reference)")
     ax[1].legend(fontsize=7, ncol=2)
-    target = result.q_target[sample].cpu().numpy()
-    err = np.abs(target - result.q_a[-1, sample].cpu().numpy()) / np.abs(target) * 100
-    ax[2].bar(np.arange(1, robot.n_act + 1), err)
-    ax[2].set(xlabel="actuator", ylabel="|error| / target [%]", title="final error")
+    import torch
+
+    from pkpmp.kinematics.geometric import geometric_schema
+
+    reference = reference or geometric_schema(robot)
+    target = result.q_target[sample].cpu().double().numpy()
+    with torch.no_grad():
+        seen = reference.q_a(result.final_pose[sample].cpu().double()[None])[0].numpy()
+    own = np.abs(target - result.q_a[-1, sample].cpu().double().numpy()) * s
+    err = np.abs(target - seen) * s
+    x = np.arange(1, robot.n_act + 1)
+    ax[2].bar(x - 0.2, err, 0.4, label="through the geometry (the metrics' final error)")
+    ax[2].bar(x + 0.2, own, 0.4, label="the schema's own residual", color="0.7")
+    ax[2].set(xlabel="actuator", ylabel=f"|q_target - q(T_final)| [{unit}]", title="final error")
+    ax[2].legend(fontsize=7, loc="best")
     fig.tight_layout()
     return save_figure(fig, path, force=force)
 
