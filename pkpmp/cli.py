@@ -166,6 +166,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     inside = evaluate_schema(robot, model, n=args.poses, seed=args.seed)
     outside = evaluate_schema(robot, model, n=args.poses, seed=args.seed, band=args.band)
     print(f"{model.kind} schema for {robot.name} ({args.checkpoint}); q_a errors in {unit}")
+    if model.kind == "pinn_geometry":  # a machine learned from measurements: the errors are its departure from
+        geometry = (model.metadata or {}).get("geometry", {})  # the description, not the schema's mistakes
+        values, sigma = geometry.get("values_m", []), geometry.get("sigma_m", [])
+        order = sorted(range(len(values)), key=lambda i: -abs(values[i]))[:6]
+        largest = [f"{geometry['names'][i]} {values[i] * 1e6:+.1f} +- {sigma[i] * 1e6:.1f} um" for i in order]
+        print(f"learned geometry against the description (largest of {len(values)}): " + "; ".join(largest))
+        print("(the rows below compare with the description's geometry: a schema of the real machine differs)")
     print("in workspace       " + inside.row(scale))
     print(f"outside (+{args.band:.0%})    " + outside.row(scale))
     return 0

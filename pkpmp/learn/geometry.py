@@ -142,17 +142,19 @@ def fit_geometry(model: GeometryPINNSchema, data: Dataset, max_iter: int = 30) -
                        float(r.pow(2).mean().sqrt()), it, float(eig[-1] / eig[0].clamp_min(1e-300)))  # fmt: skip
 
 
-def _rmse(model: GeometryPINNSchema, data: Dataset) -> float:
+def _errors(model: GeometryPINNSchema, data: Dataset) -> tuple[float, float]:
+    """RMS and largest ``|q_a - q_measured|`` over ``data`` [m or rad]."""
     with torch.no_grad():
-        return float((model.q_a(data.pose.double()) - data.q_a.double()).pow(2).mean().sqrt())
+        e = (model.q_a(data.pose.double()) - data.q_a.double()).abs()
+    return float(e.pow(2).mean().sqrt()), float(e.max())
 
 
 def _train_residual(
     model: GeometryPINNSchema, data: Dataset, scale: float, epochs: int, lr: float, weight_decay: float,
     val: Dataset | None = None, every: int = 10,
-) -> list[tuple[int, float, float]]:  # fmt: skip
+) -> list[tuple[int, float, float, float]]:  # fmt: skip
     """Full-batch AdamW on the residual network (the loss in units of ``scale``, what geometry leaves);
-    ``(epoch, loss, val RMSE)`` every ``every`` epochs when ``val`` is given."""
+    ``(epoch, loss, val RMSE, val max)`` every ``every`` epochs when ``val`` is given."""
     opt = torch.optim.AdamW(model.network_parameters(), lr=lr, weight_decay=weight_decay)
     X, Y = data.pose.double(), data.q_a.double()
     out = []
@@ -162,7 +164,7 @@ def _train_residual(
         loss.backward()
         opt.step()
         if val is not None and (epoch % every == 0 or epoch == epochs):
-            out.append((epoch, float(loss.detach()), _rmse(model, val)))
+            out.append((epoch, float(loss.detach()), *_errors(model, val)))
     return out
 
 
@@ -195,12 +197,13 @@ def train_geometry_schema(
     fresh = {k: v.clone() for k, v in model.net.state_dict().items()}
     train, val = data.split(val_fraction, seed)
     fit = fit_geometry(model, data)
-    geometric_val = _rmse(model, val)
+    geometric_val, geometric_max = _errors(model, val)
     scale = max(fit.rms_after, 1e-12)  # the loss in units of what geometry leaves: O(1) at the start
     history = [(0, 1.0, geometric_val * 1e3, 0.0, time.perf_counter() - t0)]
     curve = _train_residual(model, train, scale, residual_epochs, lr, weight_decay, val) if residual_epochs else []
-    history += [(e, loss, v * 1e3, lr, time.perf_counter() - t0) for e, loss, v in curve]
-    best_epoch, best = min(((e, v) for e, _, v in curve), key=lambda ev: ev[1], default=(0, geometric_val))
+    history += [(e, loss, v * 1e3, lr, time.perf_counter() - t0) for e, loss, v, _ in curve]
+    best_epoch, best, best_max = min(((e, v, m) for e, _, v, m in curve), key=lambda ev: ev[1],
+                                     default=(0, geometric_val, geometric_max))  # fmt: skip
     kept = best < (1 - KEEP_GAIN) * geometric_val
     model.net.load_state_dict(fresh)  # last layer at zero: the calibrated geometry alone
     if kept:
@@ -211,5 +214,6 @@ def train_geometry_schema(
         weight_decay=weight_decay, jac_weight=0.0,
     )  # fmt: skip
     extra = {"geometry": fit, "residual_kept": kept, "residual_epochs": best_epoch, "geometric_val_rmse": geometric_val}
-    return TrainResult(model, recipe, np.array(history), best if kept else geometric_val, float("nan"), None,
+    val_rmse, val_max = (best, best_max) if kept else (geometric_val, geometric_max)
+    return TrainResult(model, recipe, np.array(history), val_rmse, val_max, None,
                        time.perf_counter() - t0, data.source, seed, extra=extra)  # fmt: skip
