@@ -467,9 +467,11 @@ class GeometryPINNSchema(_AnchorSchema):
         self.register_buffer("l_mean", length.mean(0))
         self.register_buffer("l_std", length.std(0).clamp_min(1e-6))
         self.net = mlp(*self.network_io(robot), self.hidden)
+        last = self.net[-1]
+        assert isinstance(last, nn.Linear)
         with torch.no_grad():
-            self.net[-1].weight.zero_()
-            self.net[-1].bias.zero_()
+            last.weight.zero_()
+            last.bias.zero_()
         self.double()
 
     @classmethod

@@ -853,10 +853,10 @@ def _block_xml(
                      f'type="{loop.kind}"{rows}/>')  # fmt: skip
     for m, lo, hi, how in strokes:
         lines.append(f"{ind}<!-- stroke of {m}: {xml_comment(how)} -->")
-        offset = f' offset="{src.offsets[m]!r}"' if src.offsets.get(m, 0.0) else ""
-        if offset:
+        offset_attr = f' offset="{src.offsets[m]!r}"' if src.offsets.get(m, 0.0) else ""
+        if offset_attr:
             lines.append(f"{ind}<!-- offset of {m}: {xml_comment(src.inferred.get(f'offset {m}', 'the source'))} -->")
-        lines.append(f'{ind}<actuator joint="{m}"{offset} min="{float(lo)!r}" max="{float(hi)!r}"/>')
+        lines.append(f'{ind}<actuator joint="{m}"{offset_attr} min="{float(lo)!r}" max="{float(hi)!r}"/>')
     for jn, v in held.items():
         if f"held {jn}" in inferred:
             lines.append(f"{ind}<!-- held {jn}: {xml_comment(inferred[f'held {jn}'])} -->")

@@ -534,9 +534,9 @@ def read_mjcf(path: Path, text: str) -> ImportSource:
         inferred[f"mimic {a}"] = f"<equality><joint>: {a} = {m:g} {b} + {o:g} (a mimic joint)"
     home = {n: _home_value(v) for n, v in start.items() if n not in mimics}
     offsets = {m: v for m, v in _servo_offsets(root).items() if m in motors}
-    for m, v in offsets.items():
-        inferred[f"offset {m}"] = (f"the position servo's ctrl: {m} + {v:g} (its biasprm b0 = -kp x {v:g}), the "
-                                   "actuator coordinate")  # fmt: skip
+    for motor, off in offsets.items():
+        inferred[f"offset {motor}"] = (f"the position servo's ctrl: {motor} + {off:g} (its biasprm b0 = -kp x "
+                                       f"{off:g}), the actuator coordinate")  # fmt: skip
     return ImportSource(name=name, source=str(path), urdf_text=urdf, closures=closures, motors=motors,
                         sphericals=groups, inferred=inferred, limits={m: ranges.get(m) for m in motors},
                         start=home, start_source=start_source, fixed=fixed, body_names=body_names, offsets=offsets,

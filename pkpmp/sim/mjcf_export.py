@@ -188,9 +188,9 @@ def export_mjcf(
     ET.SubElement(default, "site", size="0.004", rgba="0.9 0.3 0.2 1")
     world = ET.SubElement(root, "worldbody")
     for k, (box_centre, box_half) in enumerate(obstacles):
-        ET.SubElement(world, "geom", name=f"obstacle{k}", type="box", pos=_num(box_centre), size=_num(box_half),
-                      **_OBSTACLE_BITS, rgba="0.8 0.5 0.2 0.5", solref=_num(defaults.solref),
-                      solimp=_num(defaults.solimp))  # fmt: skip  # a stiff surface: contacts as tight as closures
+        # a rigid surface: contacts as tight as closures
+        box = {"name": f"obstacle{k}", "type": "box", "pos": _num(box_centre), "size": _num(box_half)}
+        ET.SubElement(world, "geom", {**box, **_OBSTACLE_BITS, "rgba": "0.8 0.5 0.2 0.5", **_rigid(defaults)})
     bodies: dict[int, ET.Element] = {0: world}
     defaulted: list[str] = []
     balls = _ball_triples(robot)
@@ -293,8 +293,8 @@ def export_mjcf(
     _pose_attrs(tool, fo.placement)
     tool_inertial = ET.SubElement(tool, "inertial", pos="0 0 0", mass=_num(1e-3), diaginertia=_num([1e-8] * 3))
     ET.SubElement(tool, "site", name="tool_site")
-    ET.SubElement(tool, "geom", name="tool_geom", type="sphere", size="0.01", **_ROBOT_BITS, rgba="0.2 0.6 0.9 1",
-                  solref=_num(defaults.solref), solimp=_num(defaults.solimp))  # fmt: skip
+    ET.SubElement(tool, "geom", {"name": "tool_geom", "type": "sphere", "size": "0.01", **_ROBOT_BITS,
+                  "rgba": "0.2 0.6 0.9 1", **_rigid(defaults)})  # fmt: skip
 
     # servos (gains set below, once the model's inertia is known)
     act = ET.SubElement(root, "actuator")
@@ -353,13 +353,18 @@ _OBSTACLE_BITS = {"contype": "1", "conaffinity": "2"}
 _MESH_FORMATS = (".stl", ".obj", ".msh")
 
 
+def _rigid(defaults: ExportDefaults) -> dict[str, str]:
+    """A geom's contact as tight as the closures (the export's ``solref`` / ``solimp``)."""
+    return {"solref": _num(defaults.solref), "solimp": _num(defaults.solimp)}
+
+
 def _collision_geoms(
     robot: Robot, root: ET.Element, bodies: dict[int, ET.Element], skipped: set[int], defaults: ExportDefaults
 ) -> list[str]:
     """The description's own ``<collision>`` geometry (:func:`~pkpmp.robot.collision.read_collision_geometry`) as
     geoms on their bodies: box, cylinder, sphere and capsule as MuJoCo primitives, a mesh (STL, OBJ) as a mesh asset
     (MuJoCo collides with its convex hull); they touch obstacles, not each other. Returns the notes."""
-    import coal
+    import coal  # type: ignore[import-untyped]  # coal 3.0 ships no stubs
 
     geometry = read_collision_geometry(robot.model, robot.urdf_xml, robot.source)
     notes = [n.replace("; generated capsules are used for those links", " (not exported)") for n in geometry.notes]
@@ -387,8 +392,8 @@ def _collision_geoms(
         if body is None or not attrs:
             left_out.append(f"{o.name} ({'on a merged ball link' if body is None else type(g).__name__})")
             continue
-        el = ET.SubElement(body, "geom", name=f"collision_{k}_{o.name}", **attrs, **_ROBOT_BITS, rgba="0.5 0.7 0.5 0.6",
-                           solref=_num(defaults.solref), solimp=_num(defaults.solimp))  # fmt: skip
+        el = ET.SubElement(body, "geom", {"name": f"collision_{k}_{o.name}", **attrs, **_ROBOT_BITS,
+                           "rgba": "0.5 0.7 0.5 0.6", **_rigid(defaults)})  # fmt: skip
         _pose_attrs(el, o.placement)
     if geometry.links:
         notes.append(
