@@ -45,7 +45,8 @@ def number(
 
     Args:
         name: what the value is, as the user knows it (``"dt"``, ``"--tau"``).
-        lo, hi: bounds (``None`` for none); ``lo_open``/``hi_open`` exclude the bound itself.
+        lo: lower bound (``None`` for none); ``lo_open`` excludes the bound itself.
+        hi: upper bound (``None`` for none); ``hi_open`` excludes the bound itself.
         unit: printed after the range (``"s"``, ``"1/s"``).
     """
     u = f" {unit}" if unit else ""

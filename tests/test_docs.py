@@ -65,3 +65,38 @@ def test_the_schema_sketch_names_what_the_loader_accepts():
     for tag, attrs in seen.items():
         assert attrs <= BLOCK_ELEMENTS[tag], tag
     assert {a for c in sketch.iter("coordinate") for a in c.attrib} <= COORDINATE_ATTRIBUTES
+
+
+def _site_builder():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "build_site.py"
+    spec = importlib.util.spec_from_file_location("build_site", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_docstring_parses_as_the_api_reference_reads_it():
+    """The site's API reference (mkdocstrings, griffe's Google parser): no parameter documented that the signature
+    lacks, no section that does not parse (the site build fails on these too)."""
+    assert _site_builder().check_docstrings() == []
+
+
+def test_the_sites_links_point_at_its_pages_and_repository_files_become_code(tmp_path):
+    site = _site_builder()
+    root = site.ROOT
+    pages = {
+        root / "README.md": site.STAGE / "index.md",
+        (root / "docs" / "physics.md").resolve(): site.STAGE / "physics.md",
+    }
+    text = (
+        "see [physics](docs/physics.md#re-import), [the test](tests/test_sim.py), "
+        "[results](benchmarks/results/physics.json), [web](https://mujoco.org)"
+    )
+    out = site._rewrite_links(text, root / "README.md", site.STAGE / "index.md", pages)
+    assert "[physics](physics.md#re-import)" in out and "the test (`tests/test_sim.py`)" in out
+    assert "[results](benchmarks/physics.md)" in out and "[web](https://mujoco.org)" in out
+    api = site._api_modules()
+    assert {"pkpmp", "pmp", "bus", "sim", "learn", "calibration", "robot", "kinematics", "errors"} <= set(api)
+    assert "cli" not in api

@@ -180,7 +180,8 @@ class FakeDrives:
 
     Args:
         robot: nominal robot (stroke limits, actuator units).
-        channel, interface: python-can bus (``virtual`` is in-process and loss-free).
+        channel: python-can channel.
+        interface: python-can interface (``virtual`` is in-process and loss-free).
         params: drive behaviour.
         faults: injected faults.
         real_robot: the machine's true geometry (default: the nominal robot).

@@ -209,7 +209,8 @@ class CanopenMaster:
 
     Args:
         names: one name per axis (the joint), used in messages.
-        interface, channel: python-can bus (``virtual`` with the fake drives; ``socketcan``/``can0``...).
+        interface: python-can interface (``virtual`` with the fake drives; ``socketcan``...).
+        channel: python-can channel (``can0``...).
         clock: ``lockstep`` (``drives`` handle each frame as it is sent) or ``wall``.
         drives: the fake drives (lockstep only).
         eds: the EDS of every node, or one per node (the vendor's files on real drives).

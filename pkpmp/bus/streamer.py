@@ -270,7 +270,8 @@ class Streamer:
 
     Args:
         robot: the robot (number of axes, strokes).
-        channel, interface: python-can bus; real drives: ``interface="socketcan", channel="can0"``.
+        channel: python-can channel; real drives: ``channel="can0"``.
+        interface: python-can interface; real drives: ``interface="socketcan"``.
         clock: ``"lockstep"`` (needs ``drives``) or ``"wall"``.
         drives: the fake drives that handle each frame in lockstep.
         max_velocity: velocity limit used to refuse trajectories [m/s or rad/s].

@@ -89,9 +89,13 @@ class SimulatedTruth:
         """``n`` measured ``(poses, q_a)`` pairs: tracker poses [m, rad] and reported actuator coordinates.
 
         Args:
-            position_noise, orientation_noise: tracker noise, standard deviations [m], [rad].
+            position_noise: tracker noise of the positions, standard deviation [m].
+            orientation_noise: tracker noise of the angles, standard deviation [rad].
             outliers: rows whose actuator coordinates are off by ``outlier_size`` [m or rad] (a glitch).
-            screw_amplitude, screw_lead, compliance, payload: the non-geometric errors (:meth:`reported_q_a`).
+            screw_amplitude: the screw-lead error's amplitude [m or rad] (:meth:`reported_q_a`).
+            screw_lead: the screw's lead [m or rad].
+            compliance: [m/N or rad/(N m)] under the payload's static force.
+            payload: [kg] held by the output.
             poses: where to measure (default: ``n`` poses sampled in the workspace).
         """
         from pkpmp.kinematics.sampling import sample_workspace

@@ -62,8 +62,10 @@ def coal_capsule_distance(
     """Clearance between capsule pairs computed by coal through Pinocchio's geometry model (the reference).
 
     Args:
-        segments_a, segments_b: ``(n, 2, 3)`` segment end points [m].
-        radius_a, radius_b: capsule radii [m].
+        segments_a: ``(n, 2, 3)`` segment end points of the first capsules [m].
+        segments_b: ``(n, 2, 3)`` segment end points of the second capsules [m].
+        radius_a: the first capsules' radius [m].
+        radius_b: the second capsules' radius [m].
 
     Returns:
         ``(n,)`` clearances [m] (negative: penetration depth as coal reports it).

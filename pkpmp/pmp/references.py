@@ -64,7 +64,8 @@ def min_jerk_reference(
     """``q_ref (steps, ..., n_act)`` and ``dq_ref`` from ``q0`` to ``q_target`` over ``tau`` [s].
 
     Args:
-        q0, q_target: ``(..., n_act)`` start and goal actuator coordinates.
+        q0: ``(..., n_act)`` start actuator coordinates.
+        q_target: ``(..., n_act)`` goal actuator coordinates.
         t: ``(steps,)`` time grid [s].
     """
     s, ds = min_jerk(t, tau)
