@@ -12,10 +12,11 @@ What goes in, staged under ``build/site-src/`` (nothing in the repository is cha
   output-free;
 - a page per **benchmark results file** (``benchmarks/results/*.json``): machine, date, command, every value.
 
-``mkdocs build --strict`` fails on any warning (a broken link, a docstring that does not parse). The theme
-(mkdocs-material) loads no web fonts, and its ``offline`` plugin makes the pages, search included, work from
-disk. Options: ``--no-notebooks`` (render the notebooks unexecuted: a quick check of everything else),
-``--out DIR``.
+``mkdocs build --strict`` fails on any warning (a broken link), and the build on any docstring griffe cannot
+parse (:func:`check_docstrings`). The pages reference nothing on the web (the theme's web fonts are off;
+material's ``offline`` plugin is not used: it loads a shim from a CDN) and open from disk; the search box needs
+the site served (``python -m http.server -d site``). Options: ``--no-notebooks`` (render the notebooks
+unexecuted: a quick check of everything else), ``--out DIR``.
 """
 
 from __future__ import annotations
@@ -223,8 +224,7 @@ def build(out: Path, notebooks: bool = True) -> Path:
         "use_directory_urls": False,  # pages open from disk: page.html, not page/
         "theme": {"name": "material", "font": False, "features": ["navigation.sections"]},
         "plugins": [
-            "search",
-            "offline",
+            "search",  # works where the site is served (python -m http.server -d site); from disk the pages do
             {"mkdocs-jupyter": {"execute": False, "include_source": False, "ignore_h1_titles": True}},
             {
                 "mkdocstrings": {
