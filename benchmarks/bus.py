@@ -28,15 +28,15 @@ import can
 import numpy as np
 import torch
 from record import write_results
+from scan import calibrate_300, interior_targets, scan_path
 
-from pkpmp import load_robot, sample_workspace
+from pkpmp import load_robot
 from pkpmp.bus import FakeDrives, Streamer, StreamError, collect_calibration, run_pmp_on_bus
-from pkpmp.calibration import identify
 from pkpmp.calibration.truth import simulated_truth
 from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.learn import RECIPES, build_model, train_schema
 from pkpmp.learn.data import Dataset
-from pkpmp.pmp import PMPConfig, min_jerk_reference
+from pkpmp.pmp import PMPConfig
 
 #: the custom (non-CANopen) stack this replaced, 250 Hz x 6 axes x 10 s on this machine:
 #: benchmarks/results/bus.json at commit 23a8206 (2026-12-15 05:26 UTC)
@@ -126,15 +126,8 @@ def calibration(n_waypoints: int, epochs: int) -> dict:
         Streamer(robot, channel="calib", drives=drives) as streamer,
     ):
         # A scanning path through random workspace poses (min-jerk segments of 1 s).
-        P = torch.as_tensor(sample_workspace(robot, n_waypoints, seed=1))
-        cur = torch.as_tensor(drives.true_positions)
-        t = torch.arange(0, 1.0, 0.004, dtype=torch.float64)
-        segs = []
-        for q in cf.q_a(P):
-            seg, _ = min_jerk_reference(cur, q, t, 0.9)
-            segs.append(seg)
-            cur = q
-        poses, q_meas = collect_calibration(streamer, drives, torch.cat(segs).numpy(), 0.004, tracker_noise=1e-5)
+        path = scan_path(robot, drives.true_positions, n_waypoints, 1.0)
+        poses, q_meas = collect_calibration(streamer, drives, path, 0.004, tracker_noise=1e-5)
         print(f"collected {len(poses)} (tracker pose, reported q) pairs through the bus")
         data = Dataset(torch.as_tensor(poses), torch.as_tensor(q_meas), None, "bus calibration")
         res = train_schema(
@@ -145,12 +138,10 @@ def calibration(n_waypoints: int, epochs: int) -> dict:
             progress=False,
         )
         print(f"leg-wise schema trained on bus data: validation RMSE {res.val_rmse * 1e3:.3f} mm ({res.seconds:.0f} s)")
-        pick = np.linspace(0, len(poses) - 1, 300).astype(int)  # 300 of the pairs, spread along the path
-        cal = identify(robot, poses[pick], q_meas[pick])
-        calibrated = ClosedFormKinematics(cal.calibrated_robot())
+        cal, calibrated = calibrate_300(robot, poses, q_meas)
         print(f"parametric calibration from 300 bus pairs: {len(cal.parameters)} parameters, held-out residual "
               f"{cal.heldout_after * 1e6:.1f} um, {cal.seconds:.1f} s")  # fmt: skip
-        targets = sample_workspace(robot, 5, seed=7, margin=-0.5 * (robot.workspace_upper - robot.workspace_lower) / 2)
+        targets = interior_targets(robot)
         schemas = (("nominal analytic", cf), ("learned (bus data)", res.model), ("calibrated (bus data)", calibrated))
         errs = {name: [] for name, _ in schemas}
         for T in targets:

@@ -22,15 +22,15 @@ import time
 import numpy as np
 import torch
 from record import median_time, write_results
+from scan import calibrate_300, interior_targets, scan_path
 
 from pkpmp import load_robot
 from pkpmp.bus import FakeDrives, Streamer, collect_calibration, run_pmp_on_bus, stream_trajectory
-from pkpmp.calibration import identify
 from pkpmp.calibration.truth import simulated_truth
 from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.kinematics.geometric import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
-from pkpmp.pmp import PMPConfig, min_jerk_reference, run_pmp
+from pkpmp.pmp import PMPConfig, run_pmp
 from pkpmp.sim import MujocoSolver
 from pkpmp.sim.plant import MujocoPlant
 
@@ -52,21 +52,12 @@ def calibrated_on_plant(n_waypoints: int) -> dict:
         FakeDrives(robot, channel="bench-cal", plant=plant, initial_reported=truth.true.home_q_a) as drives,
         Streamer(robot, channel="bench-cal", drives=drives) as streamer,
     ):
-        P = torch.as_tensor(sample_workspace(robot, n_waypoints, seed=1))
-        cur = torch.as_tensor(drives.true_positions)
-        t = torch.arange(0, 1.5, 0.004, dtype=torch.float64)  # 1.5 s segments: within the legs' 0.25 m/s
-        segs = []
-        for q in cf.q_a(P):
-            seg, _ = min_jerk_reference(cur, q, t, 1.4)
-            segs.append(seg)
-            cur = q
-        poses, q_meas = collect_calibration(streamer, drives, torch.cat(segs).numpy(), 0.004)
-        pick = np.linspace(0, len(poses) - 1, 300).astype(int)  # 300 of the pairs, spread along the path
-        cal = identify(robot, poses[pick], q_meas[pick])
-        calibrated = ClosedFormKinematics(cal.calibrated_robot())
+        path = scan_path(robot, drives.true_positions, n_waypoints, 1.5)  # 1.5 s segments: within 0.25 m/s
+        poses, q_meas = collect_calibration(streamer, drives, path, 0.004)
+        cal, calibrated = calibrate_300(robot, poses, q_meas)
         print(f"calibration on the plant: {len(poses)} pairs, {len(cal.parameters)} parameters, held-out residual "
               f"{cal.heldout_after * 1e6:.1f} um")  # fmt: skip
-        targets = sample_workspace(robot, 5, seed=7, margin=-0.5 * (robot.workspace_upper - robot.workspace_lower) / 2)
+        targets = interior_targets(robot)
         errs: dict[str, list[float]] = {"nominal": [], "calibrated": []}
         for T in targets:
             for name, schema in (("nominal", cf), ("calibrated", calibrated)):
