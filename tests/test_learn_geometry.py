@@ -20,28 +20,34 @@ from pkpmp.robot.loader import load_robot
 
 
 @pytest.mark.parametrize("name", ["stewart_sim", "sps6_prototype", "cad_hexapod"])
-def test_a_fresh_geometry_pinn_is_the_closed_form_and_its_jacobian_is_autograds(name):
+def test_a_fresh_geometry_pinn_is_the_closed_form_and_its_jacobian_matches_central_differences(name):
     robot = load_robot(name)
     model = build_model(robot, "pinn_geometry")
     T = torch.as_tensor(sample_workspace(robot, 30, seed=3))
     q, J = ClosedFormKinematics(robot).q_a_and_J_inv(T)
     q_m, J_m = model.q_a_and_J_inv(T)
     assert float((q - q_m).abs().max()) < 1e-12 and float((J - J_m).abs().max()) < 1e-12
-    with torch.no_grad():  # any weights and geometry: the chain rule (inference) against autograd (training)
+    with torch.no_grad():  # any weights and geometry: autograd's J_inv against central differences of q_a
         for p in model.parameters():
-            p.add_(1e-3 * torch.randn_like(p) if p.dim() < 2 or p.shape[-1] == 3 else 0.1 * torch.randn_like(p))
-    q_c, J_c = model.q_a_and_J_inv(T)
-    q_g, J_g = (x.detach() for x in model.q_a_and_J_inv(T, create_graph=True))
-    assert float((q_c - q_g).abs().max()) < 1e-13 and float((J_c - J_g).abs().max()) < 1e-12
-    kernel = model.pose_kernel()
-    q_k, J_k = kernel(T[0].numpy())
-    assert np.abs(q_k - q_c[0].numpy()).max() < 1e-13 and np.abs(J_k - J_c[0].numpy()).max() < 1e-13
+            p.add_(1e-3 * torch.randn_like(p) if p.dim() < 2 or p.shape[-1] == 3 else 0.3 * torch.randn_like(p))
+    _, J_a = model.q_a_and_J_inv(T[:5])
+    h = 1e-6
+    with torch.no_grad():
+        J_fd = torch.stack(
+            [(model.q_a(T[:5] + h * e) - model.q_a(T[:5] - h * e)) / (2 * h) for e in torch.eye(robot.n_pose).double()],
+            dim=-1,
+        )
+    assert float((J_a - J_fd).abs().max()) < 1e-7 * float(J_fd.abs().max())
+    q_k, J_k = model.pose_kernel()(T[0].numpy())
+    assert np.abs(q_k - model.q_a(T[:1])[0].detach().numpy()).max() < 1e-14
+    assert np.abs(J_k - J_a[0].numpy()).max() < 1e-13
 
 
+@pytest.mark.slow  # 200 pairs, stage 2 tried and left at zero: several seconds
 def test_learned_geometry_matches_the_true_robot_within_five_micrometres():
     """The issue's target: the true Stewart platform of the calibration benchmark (seed 0: centres +-2 mm, zeros
     +-1 mm, tilts +-2 mrad), 200 pairs with 10 um / 20 urad tracker noise: leg lengths within 5 um RMS of the truth
-    at 200 fresh poses (the nominal model is off by a millimetre)."""
+    at 200 fresh poses (the nominal model is off by a millimetre; measured 2.5 um, as the parametric fit)."""
     torch.set_num_threads(1)
     robot = load_robot("stewart_sim")
     truth = simulated_truth(robot, seed=0)
@@ -55,6 +61,22 @@ def test_learned_geometry_matches_the_true_robot_within_five_micrometres():
     assert nominal > 5e-4 and learned < 5e-6, (nominal, learned)
     fit = result.extra["geometry"]
     assert fit.rms_after < 2e-5 < fit.rms_before and np.all(fit.sigma > 0) and len(fit.names) == 42
+
+
+@pytest.mark.slow  # 800 pairs, a residual network: 20 s
+def test_the_residual_network_learns_a_screw_lead_error_and_a_compliance_to_two_micrometres():
+    """The issue's second target: the same truth plus a 20 um screw-lead error (lead 0.1 m) and a compliance of
+    2e-7 m/N under a 50 kg payload, 800 pairs: within 2 um RMS of what the drives of the true machine report at
+    200 fresh poses (geometry alone: 14.6 um; measured 1.8 um), the residual kept."""
+    torch.set_num_threads(1)
+    robot = load_robot("stewart_sim")
+    truth = simulated_truth(robot, seed=0)
+    errors = {"screw_amplitude": 2e-5, "screw_lead": 0.1, "compliance": 2e-7}
+    poses, q = truth.measure(800, seed=1, **errors)
+    result = train_geometry_schema(robot, Dataset(torch.as_tensor(poses), torch.as_tensor(q), None, "truth"))
+    T = sample_workspace(robot, 200, seed=99)
+    err = result.model.q_a(torch.as_tensor(T)).detach().numpy() - truth.reported_q_a(T, **errors)
+    assert result.extra["residual_kept"] and float(np.sqrt(np.mean(err**2))) < 2e-6
 
 
 @pytest.mark.slow  # trains, then a PMP move with the checkpoint

@@ -11,9 +11,12 @@ in two stages:
    exact in closed form: ``s_i u_i^T R`` (anchor), ``-s_i u_i^T`` (pivot), ``1`` (zero), ``u_i`` the unit leg
    vector. The parameters' standard deviations are ``sigma sqrt(diag((J^T J)^-1))`` with ``sigma^2`` the residual
    variance (as ``pkpmp calibrate`` reports them);
-2. **residual**: the network (last layer starting at zero, weight decay) learns what geometry leaves (a
-   screw-lead error, compliance) by Adam on the training split, and is kept only if it lowers the held-out
-   error by :data:`KEEP_GAIN`; otherwise it stays at zero and the schema is the calibrated geometry.
+2. **residual**: the network (last layer starting at zero, weight decay; its inputs each leg's length and the
+   static force it carries, :class:`~pkpmp.learn.models.GeometryPINNSchema`) learns what geometry leaves (a
+   screw-lead error, compliance) by AdamW on the training split, the geometry moving with it at
+   :data:`GEOMETRY_LR` per step (a compliance that stage 1 absorbed into the geometry is given back); it is
+   kept only if it lowers the held-out error by :data:`KEEP_GAIN`, otherwise the network stays at zero and the
+   schema is the stage-1 geometry.
 
 Self-supervised training of the other models is :func:`~pkpmp.learn.train.train_schema`, unchanged.
 """
@@ -33,10 +36,13 @@ from pkpmp.learn.train import RECIPES, TrainResult
 from pkpmp.robot.description import Robot
 from pkpmp.validation import integer
 
-__all__ = ["KEEP_GAIN", "GeometryFit", "fit_geometry", "train_geometry_schema"]
+__all__ = ["GEOMETRY_LR", "KEEP_GAIN", "GeometryFit", "fit_geometry", "train_geometry_schema"]
 
 #: the residual network is kept when it lowers the held-out RMSE by this fraction
 KEEP_GAIN = 0.05
+#: the geometry's step in stage 2 [m per step]: the residual and the geometry trade off (a compliance fitted by
+#: geometry alone biases it), so the geometry keeps moving, slowly, while the residual learns
+GEOMETRY_LR = 1e-6
 
 
 @dataclass(frozen=True)
@@ -151,21 +157,29 @@ def _errors(model: GeometryPINNSchema, data: Dataset) -> tuple[float, float]:
 
 def _train_residual(
     model: GeometryPINNSchema, data: Dataset, scale: float, epochs: int, lr: float, weight_decay: float,
-    val: Dataset | None = None, every: int = 10,
-) -> list[tuple[int, float, float, float]]:  # fmt: skip
-    """Full-batch AdamW on the residual network (the loss in units of ``scale``, what geometry leaves);
-    ``(epoch, loss, val RMSE, val max)`` every ``every`` epochs when ``val`` is given."""
-    opt = torch.optim.AdamW(model.network_parameters(), lr=lr, weight_decay=weight_decay)
+    val: Dataset, every: int = 10,
+) -> tuple[list[tuple[int, float, float, float]], dict[str, torch.Tensor] | None]:  # fmt: skip
+    """Full-batch AdamW on the residual network and, at :data:`GEOMETRY_LR` per step, the geometry with it (the
+    loss in units of ``scale``, what geometry leaves). Returns ``(epoch, loss, val RMSE, val max)`` every
+    ``every`` epochs, and the state (network and geometry) of the best held-out RMSE."""
+    opt = torch.optim.AdamW([
+        {"params": model.network_parameters(), "lr": lr, "weight_decay": weight_decay},
+        {"params": model.geometry_parameters, "lr": GEOMETRY_LR, "weight_decay": 0.0},
+    ])  # fmt: skip
     X, Y = data.pose.double(), data.q_a.double()
-    out = []
+    out: list[tuple[int, float, float, float]] = []
+    best, best_state = float("inf"), None
     for epoch in range(1, epochs + 1):
         loss = (((model.forward(X) - Y) / scale) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        if val is not None and (epoch % every == 0 or epoch == epochs):
-            out.append((epoch, float(loss.detach()), *_errors(model, val)))
-    return out
+        if epoch % every == 0 or epoch == epochs:
+            rmse, worst = _errors(model, val)
+            out.append((epoch, float(loss.detach()), rmse, worst))
+            if rmse < best:
+                best, best_state = rmse, {k: v.detach().clone() for k, v in model.state_dict().items()}
+    return out, best_state
 
 
 def train_geometry_schema(
@@ -173,15 +187,15 @@ def train_geometry_schema(
     data: Dataset,
     seed: int = 0,
     hidden: tuple[int, ...] | None = None,
-    residual_epochs: int = 600,
+    residual_epochs: int = 1000,
     val_fraction: float = 0.2,
     lr: float = 3e-3,
-    weight_decay: float = 0.1,
+    weight_decay: float = 0.3,
 ) -> TrainResult:
     """A :class:`~pkpmp.learn.models.GeometryPINNSchema` trained from measured ``data`` (module docstring): the
-    geometry from every pair; the residual's epoch count chosen on a held-out split (``val_fraction``), then the
-    residual trained again on every pair for that many epochs, kept if it lowered the held-out error by
-    :data:`KEEP_GAIN`.
+    geometry from every pair; the residual (with the geometry) on the training split, its epoch count chosen on
+    the held-out ``val_fraction`` of the pairs, then trained again from the stage-1 geometry on every pair for
+    that many epochs, kept if the held-out error fell by :data:`KEEP_GAIN`.
 
     Returns a :class:`~pkpmp.learn.train.TrainResult` (``val_rmse``: the held-out split's, with the residual as
     chosen) whose ``extra`` holds the geometry fit (:class:`GeometryFit` as ``"geometry"``), whether the residual
@@ -197,17 +211,23 @@ def train_geometry_schema(
     fresh = {k: v.clone() for k, v in model.net.state_dict().items()}
     train, val = data.split(val_fraction, seed)
     fit = fit_geometry(model, data)
+    fitted = [p.detach().clone() for p in model.geometry_parameters]
     geometric_val, geometric_max = _errors(model, val)
     scale = max(fit.rms_after, 1e-12)  # the loss in units of what geometry leaves: O(1) at the start
     history = [(0, 1.0, geometric_val * 1e3, 0.0, time.perf_counter() - t0)]
-    curve = _train_residual(model, train, scale, residual_epochs, lr, weight_decay, val) if residual_epochs else []
+    curve, best_state = (
+        _train_residual(model, train, scale, residual_epochs, lr, weight_decay, val) if residual_epochs else ([], None)
+    )
     history += [(e, loss, v * 1e3, lr, time.perf_counter() - t0) for e, loss, v, _ in curve]
     best_epoch, best, best_max = min(((e, v, m) for e, _, v, m in curve), key=lambda ev: ev[1],
                                      default=(0, geometric_val, geometric_max))  # fmt: skip
-    kept = best < (1 - KEEP_GAIN) * geometric_val
-    model.net.load_state_dict(fresh)  # last layer at zero: the calibrated geometry alone
-    if kept:
-        _train_residual(model, data, scale, best_epoch, lr, weight_decay)
+    kept = best < (1 - KEEP_GAIN) * geometric_val and best_state is not None
+    model.net.load_state_dict(fresh)  # from the stage-1 geometry and a network at zero again
+    with torch.no_grad():
+        for p, v in zip(model.geometry_parameters, fitted):
+            p.copy_(v)
+    if kept:  # every pair, for the epochs the held-out split chose
+        _train_residual(model, data, scale, best_epoch, lr, weight_decay, val, every=max(1, best_epoch))
     model.eval()
     recipe = RECIPES["quick"].with_overrides(
         name="geometry", n_samples=max(len(data), 10), epochs=max(1, residual_epochs), lr=lr, lr_final=lr,

@@ -400,21 +400,22 @@ class LegwiseSchema(_AnchorSchema):
         return kernel
 
 
-class GeometryPINNSchema(_AnchorSchema):
+class GeometryPINNSchema(LearnedSchema):
     """The PINN with learnable geometry (length legs: Stewart / SPS platforms)::
 
-        q_a,i = (l0_i + dl_i) + s_i L_i + r_i net(L_i, P_g, e_i),   L_i = |P_i(T) - (B_i + dB_i)|,
+        q_a,i = (l0_i + dl_i) + s_i L_i + r_i net(L_i, f_i, e_i),   L_i = |P_i(T) - (B_i + dB_i)|,
         P_i(T) = t(T) + R(T) (A_i + dA_i)
 
     ``A_i`` (output frame), ``B_i`` (reference frame), ``l0_i``, ``s_i``: each leg's anchor, pivot, length base and
     sign as the closed form reads them from the description (:mod:`pkpmp.kinematics.legs`); ``dA``, ``dB``, ``dl``
     the learned geometry (parameters ``d_anchor``, ``d_pivot``, ``d_zero``, zero at start); ``P_i(T)`` placed by the
-    transform layer (:meth:`~pkpmp.learn.transform.TransformLayer.place`). The residual is one network shared by
-    the legs (as the leg-wise schema's), fed each leg's own length ``L_i``, all placed anchors ``P_g`` (normalised)
-    and the leg's one-hot identity ``e_i``: an actuator's own errors (a screw's lead error is a function of its
-    length, a compliance of the load the pose puts on it) with every leg's samples teaching every leg. ``r_i =
-    1e-3`` x the stroke scales it; its last layer starts at zero, so a fresh model *is* the geometric schema.
-    float64 throughout (micrometres on a half-metre machine).
+    PINN's transform layer (:meth:`~pkpmp.learn.transform.TransformLayer.place`). The residual is one network
+    shared by the legs (as the leg-wise schema's), fed what an actuator's own errors depend on: its leg's length
+    ``L_i`` (a screw's lead error is periodic in it), the static force ``f_i`` the leg carries when the output
+    holds a unit weight (``J^T f = (0, 0, -1, 0, 0, 0)`` with ``J`` the model's own geometric ``J_inv``: a
+    compliance is proportional to it), and the leg's one-hot identity ``e_i``; ``r_i = 1e-3`` x the stroke scales
+    it, and its last layer starts at zero, so a fresh model *is* the geometric schema. ``J_inv`` by autograd
+    (the force feature is itself a Jacobian). float64 throughout (micrometres on a half-metre machine).
 
     Raises:
         PkpmpError: a robot whose legs are not all length legs (the message says what is supported).
@@ -426,11 +427,12 @@ class GeometryPINNSchema(_AnchorSchema):
     base0: torch.Tensor
     sign: torch.Tensor
     r_span: torch.Tensor
-    p_mean: torch.Tensor
-    p_std: torch.Tensor
     l_mean: torch.Tensor
     l_std: torch.Tensor
+    f_mean: torch.Tensor
+    f_std: torch.Tensor
     leg_id: torch.Tensor
+    unit_weight: torch.Tensor
 
     def __init__(self, robot: Robot, hidden: tuple[int, ...] = (32, 32)):
         from pkpmp.errors import KinematicsError
@@ -446,7 +448,10 @@ class GeometryPINNSchema(_AnchorSchema):
                 f"{robot.name}'s legs are {sorted({g.kind for g in geometry})}: train 'pinn' without it, or calibrate "
                 "the geometry (pkpmp calibrate)"
             )
-        super().__init__(robot, hidden, "direct")
+        super().__init__(robot, hidden)
+        self.transform = TransformLayer(robot, "direct")
+        if not self.transform.prismatic_first:  # forward_with_jacobian's chain rule assumes it
+            raise PkpmpError(f"learnable geometry needs the pose chain's translations first; {robot.name}'s are not")
         f64 = torch.float64
         n = len(geometry)
         self.register_buffer("anchor0", torch.as_tensor(np.array([g.anchor for g in geometry]), dtype=f64))
@@ -455,17 +460,18 @@ class GeometryPINNSchema(_AnchorSchema):
         self.register_buffer("sign", torch.as_tensor([g.length_sign for g in geometry], dtype=f64))
         self.register_buffer("r_span", 1e-3 * self.q_span.double())
         self.register_buffer("leg_id", torch.eye(n, dtype=f64))
+        weight = torch.zeros(robot.n_pose, dtype=f64)
+        weight[list(robot.pose_names).index("z")] = -1.0
+        self.register_buffer("unit_weight", weight)
         self.d_anchor = nn.Parameter(torch.zeros(n, 3, dtype=f64))
         self.d_pivot = nn.Parameter(torch.zeros(n, 3, dtype=f64))
         self.d_zero = nn.Parameter(torch.zeros(n, dtype=f64))
         with torch.no_grad():
-            P = self.transform.place(torch.as_tensor(_workspace_grid(robot), dtype=f64), self.anchor0)
-            length = torch.linalg.vector_norm(P - self.pivot0, dim=-1)
-            P = P.reshape(len(P), -1)
-        self.register_buffer("p_mean", P.mean(0))
-        self.register_buffer("p_std", P.std(0).clamp_min(1e-6))
+            length, force = self._legs(torch.as_tensor(_workspace_grid(robot), dtype=f64))
         self.register_buffer("l_mean", length.mean(0))
         self.register_buffer("l_std", length.std(0).clamp_min(1e-6))
+        self.register_buffer("f_mean", force.mean(0))
+        self.register_buffer("f_std", force.std(0).clamp_min(1e-9))
         self.net = mlp(*self.network_io(robot), self.hidden)
         last = self.net[-1]
         assert isinstance(last, nn.Linear)
@@ -476,7 +482,7 @@ class GeometryPINNSchema(_AnchorSchema):
 
     @classmethod
     def network_io(cls, robot: Robot) -> tuple[int, int]:
-        return 1 + 4 * robot.n_act, 1
+        return 2 + robot.n_act, 1
 
     @property
     def geometry_parameters(self) -> list[nn.Parameter]:
@@ -487,47 +493,25 @@ class GeometryPINNSchema(_AnchorSchema):
     def network_parameters(self) -> list[nn.Parameter]:
         return list(self.net.parameters())
 
-    def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        return self.from_anchors(self.transform.place(pose, self.anchor0 + self.d_anchor))
-
-    def _inputs(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The legs' vectors ``P - B``, lengths, and the residual network's inputs ``(..., n, 1 + 4 n)``."""
+    def _legs(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each leg's length ``L (..., n)`` [m] and the static force ``f (..., n)`` [N] it carries under a unit weight
+        at the output (the learned geometry's own ``J^T f = w``)."""
+        P, dP = self.transform.forward_with_jacobian(pose, anchors=self.anchor0 + self.d_anchor)
         d = P - (self.pivot0 + self.d_pivot)
         length = torch.linalg.vector_norm(d, dim=-1)
-        n = P.shape[-2]
-        shared = ((P.flatten(-2) - self.p_mean) / self.p_std).unsqueeze(-2).expand(*P.shape[:-2], n, 3 * n)
-        ids = self.leg_id.expand(*P.shape[:-2], n, n)
-        return d, length, torch.cat([((length - self.l_mean) / self.l_std).unsqueeze(-1), shared, ids], -1)
+        u = self.sign.unsqueeze(-1) * d / length.unsqueeze(-1)
+        J = torch.einsum("...nc,...ncp->...np", u, dP)  # the geometric J_inv
+        w = self.unit_weight.expand(*pose.shape[:-1], -1).unsqueeze(-1)
+        return length, torch.linalg.solve(J.transpose(-1, -2), w).squeeze(-1)
 
-    def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
-        """``q_a`` from the placed (learned) anchors ``P (..., n, 3)``."""
-        _, length, x = self._inputs(P)
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        length, force = self._legs(pose)
+        n = length.shape[-1]
+        x = torch.cat(
+            [((length - self.l_mean) / self.l_std).unsqueeze(-1), ((force - self.f_mean) / self.f_std).unsqueeze(-1),
+             self.leg_id.expand(*length.shape[:-1], n, n)], -1,
+        )  # fmt: skip
         return self.base0 + self.d_zero + self.sign * length + self.r_span * self.net(x).squeeze(-1)
-
-    def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``q_a`` and ``dq_a/dP (..., n_act, n, 3)``: each leg's length on its own anchor, and the residual's on its
-        leg's length and on every anchor."""
-        d, length, x = self._inputs(P)
-        n = P.shape[-2]
-        z, dz = mlp_with_jacobian(mlp_params(self.net), x)  # (..., n, 1), (..., n, 1, 1 + 4 n)
-        dz = dz[..., 0, :]
-        u = d / length.unsqueeze(-1)  # dL_i/dP_i
-        eye = torch.eye(n, dtype=P.dtype, device=P.device)
-        own = eye.unsqueeze(-1) * u.unsqueeze(-3)  # (..., n, n, 3): leg i on anchor i
-        shared = (dz[..., 1 : 1 + 3 * n] / self.p_std).reshape(*dz.shape[:-1], n, 3)
-        dres = (dz[..., :1] / self.l_std.unsqueeze(-1)).unsqueeze(-1) * own + shared
-        q = self.base0 + self.d_zero + self.sign * length + self.r_span * z.squeeze(-1)
-        return q, self.sign.unsqueeze(-1).unsqueeze(-1) * own + self.r_span.unsqueeze(-1).unsqueeze(-1) * dres
-
-    def q_a_and_J_inv(self, pose: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        if create_graph or not self.transform.prismatic_first:
-            return LearnedSchema.q_a_and_J_inv(self, pose, create_graph)
-        x = pose.detach().to(self._model_dtype())
-        with torch.no_grad():
-            P, dP = self.transform.forward_with_jacobian(x, anchors=self.anchor0 + self.d_anchor)
-            q, dq_dP = self.from_anchors_with_jacobian(P)
-            J = torch.einsum("...anc,...ncp->...ap", dq_dP, dP)
-        return q.to(pose.dtype), J.to(pose.dtype)
 
     def pose_kernel(self) -> PoseKernel:
         def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
