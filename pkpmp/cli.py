@@ -117,7 +117,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     curve = [out.parent / f"{out.stem}_curve.csv", out.parent / f"{out.stem}_curve.png"]
-    check_writable([out, *curve], force=args.force)  # before the training, not after it
+    if args.description and not args.learn_geometry:
+        from pkpmp.errors import ConfigError
+
+        raise ConfigError("--description writes a learned geometry: it needs --learn-geometry")
+    check_writable([out, *curve, *([Path(args.description)] if args.description else [])], force=args.force)
     if args.learn_geometry and (args.model != "pinn" or not args.data):
         from pkpmp.errors import ConfigError
 
@@ -130,11 +134,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from pkpmp.learn.geometry import train_geometry_schema
 
         assert data is not None
-        result = train_geometry_schema(robot, data, seed=args.seed, residual_epochs=args.epochs or 600)
+        result = train_geometry_schema(robot, data, seed=args.seed, residual_epochs=args.epochs or 1000)
         fit = result.extra["geometry"]
         extra = {"geometry": {"names": list(fit.names), "values_m": fit.values.tolist(), "sigma_m": fit.sigma.tolist(),
                               "rms_before_m": fit.rms_before, "rms_after_m": fit.rms_after}}  # fmt: skip
         path = save_schema(result, out, extra=extra, force=args.force)
+        if args.description:
+            from pkpmp.calibration.learned import learned_description
+            from pkpmp.learn.models import GeometryPINNSchema
+            from pkpmp.outputs import atomic_write
+
+            assert isinstance(result.model, GeometryPINNSchema)
+            with atomic_write(args.description, force=args.force) as f:
+                f.write(learned_description(result.model, note=f"from {args.data}"))
+            print(f"description {args.description}: the learned geometry as a calibrated robot (loads everywhere)")
         print(f"learned geometry: {len(fit.names)} parameters (anchor, pivot, zero of each leg); RMS residual "
               f"{fit.rms_before * 1e6:.1f} -> {fit.rms_after * 1e6:.2f} um over {len(data)} pairs; largest: "
               + "; ".join(fit.summary()))  # fmt: skip
@@ -778,7 +791,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--learn-geometry", action="store_true",
                    help="with --model pinn --data: learn the legs' anchors, pivots and zeros first, then a residual "
                         "network for what geometry leaves (length legs: Stewart / SPS platforms); --epochs: the "
-                        "residual's most epochs (default 600)")  # fmt: skip
+                        "residual's most epochs (default 1000)")  # fmt: skip
+    t.add_argument(
+        "--description",
+        metavar="URDF",
+        help="with --learn-geometry: also write the learned geometry as a calibrated description",
+    )
     t.add_argument("--epochs", type=int, help="override the recipe's epochs")
     t.add_argument("--samples", type=int, help="override the recipe's number of poses")
     t.add_argument("--seed", type=int, default=0)

@@ -18,10 +18,10 @@ from pkpmp.mechanism.joints import joint_values
 from pkpmp.outputs import atomic_write, check_writable
 from pkpmp.robot.block import parse_robot
 from pkpmp.robot.description import Robot
-from pkpmp.robot.importing import build_pkpmp_text, xml_comment
+from pkpmp.robot.importing import build_pkpmp_text
 from pkpmp.robot.loader import format_of, import_source
 from pkpmp.robot.source import JointValue, LoadOptions, StrokeSpecs, load_options
-from pkpmp.robot.xmltree import read_text
+from pkpmp.robot.xmltree import read_text, xml_comment
 
 __all__ = ["import_description", "same_robot_gap"]
 

@@ -63,6 +63,26 @@ def test_learned_geometry_matches_the_true_robot_within_five_micrometres():
     assert fit.rms_after < 2e-5 < fit.rms_before and np.all(fit.sigma > 0) and len(fit.names) == 42
 
 
+def test_a_learned_geometry_written_as_a_description_is_the_same_machine():
+    """The learned geometry written into the description (calibrate's parameters: closure frames, joint origins,
+    encoder zeros) loads, and its closed form gives the model's leg lengths (1e-12) -- within 5 um of the truth."""
+    from pkpmp.calibration.learned import learned_description
+    from pkpmp.robot.loader import parse_robot
+
+    torch.set_num_threads(1)
+    for name in ("stewart_sim", "sps6_prototype"):
+        robot = load_robot(name)
+        truth = simulated_truth(robot, seed=0)
+        poses, q = truth.measure(200, seed=1)
+        data = Dataset(torch.as_tensor(poses), torch.as_tensor(q), None, "truth")
+        model = train_geometry_schema(robot, data, residual_epochs=0).model
+        written = parse_robot(learned_description(model, note="a -- note"), source="learned")
+        T = torch.as_tensor(sample_workspace(robot, 50, seed=5))
+        q_written = ClosedFormKinematics(written).q_a(T)
+        assert float((q_written - model.q_a(T).detach()).abs().max()) < 1e-12
+        assert float(np.sqrt(np.mean((q_written.numpy() - truth.true_q_a(T.numpy())) ** 2))) < 5e-6
+
+
 @pytest.mark.slow  # 800 pairs, a residual network: 20 s
 def test_the_residual_network_learns_a_screw_lead_error_and_a_compliance_to_two_micrometres():
     """The issue's second target: the same truth plus a 20 um screw-lead error (lead 0.1 m) and a compliance of
@@ -91,8 +111,10 @@ def test_train_learn_geometry_from_a_csv_then_move_with_the_checkpoint(tmp_path,
     header = ",".join([*robot.pose_names, *[f"q{i + 1}" for i in range(robot.n_act)]])
     np.savetxt(csv, np.hstack([poses, q]), delimiter=",", header=header, comments="", fmt="%.12g")
     ckpt = tmp_path / "p.pt"
-    args = ["train", "stewart_sim", "--model", "pinn", "--data", str(csv), "--learn-geometry", "--out", str(ckpt)]
+    args = ["train", "stewart_sim", "--model", "pinn", "--data", str(csv), "--learn-geometry", "--out", str(ckpt),
+            "--description", str(tmp_path / "learned.urdf")]  # fmt: skip
     assert main(args) == 0
+    assert main(["check", str(tmp_path / "learned.urdf"), "--poses", "20"]) == 0
     out = capsys.readouterr().out
     assert "learned geometry: 42 parameters" in out and "trained pinn_geometry" in out
     model = load_schema(ckpt, robot)

@@ -35,7 +35,7 @@ import pinocchio as pin
 from pkpmp.errors import KinematicsError
 from pkpmp.mechanism.joints import ONE_DOF, joint_kind
 from pkpmp.robot.description import Robot
-from pkpmp.robot.xmltree import joint_link
+from pkpmp.robot.xmltree import joint_link, xml_comment
 
 __all__ = ["Parameter", "apply_parameters", "calibrated_urdf", "candidate_parameters"]
 
@@ -178,4 +178,4 @@ def calibrated_urdf(robot: Robot, params: list[Parameter], values: np.ndarray, n
         el.set("min", repr(float(a.lower)))
         el.set("max", repr(float(a.upper)))
     text = ET.tostring(root, encoding="unicode")
-    return (f"<!-- {note} -->\n" if note else "") + text + "\n"
+    return (f"<!-- {xml_comment(note)} -->\n" if note else "") + text + "\n"

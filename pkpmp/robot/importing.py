@@ -69,9 +69,10 @@ from pkpmp.robot.xmltree import (
     parse_xml,
     root_link,
     urdf_limits,
+    xml_comment,
 )
 
-__all__ = ["MASSLESS_KG", "STROKE_HALF", "build_pkpmp_text", "xml_comment"]
+__all__ = ["MASSLESS_KG", "STROKE_HALF", "build_pkpmp_text"]
 
 #: a link lighter than this joins the revolutes of a ball joint (CAD exports write 1e-9 kg) [kg]
 MASSLESS_KG = 1e-6
@@ -875,13 +876,6 @@ def _block_xml(
         lines.append(f'{ind}<home joint="{jn}" value="{text}"/>')
     lines.append("  </pkpmp>")
     return "\n".join(lines)
-
-
-def xml_comment(text: str) -> str:
-    """Text safe inside an XML comment (which may not contain ``--``)."""
-    while "--" in text:
-        text = text.replace("--", "- -")
-    return text
 
 
 def _with_block(src: ImportSource, block: str) -> str:

@@ -37,6 +37,7 @@ __all__ = [
     "read_text",
     "root_link",
     "urdf_limits",
+    "xml_comment",
 ]
 
 #: the ``<limit>`` pkpmp writes for an unlimited motor (URDF needs one on a revolute joint): not a stroke, and
@@ -218,3 +219,10 @@ def _captured_stderr() -> Iterator[dict[str, str]]:
             os.close(saved)
             tmp.seek(0)
             box["text"] = tmp.read().decode(errors="replace")
+
+
+def xml_comment(text: str) -> str:
+    """Text safe inside an XML comment (which may not contain ``--``)."""
+    while "--" in text:
+        text = text.replace("--", "- -")
+    return text
