@@ -100,3 +100,9 @@ def test_the_sites_links_point_at_its_pages_and_repository_files_become_code(tmp
     api = site._api_modules()
     assert {"pkpmp", "pmp", "bus", "sim", "learn", "calibration", "robot", "kinematics", "errors"} <= set(api)
     assert "cli" not in api
+    targets = site.api_targets(api)
+    assert targets["run_pmp"] == "pkpmp.pmp.run_pmp"  # the subpackage, not the top level's re-export
+    guide = "`run_pmp(..., wrench=f)` and `robot.home_q`\n```python\nrun_pmp(schema)\n```\n[`run_pmp`](x.md)\n"
+    linked = site._link_api_names(guide, targets)
+    assert linked.startswith("[`run_pmp(..., wrench=f)`][pkpmp.pmp.run_pmp] and `robot.home_q`")
+    assert "```python\nrun_pmp(schema)\n```" in linked and "[`run_pmp`](x.md)" in linked  # code, links untouched
