@@ -97,7 +97,7 @@ def fit_geometry(model: GeometryPINNSchema, data: Dataset, max_iter: int = 30) -
     n = model.robot.n_act
     if pose.shape[0] * n <= 7 * n:
         raise PkpmpError(f"{pose.shape[0]} pairs give {pose.shape[0] * n} measurements for {7 * n} geometry "
-                         f"parameters: measure at least {8} poses (hundreds are better)")  # fmt: skip
+                         "parameters: measure at least 8 poses (hundreds are better)")  # fmt: skip
     names = tuple(
         [f"anchor {i + 1} {c}" for i in range(n) for c in "xyz"]
         + [f"pivot {i + 1} {c}" for i in range(n) for c in "xyz"]

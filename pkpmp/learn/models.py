@@ -409,7 +409,8 @@ class GeometryPINNSchema(LearnedSchema):
     ``A_i`` (output frame), ``B_i`` (reference frame), ``l0_i``, ``s_i``: each leg's anchor, pivot, length base and
     sign as the closed form reads them from the description (:mod:`pkpmp.kinematics.legs`); ``dA``, ``dB``, ``dl``
     the learned geometry (parameters ``d_anchor``, ``d_pivot``, ``d_zero``, zero at start); ``P_i(T)`` placed by the
-    PINN's transform layer (:meth:`~pkpmp.learn.transform.TransformLayer.place`). The residual is one network
+    PINN's transform layer (:meth:`~pkpmp.learn.transform.TransformLayer.forward_with_jacobian` with the learned
+    anchors). The residual is one network
     shared by the legs (as the leg-wise schema's), fed what an actuator's own errors depend on: its leg's length
     ``L_i`` (a screw's lead error is periodic in it), the static force ``f_i`` the leg carries when the output
     holds a unit weight (``J^T f = (0, 0, -1, 0, 0, 0)`` with ``J`` the model's own geometric ``J_inv``: a

@@ -324,16 +324,10 @@ class TransformLayer(torch.nn.Module):
             R = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(*pose.shape[:-1], 3, 3)
         return R, t, axes
 
-    def _forward_direct(self, pose: torch.Tensor, anchors: torch.Tensor | None = None) -> torch.Tensor:
+    def _forward_direct(self, pose: torch.Tensor) -> torch.Tensor:
         R, t, _ = self._platform_transform(pose)
-        if anchors is None:
-            anchors = self._cast(pose.dtype, pose.device)[1]
+        anchors = self._cast(pose.dtype, pose.device)[1]
         return t.unsqueeze(-2) + anchors @ R.transpose(-1, -2)
-
-    def place(self, pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Points ``(n, 3)`` given in the output frame placed by the chain at ``pose``: ``(..., n, 3)`` [m] in the
-        reference frame (a schema whose output-body points are learned; differentiable in both)."""
-        return self._forward_direct(self._full(pose), points)
 
     def forward_with_jacobian(
         self, pose: torch.Tensor, anchors: torch.Tensor | None = None
@@ -344,7 +338,8 @@ class TransformLayer(torch.nn.Module):
         world axis through the joint's origin: ``dP_i/dq_j = a_j x (P_i - o_j)``. The pose chain has its
         joint origins at the base origin (the loader checks identity origins), so ``o_j`` is the
         translation accumulated before joint ``j``: here the prismatic joints come first and
-        ``o_j = t``. ``anchors``: other output-body points ``(n, 3)`` than the chain's own (learned ones).
+        ``o_j = t``. ``anchors``: other output-body points ``(n, 3)`` than the chain's own (learned ones;
+        differentiable in them and in the pose).
         """
         pose = self._full(pose)
         R, t, axes = self._platform_transform(pose, with_axes=True)

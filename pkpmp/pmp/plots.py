@@ -7,7 +7,6 @@ from types import ModuleType
 
 import numpy as np
 
-from pkpmp.kinematics.schema import BodySchema
 from pkpmp.mechanism.coordinates import is_angular
 from pkpmp.outputs import save_figure
 from pkpmp.pmp.engine import PMPResult
@@ -35,12 +34,11 @@ def plot_motion(
     path: str | Path,
     sample: int = 0,
     force: bool = False,
-    reference: BodySchema | None = None,
 ) -> Path:
     """Fig. 3: platform height and actuator coordinates over time, and the final error per actuator.
 
     The final-error panel shows, per actuator, ``|q_target - q_ref(T_final)|`` (the PMP metrics' final error:
-    where the motion ended, seen through ``reference``, the description's geometric schema by default) beside
+    where the motion ended, seen through the description's geometric schema) beside
     the schema's own residual ``|q_target - q_schema(T_final)|`` (what the schema believes; for the geometric
     schema the two are the same), in the actuators' unit."""
     plt = _plt()
@@ -68,7 +66,7 @@ def plot_motion(
 
     from pkpmp.kinematics.geometric import geometric_schema
 
-    reference = reference or geometric_schema(robot)
+    reference = geometric_schema(robot)
     target = result.q_target[sample].cpu().double().numpy()
     with torch.no_grad():
         seen = reference.q_a(result.final_pose[sample].cpu().double()[None])[0].numpy()
