@@ -27,15 +27,13 @@ from record import write_results
 from pkpmp.calibration import CalibrationError, identify
 from pkpmp.calibration.plan import plan_poses
 from pkpmp.calibration.residual import fit_residual
-from pkpmp.calibration.truth import simulated_truth
+from pkpmp.calibration.truth import NON_GEOMETRIC, simulated_truth
 from pkpmp.kinematics import geometric_schema
 from pkpmp.kinematics.sampling import sample_workspace
 from pkpmp.learn import RECIPES, build_model, train_schema
 from pkpmp.learn.data import Dataset
 from pkpmp.learn.geometry import train_geometry_schema
 from pkpmp.robot.loader import load_robot
-
-NON_GEOMETRIC = {"screw_amplitude": 2e-5, "screw_lead": 0.1, "compliance": 2e-7}
 
 
 def _rms(a, b) -> float:

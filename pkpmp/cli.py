@@ -500,41 +500,69 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from pkpmp import paper
-    from pkpmp.kinematics.closed_form import ClosedFormKinematics
-    from pkpmp.learn.cache import cached_schema
-    from pkpmp.learn.train import RECIPES
     from pkpmp.outputs import plan_outputs
     from pkpmp.pmp.plots import plot_tracking
+    from pkpmp.robot.loader import load_robot
+    from pkpmp.sweep import run_study
+    from pkpmp.sweep.reproduce import paper_rows, paper_study, paper_tracking
 
     panels = plan_outputs(args.out, [f"fig5_K{int(K)}.png" for K in paper.TABLE1_K], force=args.force)
-    from pkpmp.robot.loader import load_robot
-
     robot = load_robot("sps6_prototype")
     print("limits: off (the paper's settings: its runs know no passive-joint, collision or drive limits)")
-    schemas = {}
-    for kind, ckpt in (("ann", args.ann), ("pinn", args.pinn)):
-        if args.analytic_only:
-            break
-        if ckpt:
-            schemas[kind.upper()] = _schema_from_arg(robot, ckpt)
-        else:
-            # the paper's training box as the paper samples it, beyond the limits too (limits off)
-            recipe = RECIPES[args.recipe].with_overrides(within_limits=False)
-            model, path, trained = cached_schema(robot, kind, recipe, seed=args.seed)
-            print(f"{kind.upper()} schema {'trained' if trained else 'from cache'}: {path}")
-            schemas[kind.upper()] = model
-    schemas["analytic"] = ClosedFormKinematics(robot)
+    checkpoints = {"ANN": args.ann, "PINN": args.pinn}
+    for ckpt in filter(None, checkpoints.values()):  # a file that is no checkpoint of this robot: refused here
+        _schema_from_arg(robot, ckpt)
+    study = paper_study(args.table, args.recipe, args.seed, checkpoints, args.analytic_only)
+    if not args.analytic_only:  # trained here, once, into pkpmp's cache, where every cell then finds them
+        from pkpmp.learn.cache import cached_schema
+        from pkpmp.learn.train import RECIPES
+
+        recipe = RECIPES[args.recipe].with_overrides(within_limits=False)  # the paper's box, beyond the limits
+        for name, ckpt in checkpoints.items():
+            if not ckpt:
+                _, path, trained = cached_schema(robot, name.lower(), recipe, seed=args.seed)
+                print(f"{name} schema {'trained' if trained else 'from cache'}: {path}")
+    result = run_study(study, args.out, engine=args.engine, workers=args.workers, address=args.address,
+                       force=args.force)  # fmt: skip
+    rows = paper_rows(result)
     if args.table == "table1":
-        rows = paper.table1(robot, schemas)
         print(paper.format_table1(rows))
+        tracking = paper_tracking(result, args.out)
         for K, panel in zip(paper.TABLE1_K, panels):
-            res = {r.schema: r.result for r in rows if r.K == K and r.result is not None}
             settle = {r.schema: float(r.metrics.settling_time[0]) for r in rows if r.K == K}
-            plot_tracking(res, robot, panel, settling=settle, title=f"K = {K:g}", force=args.force)
+            if tracking.get(K):
+                plot_tracking(tracking[K], robot, panel, settling=settle, title=f"K = {K:g}", force=args.force)
         print(f"wrote Fig. 5 panels to {Path(args.out)}/fig5_K*.png")
     else:
-        print(paper.format_table2(paper.table2(robot, schemas)))
+        print(paper.format_table2(rows))
+    print(f"study: {result.summary()} ({args.engine}, {result.seconds:.1f} s)")
     return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from pkpmp.sweep import load_study, run_study, shipped_studies
+
+    if args.list:
+        import yaml
+
+        for name, path in shipped_studies().items():
+            data = yaml.safe_load(path.read_text())
+            study = load_study(path)
+            about = " ".join(str(data.get("description", "")).split())
+            print(f"{name:18s} {study.task:9s} {len(study.cells):3d} cells  {about[:110]}")
+        return 0
+    if not args.study or not args.out:
+        raise ConfigError("pkpmp sweep STUDY --out DIR (STUDY: a .yaml file or a shipped study: pkpmp sweep --list)")
+    study = load_study(args.study)
+    print(f"study {study.name}: {study.task}, {len(study.cells)} cells over {', '.join(study.axes) or 'no axes'} "
+          f"(batches of {study.batch}), engine {args.engine}")  # fmt: skip
+    result = run_study(study, args.out, engine=args.engine, workers=args.workers, address=args.address,
+                       force=args.force, progress=print)  # fmt: skip
+    for r in result.records:
+        if r["status"] != "ok":
+            print(f"failed cell {r['key'][:16]}: {r['error']}")
+    print(f"{result.summary()} ({result.seconds:.1f} s)")
+    return 1 if result.failed else 0
 
 
 _FORCE_HELP = "replace existing files even if pkpmp did not write them (default: refuse)"
@@ -976,10 +1004,32 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--pinn", help="PINN checkpoint (default: cached/trained)")
     r.add_argument("--analytic-only", action="store_true", help="skip the learned schemas")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", default="pkpmp_reproduce")
+    r.add_argument("--out", default="pkpmp_reproduce", help="folder of the panels, the table's cells and CSV")
+    _engine_arguments(r)
     r.add_argument("--force", action="store_true", help=_FORCE_HELP)
     r.set_defaults(func=_cmd_reproduce)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="run a study: one task over a grid or sample of parameters, resumable, one results table",
+        description="A study (docs/sweeps.md) runs one task kind (pmp, paper, train, calibrate, workspace) over "
+        "named axes. Finished cells are stored under --out and not computed again; the results table is "
+        "OUT/STUDY.csv, its plot OUT/STUDY.png. Exit 1 when a cell failed.",
+    )
+    sw.add_argument("study", nargs="?", help="a study .yaml file, or a shipped study's name")
+    sw.add_argument("--list", action="store_true", help="list the shipped studies")
+    sw.add_argument("--out", help="the study's folder (cells, table, plot)")
+    _engine_arguments(sw)
+    sw.add_argument("--force", action="store_true", help=_FORCE_HELP)
+    sw.set_defaults(func=_cmd_sweep)
     return p
+
+
+def _engine_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--engine", choices=["serial", "process", "ray"], default="serial", help="where the cells "
+                   "run: this process, local processes, or Ray tasks (default serial)")  # fmt: skip
+    p.add_argument("--workers", type=int, help="processes, or CPUs of the local Ray (default: this machine's)")
+    p.add_argument("--address", help="an existing Ray cluster (--engine ray), e.g. auto or ray://HEAD:10001")
 
 
 def _one_line_warning(

@@ -36,6 +36,8 @@ __all__ = [
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "Row",
+    "run_row",
+    "paper_config",
     "table1",
     "table2",
     "format_table1",
@@ -80,6 +82,7 @@ PAPER_TABLE2 = {
 
 
 def paper_config(K: float) -> PMPConfig:
+    """The PMP settings of both tables at stiffness ``K`` (module docstring)."""
     return PMPConfig(K=K, dt=0.004, duration=6.0, tau=1.5, D=0.0, B_Q=0.02)
 
 
@@ -97,7 +100,7 @@ class Row:
     result: PMPResult | None
 
 
-def _run(
+def run_row(
     name: str,
     schema: BodySchema,
     analytic: ClosedFormKinematics,
@@ -106,6 +109,7 @@ def _run(
     K: float,
     target_index: int,
 ) -> Row:
+    """One schema on one (K, target) of the paper's tables (module docstring): its metrics and the FK check."""
     q_t = analytic.q_a(target_pose)
     cfg = paper_config(K)
     home = torch.as_tensor(robot.home_pose)
@@ -135,14 +139,14 @@ def table1(robot: Robot, schemas: dict[str, BodySchema], Ks: Sequence[float] = T
     """Stiffness sweep to :data:`TABLE1_TARGET` for every schema (stability check on)."""
     analytic = ClosedFormKinematics(robot)
     T = torch.as_tensor(TABLE1_TARGET, dtype=torch.float64)
-    return [_run(n, s, analytic, robot, T, K, 1) for K in Ks for n, s in schemas.items()]
+    return [run_row(n, s, analytic, robot, T, K, 1) for K in Ks for n, s in schemas.items()]
 
 
 def table2(robot: Robot, schemas: dict[str, BodySchema], K: float = 300.0) -> list[Row]:
     """Seven targets at K = 300 (two inside, five outside the training workspace)."""
     analytic = ClosedFormKinematics(robot)
     return [
-        _run(n, s, analytic, robot, torch.as_tensor(T, dtype=torch.float64), K, i + 1)
+        run_row(n, s, analytic, robot, torch.as_tensor(T, dtype=torch.float64), K, i + 1)
         for i, T in enumerate(TABLE2_TARGETS)
         for n, s in schemas.items()
     ]

@@ -5,7 +5,7 @@ Layers, bottom first (docs/architecture.md): the base utilities (errors, validat
 output), ``mechanism`` (Pinocchio maths, no files, no ``Robot``), ``robot`` (formats -> descriptions),
 ``kinematics``, then ``learn`` and ``pmp`` side by side (PMP depends on the body-schema protocol, never on
 learning), ``calibration``, ``bus`` (knows nothing of learning), ``sim`` (MuJoCo), the tools above them (``importer``,
-``viewer``, ``paper``, ``demo``) and ``cli`` at the top. A module may import its own layer and the layers
+``viewer``, ``paper``, ``demo``), ``sweep`` (studies of the tools' tasks) and ``cli`` at the top. A module may import its own layer and the layers
 this table allows; the package face ``pkpmp/__init__.py`` imports nothing eagerly but the errors and the
 version.
 """
@@ -36,6 +36,7 @@ ALLOWED: dict[str, set[str]] = {
     "viewer": {"mechanism", "robot", "kinematics", "pmp"},
     "paper": {"mechanism", "robot", "kinematics", "pmp"},
     "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer", "sim"},
+    "sweep": {"mechanism", "robot", "kinematics", "learn", "pmp", "calibration", "workspace", "paper"},
     "cli": {
         "mechanism",
         "robot",
@@ -50,6 +51,7 @@ ALLOWED: dict[str, set[str]] = {
         "viewer",
         "paper",
         "demo",
+        "sweep",
     },  # fmt: skip
 }
 

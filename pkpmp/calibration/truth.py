@@ -24,7 +24,11 @@ from pkpmp.errors import PkpmpError
 from pkpmp.robot.description import Robot
 from pkpmp.validation import number
 
-__all__ = ["SimulatedTruth", "simulated_truth"]
+__all__ = ["NON_GEOMETRIC", "SimulatedTruth", "simulated_truth"]
+
+#: the non-geometric errors of the calibration benchmark (:meth:`SimulatedTruth.measure`'s arguments): a screw-lead
+#: error of 20 um amplitude (lead 0.1 m) and a compliance of 2e-7 m/N under the default 50 kg payload
+NON_GEOMETRIC: dict[str, float] = {"screw_amplitude": 2e-5, "screw_lead": 0.1, "compliance": 2e-7}
 
 
 @dataclass

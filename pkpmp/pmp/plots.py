@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
@@ -12,7 +14,7 @@ from pkpmp.outputs import save_figure
 from pkpmp.pmp.engine import PMPResult
 from pkpmp.robot.description import Robot
 
-__all__ = ["plot_motion", "plot_tracking"]
+__all__ = ["Tracking", "plot_motion", "plot_tracking"]
 
 
 def _plt() -> ModuleType:
@@ -81,8 +83,25 @@ def plot_motion(
     return save_figure(fig, path, force=force)
 
 
+@dataclass(frozen=True)
+class Tracking:
+    """One sample of a run as Fig. 5 draws it (a study's cell stores these): ``time (S,)`` [s], ``q_ref`` and
+    ``q_a`` ``(S, n_act)``, ``q_target (n_act,)`` [m or rad]."""
+
+    time: np.ndarray
+    q_ref: np.ndarray
+    q_a: np.ndarray
+    q_target: np.ndarray
+
+    @classmethod
+    def of(cls, result: PMPResult, sample: int = 0) -> Tracking:
+        """Sample ``sample`` of a run."""
+        return cls(result.time.cpu().numpy(), result.q_ref[:, sample].cpu().numpy(),
+                   result.q_a[:, sample].cpu().numpy(), result.q_target[sample].cpu().numpy())  # fmt: skip
+
+
 def plot_tracking(
-    results: dict[str, PMPResult],
+    results: Mapping[str, PMPResult | Tracking],
     robot: Robot,
     path: str | Path,
     band: float = 2e-5,
@@ -92,16 +111,17 @@ def plot_tracking(
     title: str | None = None,
     force: bool = False,
 ) -> Path:
-    """Fig. 5: one actuator against its reference for several schemas, with the settling band."""
+    """Fig. 5: one actuator against its reference for several schemas (runs, or their stored
+    :class:`Tracking`), with the settling band."""
     plt = _plt()
     s, unit = _scale(robot)
     fig, ax = plt.subplots(figsize=(7, 3.8))
-    first = next(iter(results.values()))
-    t = first.time.cpu().numpy()
-    ax.plot(t, first.q_ref[:, sample, actuator].cpu().numpy() * s, "k:", label="reference")
-    target = float(first.q_target[sample, actuator]) * s
-    for label, res in results.items():
-        ax.plot(t, res.q_a[:, sample, actuator].cpu().numpy() * s, label=label)
+    runs = {k: v if isinstance(v, Tracking) else Tracking.of(v, sample) for k, v in results.items()}
+    first = next(iter(runs.values()))
+    ax.plot(first.time, first.q_ref[:, actuator] * s, "k:", label="reference")
+    target = float(first.q_target[actuator]) * s
+    for label, run in runs.items():
+        ax.plot(run.time, run.q_a[:, actuator] * s, label=label)
         if settling and np.isfinite(settling.get(label, np.inf)):
             ax.axvline(settling[label], ls="--", lw=0.8)
     for sign in (-1, 1):
