@@ -122,19 +122,25 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         raise ConfigError("--description writes a learned geometry: it needs --learn-geometry")
     check_writable([out, *curve, *([Path(args.description)] if args.description else [])], force=args.force)
-    if args.learn_geometry and (args.model != "pinn" or not args.data):
+    if args.learn_geometry and args.model != "pinn":
         from pkpmp.errors import ConfigError
 
-        raise ConfigError("--learn-geometry trains the PINN's geometry from measured pairs: use --model pinn and "
-                          "--data PAIRS.csv (x,y,z,roll,pitch,yaw [m, rad], q1..qn)")  # fmt: skip
+        raise ConfigError("--learn-geometry learns the PINN's geometry: use --model pinn (with --data PAIRS.csv "
+                          "for a machine's measured pairs: x,y,z,roll,pitch,yaw [m, rad], q1..qn)")  # fmt: skip
     robot = _load(args)
     data = load_measured(robot, args.data) if args.data else None
     scale, unit = (1e3, "mm") if robot.actuator_kind == "prismatic" else (1e3, "mrad")
     if args.learn_geometry:
         from pkpmp.learn.geometry import train_geometry_schema
 
-        assert data is not None
-        result = train_geometry_schema(robot, data, seed=args.seed, residual_epochs=args.epochs or 1000)
+        epochs = args.epochs or 1000
+        if data is None:  # self-supervised: the description's labels (the geometry then is the description's)
+            from pkpmp.learn.data import self_supervised_dataset
+
+            recipe = RECIPES[args.recipe].with_overrides(epochs=args.epochs, n_samples=args.samples)
+            data = self_supervised_dataset(robot, recipe.n_samples, seed=args.seed, within_limits=recipe.within_limits)
+            epochs = recipe.epochs
+        result = train_geometry_schema(robot, data, seed=args.seed, residual_epochs=epochs)
         fit = result.extra["geometry"]
         extra = {"geometry": {"names": list(fit.names), "values_m": fit.values.tolist(), "sigma_m": fit.sigma.tolist(),
                               "rms_before_m": fit.rms_before, "rms_after_m": fit.rms_after}}  # fmt: skip
@@ -157,7 +163,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"alone{with_it})")  # fmt: skip
     else:
         recipe = RECIPES[args.recipe].with_overrides(epochs=args.epochs, n_samples=args.samples)
-        model = build_model(robot, args.model, seed=args.seed)
+        model = build_model(robot, args.model.replace("-", "_"), seed=args.seed)
         result = train_schema(robot, model, recipe, data=data, seed=args.seed)
         path = save_schema(result, out, force=args.force)
     csv, png = write_curve(result, path.parent, stem=path.stem + "_curve", force=args.force)
@@ -188,6 +194,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print("(the rows below compare with the description's geometry: a schema of the real machine differs)")
     print("in workspace       " + inside.row(scale))
     print(f"outside (+{args.band:.0%})    " + outside.row(scale))
+    if args.truth:
+        from pkpmp.robot.loader import load_robot
+
+        truth = load_robot(args.truth)
+        if truth.n_act != robot.n_act or truth.n_pose != robot.n_pose:
+            raise ConfigError(f"--truth {args.truth} has {truth.n_act} actuators and {truth.n_pose} task coordinates; "
+                              f"{robot.name} has {robot.n_act} and {robot.n_pose}")  # fmt: skip
+        print("against the truth  " + evaluate_schema(truth, model, n=args.poses, seed=args.seed).row(scale)
+              + f"  ({args.truth})")  # fmt: skip
+    if robot.name == "sps6_prototype":  # the paper's out-of-distribution targets
+        from pkpmp.paper import outside_errors
+
+        ood = outside_errors(robot, model)
+        print(f"Table II 3-7       RMSE {ood.rmse * scale:.4f}  max {ood.max * scale:.4f}  J_inv rel "
+              f"{ood.J_rel_error:.2e}  (the paper's five targets outside the workspace)")  # fmt: skip
     return 0
 
 
@@ -813,13 +834,16 @@ def _parser() -> argparse.ArgumentParser:
         "with its training curve (CSV, PNG) next to it.",
     )
     _robot_arguments(t)
-    t.add_argument("--model", choices=["ann", "pinn", "legwise"], default="pinn")
+    t.add_argument("--model", choices=["ann", "pinn", "legwise", "ann-paper", "pinn-paper"], default="pinn",
+                   help="ann, pinn (normalised inputs), legwise; ann-paper, pinn-paper: the paper's networks as it "
+                   "describes them (raw inputs in mm and degrees, loss in mm)")  # fmt: skip
     t.add_argument("--recipe", choices=["paper", "default", "demo", "quick"], default="default")
     t.add_argument("--data", help="measured pairs (.csv or .npz) instead of self-supervised labels")
     t.add_argument("--learn-geometry", action="store_true",
-                   help="with --model pinn --data: learn the legs' anchors, pivots and zeros first, then a residual "
-                        "network for what geometry leaves (length legs: Stewart / SPS platforms); --epochs: the "
-                        "residual's most epochs (default 1000)")  # fmt: skip
+                   help="with --model pinn: learn the legs' anchors, pivots and zeros first, then a residual "
+                        "network for what geometry leaves (length legs: Stewart / SPS platforms), from --data's "
+                        "measured pairs (--epochs: the residual's most epochs, default 1000) or, without --data, "
+                        "the description's labels (the recipe's poses and epochs)")  # fmt: skip
     t.add_argument(
         "--description",
         metavar="URDF",
@@ -843,6 +867,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--poses", type=int, default=20000)
     e.add_argument("--band", type=float, default=0.2, help="outside band as a fraction of the half-range (0.2)")
     e.add_argument("--seed", type=int, default=1)
+    e.add_argument("--truth", metavar="ROBOT", help="a description of the real machine (a simulated truth, a "
+                   "trusted calibration): the schema's errors against its geometry too")  # fmt: skip
     e.set_defaults(func=_cmd_evaluate)
 
     m = sub.add_parser(

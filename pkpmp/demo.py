@@ -2,7 +2,8 @@
 
 1. load the robot through Pinocchio and cross-check its kinematics (closed form, Pinocchio frames and
    constraints, central differences, CasADi FK);
-2. get a PINN body schema: train it with the ``demo`` recipe (progress bar) or reuse the cached one;
+2. get a PINN body schema: train it with the ``demo`` recipe or reuse the cached one -- the PINN with learnable
+   geometry (:class:`~pkpmp.learn.models.GeometryPINNSchema`) on robots with length legs, else the paper's;
 3. generate PMP motions from home to a few targets inside the workspace and one outside it, with the
    PINN and with the analytic schema;
 4. cross-check every final pose with CasADi FK;
@@ -80,6 +81,18 @@ def _check_device(device: str) -> None:
     )
     if not ok:
         raise PkpmpError(f"device {device!r} is not available here; valid: {valid}")
+
+
+def _pinn_kind(robot: Robot) -> str:
+    """The PINN the demo trains: with learnable geometry (the physics of each leg in the model, so its leg lengths
+    are the geometry's, not a network's approximation) where the robot has length legs, else the paper's PINN."""
+    from pkpmp.learn.models import build_model
+
+    try:
+        build_model(robot, "pinn_geometry")
+    except PkpmpError:
+        return "pinn"
+    return "pinn_geometry"
 
 
 def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:
@@ -186,9 +199,12 @@ def run_demo(
         f"(differences {rep.J_constraints_vs_differences:.1e}); FK ok {rep.fk_ok}/50"
     )
 
-    pinn, ckpt, trained = cached_schema(robot, "pinn", recipe, seed=seed, retrain=retrain)
+    kind = _pinn_kind(robot)
+    pinn, ckpt, trained = cached_schema(robot, kind, recipe, seed=seed, retrain=retrain)
     pinn = pinn.to(device)
-    print_fn(f"PINN schema {'trained now' if trained else 'reused from cache'}: {ckpt}")
+    what = "learnable geometry: each leg's anchor, pivot and zero fitted to the labels, then a residual network"
+    what = what if kind == "pinn_geometry" else "the transform layer's geometry fixed (a robot without length legs)"
+    print_fn(f"PINN schema ({what}) {'trained now' if trained else 'reused from cache'}: {ckpt}")
     analytic = geometric_schema(robot)
     schemas = dict(zip(_SCHEMAS, (pinn, analytic)))
     home = torch.as_tensor(robot.home_pose, device=device)

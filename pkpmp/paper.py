@@ -42,6 +42,8 @@ __all__ = [
     "table2",
     "format_table1",
     "format_table2",
+    "OutsideErrors",
+    "outside_errors",
 ]
 
 TABLE1_K = (5.0, 20.0, 40.0, 100.0, 200.0, 300.0, 400.0, 500.0)
@@ -196,3 +198,25 @@ def format_table2(rows: list[Row]) -> str:
         ann = "unstable" if p[0] is None else f"{p[0]:.4f}"
         lines.append(f"{t:<7d}" + "".join(cells) + f"| {ann}, {p[2]:.4f}")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class OutsideErrors:
+    """A schema's errors at Table II's five targets outside the training workspace (3-7), against the closed form:
+    ``q_a`` RMSE and max [m], the median relative Frobenius error of ``J_inv``."""
+
+    rmse: float
+    max: float
+    J_rel_error: float
+
+
+def outside_errors(robot: Robot, schema: BodySchema) -> OutsideErrors:
+    """:class:`OutsideErrors` of ``schema`` (a schema of ``sps6_prototype``, where Table II's targets are)."""
+    if robot.name != "sps6_prototype":
+        raise PkpmpError(f"Table II's targets are poses of sps6_prototype; this is {robot.name}")
+    T = torch.as_tensor(TABLE2_TARGETS[2:], dtype=torch.float64)
+    q_true, J_true = ClosedFormKinematics(robot).q_a_and_J_inv(T)
+    q, J = schema.q_a_and_J_inv(T)
+    e = (q - q_true).abs()
+    J_rel = ((J - J_true).flatten(1).norm(dim=1) / J_true.flatten(1).norm(dim=1)).median()
+    return OutsideErrors(float(e.pow(2).mean().sqrt()), float(e.max()), float(J_rel))

@@ -4,10 +4,10 @@ modules, immutable things built once.
 Layers, bottom first (docs/architecture.md): the base utilities (errors, validation, file input and
 output), ``mechanism`` (Pinocchio maths, no files, no ``Robot``), ``robot`` (formats -> descriptions),
 ``kinematics``, then ``learn`` and ``pmp`` side by side (PMP depends on the body-schema protocol, never on
-learning), ``calibration``, ``bus`` (knows nothing of learning), ``sim`` (MuJoCo), the tools above them (``importer``,
-``viewer``, ``paper``, ``demo``), ``sweep`` (studies of the tools' tasks) and ``cli`` at the top. A module may import its own layer and the layers
-this table allows; the package face ``pkpmp/__init__.py`` imports nothing eagerly but the errors and the
-version.
+learning), ``calibration``, ``bus`` (knows nothing of learning), ``sim`` (MuJoCo), the tools above them
+(``importer``, ``viewer``, ``paper``, ``demo``), ``sweep`` (studies of the tools' tasks) and ``cli`` at the top.
+A module may import its own layer and the layers this table allows; the package face ``pkpmp/__init__.py``
+imports nothing eagerly but the errors and the version.
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ def test_direct_evaluator_equals_pytorch_kinematics_and_is_twice_differentiable(
     assert torch.autograd.gradgradcheck(lambda p: direct(p), (x,))
 
 
-@pytest.mark.parametrize("kind", ["ann", "pinn", "legwise"])
+@pytest.mark.parametrize("kind", ["ann", "pinn", "legwise", "ann_paper", "pinn_paper"])
 @pytest.mark.parametrize("name", ["sps6_prototype", "delta_rotary"])
 def test_autodiff_jacobian_equals_differences(kind, name):
     robot = load_robot(name)
@@ -178,7 +178,7 @@ def test_self_supervised_labels_are_the_closed_form():
     torch.testing.assert_close(d.J_inv, J)
 
 
-@pytest.mark.parametrize("kind", ["pinn", "legwise"])
+@pytest.mark.parametrize("kind", ["pinn", "legwise", "pinn_paper"])
 @pytest.mark.parametrize("name", ["sps6_prototype", "delta_rotary"])
 def test_chain_rule_jacobian_equals_plain_autograd(kind, name):
     """Inference J_inv = (dq/dP_g)(dP_g/dT) from layer Jacobians equals the autograd path used in training."""
@@ -215,3 +215,41 @@ def test_self_supervised_poses_stay_inside_the_limits_unless_the_recipe_is_the_p
     stewart = load_robot("stewart_sim")
     a, b = (self_supervised_dataset(stewart, 300, seed=5, within_limits=w) for w in (True, False))
     assert torch.equal(a.pose, b.pose)
+
+
+@pytest.mark.parametrize("kind", ["ann", "pinn", "ann_paper", "pinn_paper"])
+def test_the_one_pose_kernel_is_the_batched_model(kind):
+    robot = load_robot("sps6_prototype")
+    model = build_model(robot, kind).double()
+    T = torch.as_tensor(sample_workspace(robot, 4, seed=6))
+    q, J = model.q_a_and_J_inv(T)
+    kernel = model.pose_kernel()
+    for i in range(len(T)):
+        qk, Jk = kernel(T[i].numpy())
+        np.testing.assert_allclose(qk, q[i].numpy(), atol=1e-12, rtol=0)
+        np.testing.assert_allclose(Jk, J[i].numpy(), atol=1e-10, rtol=0)
+
+
+def test_the_papers_networks_see_raw_millimetres_and_degrees_and_their_loss_is_in_millimetres(tmp_path):
+    """ann_paper feeds the pose as the authors' code holds it (mm, degrees) to the network's first layer, and its
+    loss squares millimetres; pkpmp's ann feeds [-1, 1] and squares fractions of the stroke."""
+    robot = load_robot("sps6_prototype")
+    T = torch.as_tensor(sample_workspace(robot, 8, seed=1))
+    seen = {}
+    for kind in ("ann", "ann_paper", "pinn_paper"):
+        model = build_model(robot, kind).double()
+        first = model.net[0]
+        first.register_forward_hook(lambda m, x, y, k=kind: seen.update({k: x[0].detach().clone()}))
+        model.q_a(T)
+    z = T[:, 2].numpy()
+    np.testing.assert_allclose(seen["ann_paper"][:, 2].numpy(), z * 1e3)
+    np.testing.assert_allclose(seen["ann_paper"][:, 3:].numpy(), np.degrees(T[:, 3:].numpy()))
+    assert seen["ann"].abs().max() <= 1.0 + 1e-9
+    assert seen["pinn_paper"].abs().max() > 500  # P_g in mm: the platform is a metre up
+    model = build_model(robot, "ann_paper")
+    q = torch.zeros(1, 6)
+    assert model.loss_residual(q + 1e-3, q).numpy() == pytest.approx(np.ones((1, 6)))  # 1 mm -> 1
+    res = train_schema(robot, model, TINY, seed=0, progress=False)
+    loaded = load_schema(save_schema(res, tmp_path / "a.pt"), robot)
+    assert loaded.kind == "ann_paper"
+    torch.testing.assert_close(loaded.q_a(T.float()), res.model.q_a(T.float()), rtol=0, atol=0)

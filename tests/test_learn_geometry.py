@@ -103,7 +103,8 @@ def test_the_residual_network_learns_a_screw_lead_error_and_a_compliance_to_two_
 def test_train_learn_geometry_from_a_csv_then_move_with_the_checkpoint(tmp_path, capsys):
     """``pkpmp train stewart_sim --model pinn --data PAIRS.csv --learn-geometry --out p.pt`` on pairs measured from
     a perturbed robot (pkpmp.calibration.truth, seed 0), then ``pkpmp move --schema p.pt``; the checkpoint loads
-    back as the same schema; without --data it is refused, and a robot without length legs is refused."""
+    back as the same schema, ``pkpmp evaluate --truth`` scores it against the true machine; without --data it learns
+    the description's geometry; another model or a robot without length legs is refused."""
     robot = load_robot("stewart_sim")
     truth = simulated_truth(robot, seed=0)
     poses, q = truth.measure(200, seed=1)
@@ -125,7 +126,18 @@ def test_train_learn_geometry_from_a_csv_then_move_with_the_checkpoint(tmp_path,
     move = ["move", "stewart_sim", "--schema", str(ckpt), "--target-pose", "0.01", "0", "0.46", "0", "2", "0"]
     assert main([*move, "--out", str(tmp_path / "m")]) == 0
     assert "status ok" in capsys.readouterr().out
-    assert main(["train", "stewart_sim", "--learn-geometry", "--out", str(tmp_path / "x.pt")]) == 2
-    assert "--data PAIRS.csv" in capsys.readouterr().err
+    true_urdf = tmp_path / "truth.urdf"
+    true_urdf.write_text(truth.true.urdf_xml)
+    assert main(["evaluate", "stewart_sim", str(ckpt), "--poses", "500", "--truth", str(true_urdf)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("against the truth"))
+    assert float(line.split()[4]) < 0.005  # RMSE in mm: the machine, not the description
+    assert main(["train", "stewart_sim", "--model", "ann", "--learn-geometry", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "use --model pinn" in capsys.readouterr().err
+    # without --data: the description's own labels; the fit is the description's geometry
+    quick = ["--recipe", "quick", "--samples", "2000", "--epochs", "2", "--out", str(tmp_path / "s.pt")]
+    assert main(["train", "stewart_sim", "--learn-geometry", *quick]) == 0
+    assert main(["evaluate", "stewart_sim", str(tmp_path / "s.pt"), "--poses", "500"]) == 0
+    inside = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("in workspace"))
+    assert float(inside.split()[3]) < 1e-6  # mm
     with pytest.raises(PkpmpError, match="length legs"):
         build_model(load_robot("delta_rotary"), "pinn_geometry")

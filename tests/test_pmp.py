@@ -291,3 +291,52 @@ def test_a_push_moves_the_equilibrium_by_the_wrench_admittance_and_the_motion_re
         run_pmp(cf, cf.q_a(home[None]), home, cfg, wrench=lambda k, pose: torch.zeros(3))
     with pytest.raises(UnstableGainError, match="largest stable wrench_admittance is 0.25"):
         PMPConfig(wrench_admittance=1.0, environment_stiffness=1000.0)
+
+
+class _ScaledJacobian:
+    """The closed form with ``J_inv`` divided by ``c``: in the paper's loop (measured leg lengths) the step's
+    eigenvalue is ``1 - dt K c``, while the schema's own stability check sees ``1 - dt K``."""
+
+    def __init__(self, robot, c: float):
+        from pkpmp.kinematics import ClosedFormKinematics
+
+        self.robot, self.base, self.c = robot, ClosedFormKinematics(robot), c
+
+    def q_a(self, pose):
+        return self.base.q_a(pose)
+
+    def J_inv(self, pose):
+        return self.base.J_inv(pose) / self.c
+
+    def q_a_and_J_inv(self, pose):
+        q, J = self.base.q_a_and_J_inv(pose)
+        return q, J / self.c
+
+    def pose_kernel(self):
+        kernel = self.base.pose_kernel()
+        return lambda T: (lambda q, J: (q, J / self.c))(*kernel(T))
+
+
+@pytest.mark.parametrize("batch", [1, 2])  # the one-robot numpy loop and the batched tensor loop
+def test_a_bounded_oscillation_is_stopped_as_diverged_and_a_ringing_one_is_not(batch):
+    """A wrong J_inv puts explicit Euler's eigenvalue at -1.1 (c = 5.25 at dt K = 0.4): the step reverses every
+    period; the guard stops it ("oscillating") within the error bound that alone would let it ring for long.
+    At -0.8 (c = 4.5) the ringing decays and the motion ends ok at its target."""
+    from pkpmp import load_robot
+    from pkpmp.kinematics import ClosedFormKinematics
+
+    robot = load_robot("stewart_sim")
+    analytic = ClosedFormKinematics(robot)
+    T_t = torch.tensor([[0.01, -0.01, 0.47, 0.02, 0.0, 0.03]] * batch, dtype=torch.float64)
+    cfg = PMPConfig(K=100.0, dt=0.004, duration=3.0, tau=1.0, feedback="measured")
+    home = torch.as_tensor(robot.home_pose)
+    runs = {}
+    for c in (5.25, 4.5):
+        runs[c] = run_pmp(_ScaledJacobian(robot, c), pose0=home, cfg=cfg, target_pose=T_t,
+                          measure=lambda k, T: analytic.q_a(T), q0=analytic.q_a(home))  # fmt: skip
+    stopped = runs[5.25]
+    assert all(s.startswith("diverged: oscillating") for s in stopped.status), stopped.status
+    assert (stopped.valid_steps < cfg.steps).all() and torch.isfinite(stopped.q_a).all()
+    ringing = runs[4.5]
+    assert ringing.status == ("ok",) * batch
+    assert float((analytic.q_a(ringing.pose[-1]) - ringing.q_target).abs().max()) < 1e-9

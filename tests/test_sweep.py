@@ -65,6 +65,13 @@ def test_cells_are_the_grid_times_the_seeded_sample_with_every_parameter_resolve
     assert [c["B_Q"] for c in other.cells] != b_q
 
 
+def test_a_list_of_grids_is_the_union_of_their_products():
+    data = {**TINY, "sample": None, "grid": [{"K": [50, 100], "D": [0, 1]}, {"K": [300]}]}
+    study = study_from_dict(data)
+    assert study.axes == ("K", "D") and [(c["K"], c["D"]) for c in study.cells] == [
+        (50, 0), (50, 1), (100, 0), (100, 1), (300, 0)]  # fmt: skip
+
+
 def test_paths_in_a_study_file_are_relative_to_its_folder_and_their_content_is_part_of_the_key(tmp_path):
     from pkpmp.robot.designs import bundled_urdf
 
@@ -234,3 +241,17 @@ def test_docs_sweeps_names_every_task_and_parameter():
         assert not missing, f"docs/sweeps.md does not describe {task.name}'s {missing}"
     for name in shipped_studies():
         assert f"`{name}`" in text
+
+
+@pytest.mark.slow
+def test_a_train_cell_with_table2_scores_the_schema_at_the_papers_targets(tmp_path):
+    from pkpmp.learn import load_schema
+    from pkpmp.robot.loader import load_robot
+
+    fixed = {"recipe": "quick", "n_samples": 2000, "epochs": 2, "table2": True, "eval_poses": 200}
+    study = study_from_dict({"study": "t", "task": "train", "fixed": fixed, "grid": {"model": ["pinn_paper"]}})
+    result = run_study(study, tmp_path)
+    m = result.records[0]["metrics"]
+    assert result.failed == 0 and 0 <= m["table2_stable"] <= 7 and m["ood_rmse"] > 0 and m["target7"]
+    schema = load_schema(tmp_path / "cells" / result.records[0]["key"] / "schema.pt", load_robot("sps6_prototype"))
+    assert schema.kind == "pinn_paper"

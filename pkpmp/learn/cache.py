@@ -57,7 +57,14 @@ def cached_schema(
             return load_schema(path, robot), path, False
         except PkpmpError:
             pass  # a stale or damaged cache entry: train again
-    result = train_schema(robot, build_model(robot, kind, seed=seed), recipe, seed=seed, progress=progress)
+    if kind == "pinn_geometry":  # the geometry from the labels first, then the residual (pkpmp.learn.geometry)
+        from pkpmp.learn.data import self_supervised_dataset
+        from pkpmp.learn.geometry import train_geometry_schema
+
+        data = self_supervised_dataset(robot, recipe.n_samples, seed=seed, within_limits=recipe.within_limits)
+        result = train_geometry_schema(robot, data, seed=seed, residual_epochs=recipe.epochs)
+    else:
+        result = train_schema(robot, build_model(robot, kind, seed=seed), recipe, seed=seed, progress=progress)
     # The folder is pkpmp's own: entries are replaced atomically (a concurrent reader sees the old
     # complete file or the new complete one), and two processes training the same entry both succeed.
     save_schema(result, path, force=True)

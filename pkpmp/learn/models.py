@@ -12,6 +12,9 @@ transform layer's own Jacobian (3x cheaper per PMP step; tests prove both equal)
 - :class:`PINNSchema` -- pose -> :class:`~pkpmp.learn.transform.TransformLayer` -> global
   anchors ``P_g`` (normalised) -> MLP (3 x 256, SiLU) -> Softplus -> ``q_a`` scaled to the
   stroke (the paper's Fig. 1b / 2a).
+- :class:`PaperANNSchema`, :class:`PaperPINNSchema` -- the same two as the paper describes them: raw inputs in
+  the authors' units (mm, degrees), outputs and loss in mm; the ablation (``benchmarks/learned.py``) compares them
+  with the normalised ones above.
 - :class:`LegwiseSchema` -- structure-aware (the paper's future work): one small network
   shared by all legs, fed each leg's anchor vector ``P_g,i - B_i`` expressed in that leg's
   mount frame and a one-hot leg identity, so every leg learns from every sample and
@@ -47,6 +50,8 @@ __all__ = [
     "LearnedSchema",
     "ANNSchema",
     "PINNSchema",
+    "PaperANNSchema",
+    "PaperPINNSchema",
     "LegwiseSchema",
     "GeometryPINNSchema",
     "MODELS",
@@ -152,6 +157,10 @@ class LearnedSchema(nn.Module):
     def network_io(cls, robot: Robot) -> tuple[int, int]:  # pragma: no cover - abstract
         """Input and output widths of this kind's MLP ``net`` for ``robot`` (checkpoint shape checks)."""
         raise NotImplementedError
+
+    def loss_residual(self, q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """What the reconstruction loss squares: the error as a fraction of each actuator's stroke."""
+        return (q - y) / self.q_span
 
     def _pose_normalised(self, pose: torch.Tensor) -> torch.Tensor:
         return 2 * (pose - self.pose_lo) / self.pose_span - 1
@@ -312,6 +321,106 @@ class PINNSchema(_AnchorSchema):
             z, dz = mlp_with_jacobian(params, ((P.reshape(-1) - mean) / std).astype(dtype), numpy_sigmoid)
             dq_dP = (q_span * numpy_sigmoid(z))[:, None] * dz / std  # d softplus = sigmoid
             return q_base + q_span * np.logaddexp(0.0, z), dq_dP @ dP.reshape(-1, dP.shape[-1])
+
+        return kernel
+
+
+def _output_layer(net: nn.Sequential) -> nn.Linear:
+    layer = net[-1]
+    assert isinstance(layer, nn.Linear)
+    return layer
+
+
+def _paper_units(robot: Robot) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pose coordinate and per actuator: how many of the paper's units (mm, degrees) one SI unit is."""
+    deg = 180.0 / np.pi
+    pose = np.where(robot.angular_coordinates, deg, 1e3)
+    act = np.array([1e3 if a.kind == "prismatic" else deg for a in robot.actuators])
+    return torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
+
+
+class PaperANNSchema(ANNSchema):
+    """The paper's ANN as the paper describes it: the pose in the authors' units (mm, degrees) fed to the MLP as it
+    is -- no normalisation -- and a linear output in mm (or degrees), trained on the reconstruction loss in those
+    units (:meth:`loss_residual`). The paper gives no width: 3 x 256 SiLU, as its PINN. One choice of ours: the
+    output bias starts at the mid-stroke value (from the description), without which Adam at 1e-3 needs about a
+    million steps only to reach lengths of a metre."""
+
+    kind = "ann_paper"
+    pose_unit: torch.Tensor
+    q_unit: torch.Tensor
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256)):
+        super().__init__(robot, hidden)
+        pose_unit, q_unit = _paper_units(robot)
+        self.register_buffer("pose_unit", pose_unit)
+        self.register_buffer("q_unit", q_unit)
+        with torch.no_grad():
+            _output_layer(self.net).bias.copy_((self.q_lo + 0.5 * self.q_span) * q_unit)
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.net(pose * self.pose_unit) / self.q_unit
+
+    def loss_residual(self, q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The reconstruction error in the paper's units (mm, degrees)."""
+        return (q - y) * self.q_unit
+
+    def pose_kernel(self) -> PoseKernel:
+        params, dtype = self._numpy_params()
+        pose_unit, q_unit = self._numpy("pose_unit", "q_unit")
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            z, dz = mlp_with_jacobian(params, (T * pose_unit).astype(dtype), numpy_sigmoid)
+            return z / q_unit, dz * pose_unit[None, :] / q_unit[:, None]
+
+        return kernel
+
+
+class PaperPINNSchema(PINNSchema):
+    """The paper's PINN as the paper describes it: the transform layer's ``P_g`` in mm fed to the 3 x 256 SiLU MLP
+    as it is (no normalisation), a SoftPlus output in mm (degrees for a rotary actuator, above one stroke below
+    its range), the reconstruction loss in those units (:meth:`loss_residual`) plus the ``J_inv`` term of the
+    recipe. As :class:`PaperANNSchema`, the output bias starts at the mid-stroke value."""
+
+    kind = "pinn_paper"
+    q_unit: torch.Tensor
+    q_floor: torch.Tensor
+
+    def __init__(
+        self, robot: Robot, hidden: tuple[int, ...] = (256, 256, 256), evaluator: Literal["direct", "pk"] = "direct"
+    ):
+        super().__init__(robot, hidden, evaluator)
+        _, q_unit = _paper_units(robot)
+        self.register_buffer("q_unit", q_unit)
+        prismatic = torch.as_tensor([a.kind == "prismatic" for a in robot.actuators])
+        self.register_buffer("q_floor", torch.where(prismatic, torch.zeros_like(self.q_base), self.q_base))
+        with torch.no_grad():
+            mid = (self.q_lo + 0.5 * self.q_span - self.q_floor) * q_unit
+            _output_layer(self.net).bias.copy_(mid + torch.log(-torch.expm1(-mid)))  # softplus^-1(mid)
+
+    def from_anchors(self, P: torch.Tensor) -> torch.Tensor:
+        return self.q_floor + self.softplus(self.net(P.flatten(-2) * 1e3)) / self.q_unit
+
+    def from_anchors_with_jacobian(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z, dz = mlp_with_jacobian(mlp_params(self.net), P.flatten(-2) * 1e3)
+        q = self.q_floor + self.softplus(z) / self.q_unit
+        dq = (torch.sigmoid(z) / self.q_unit).unsqueeze(-1) * dz * 1e3
+        return q, dq.reshape(*dq.shape[:-1], P.shape[-2], 3)
+
+    def loss_residual(self, q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The reconstruction error in the paper's units (mm, degrees)."""
+        return (q - y) * self.q_unit
+
+    def pose_kernel(self) -> PoseKernel:
+        anchors = self.transform.pose_kernel()
+        params, dtype = self._numpy_params()
+        q_unit, q_floor = self._numpy("q_unit", "q_floor")
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            P, dP = anchors(T)
+            z, dz = mlp_with_jacobian(params, (P.reshape(-1) * 1e3).astype(dtype), numpy_sigmoid)
+            dq_dP = (numpy_sigmoid(z) / q_unit)[:, None] * dz * 1e3
+            return q_floor + np.logaddexp(0.0, z) / q_unit, dq_dP @ dP.reshape(-1, dP.shape[-1])
 
         return kernel
 
@@ -527,16 +636,19 @@ def _workspace_grid(robot: Robot, n: int = 4096) -> np.ndarray:
     return sample_workspace(robot, n, seed=12345)
 
 
-MODELS: dict[str, type[ANNSchema] | type[PINNSchema] | type[LegwiseSchema] | type[GeometryPINNSchema]] = {
+MODELS: dict[str, type[LearnedSchema]] = {
     "ann": ANNSchema,
     "pinn": PINNSchema,
+    "ann_paper": PaperANNSchema,
+    "pinn_paper": PaperPINNSchema,
     "legwise": LegwiseSchema,
     "pinn_geometry": GeometryPINNSchema,
 }
 
 
 def build_model(robot: Robot, kind: str, hidden: tuple[int, ...] | None = None, seed: int = 0) -> LearnedSchema:
-    """A fresh model of ``kind`` (``ann``, ``pinn`` or ``legwise``) for ``robot``.
+    """A fresh model of ``kind`` (a key of :data:`MODELS`: ``ann``, ``pinn``, ``ann_paper``, ``pinn_paper``,
+    ``legwise``, ``pinn_geometry``) for ``robot``.
 
     The initial weights come from ``torch.manual_seed(seed)`` inside a forked RNG state, so
     the same seed gives the same model and the caller's RNG is untouched.
@@ -557,4 +669,4 @@ def build_model(robot: Robot, kind: str, hidden: tuple[int, ...] | None = None, 
     check_memory(16 * n_params, f"a {kind} network with hidden layers {list(hidden or ())}", "use narrower layers")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return cls(robot) if hidden is None else cls(robot, hidden=tuple(hidden))
+        return cls(robot) if hidden is None else cls(robot, hidden=tuple(hidden))  # type: ignore[call-arg]

@@ -4,8 +4,9 @@ Loss (per batch)::
 
     L = mean(((q_pred - q) / span)^2) + w_J * mean(((J_pred - J) / s_col)^2)
 
-with ``span`` the stroke of each actuator and ``s_col`` the RMS of each ``J_inv`` column
-over the training set (rotation columns [m/rad] are ~100x translation ones; without the
+with ``span`` the stroke of each actuator (the paper's models, ``ann_paper`` and ``pinn_paper``, square the error
+in mm or degrees instead: :meth:`~pkpmp.learn.models.LearnedSchema.loss_residual`) and ``s_col`` the RMS of each
+``J_inv`` column over the training set (rotation columns [m/rad] are ~100x translation ones; without the
 per-column normalisation they would dominate). The Jacobian term is evaluated on the first
 ``jac_fraction`` of each batch (double backward is ~10x a plain step on a CPU).
 
@@ -182,7 +183,6 @@ def train_schema(
     X, Y = train.pose.to(device, dt), train.q_a.to(device, dt)
     JY = train.J_inv.to(device, dt) if train.J_inv is not None and recipe.jac_weight > 0 else None
     col = None if JY is None else _jacobian_column_scale(JY)
-    span = model.q_span
     opt = torch.optim.Adam(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
     n_batches = math.ceil(len(X) / recipe.batch_size)
     total = recipe.epochs * n_batches
@@ -212,7 +212,7 @@ def train_schema(
             else:
                 q = model.forward(x)
                 loss_J = torch.zeros((), dtype=dt, device=device)
-            loss = (((q - y) / span) ** 2).mean() + recipe.jac_weight * loss_J
+            loss = model.loss_residual(q, y).pow(2).mean() + recipe.jac_weight * loss_J
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -335,7 +335,11 @@ def write_curve(
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    ax.semilogy(result.history[:, 0], result.history[:, 2], label=f"{result.model.kind} validation RMSE")
+    epoch, rmse = result.history[:, 0], result.history[:, 2]
+    if (rmse > 0).any():  # a log axis; a schema exact to rounding (learnable geometry on its own labels) is all 0
+        ax.semilogy(epoch, rmse, label=f"{result.model.kind} validation RMSE")
+    else:
+        ax.plot(epoch, rmse, "o-", label=f"{result.model.kind} validation RMSE (exact to rounding)")
     ax.set(
         xlabel="epoch", ylabel="validation RMSE [mm]", title=f"{result.model.robot.name}: {result.recipe.name} recipe"
     )

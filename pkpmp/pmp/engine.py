@@ -12,7 +12,9 @@ The damper acts on ``dq = J dT`` of the same step and is solved implicitly,
 destabilise the step. Explicit Euler is stable while ``dt * max|eig(J G K)| < 2``;
 :func:`run_pmp` checks that at the start pose and refuses unstable gains unless told not to.
 A guard stops a diverging sample (non-finite values, actuator coordinates leaving the
-stroke, error growing without bound) while the rest of the batch goes on; its trajectory
+stroke, error growing without bound, or a bounded oscillation: the pose step reversing every period
+for :data:`OSCILLATION_STEPS` periods without decaying -- explicit Euler past its limit where ``J_inv``
+is wrong, which a bound on the error never sees) while the rest of the batch goes on; its trajectory
 holds its last valid state, so a result never contains NaN set-points.
 
 Two loops run these equations: the batched tensor loop (any batch size, device, dtype) and,
@@ -800,13 +802,26 @@ class PMPPlan:
         )
 
 
-def _divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True) -> str:
+#: a sample whose pose step reverses direction (cosine below :data:`_REVERSED`) this many periods in a row while
+#: its size stays above :data:`_UNDAMPED` of the size it had when the reversals began is oscillating: the step's
+#: eigenvalue lies at or beyond -1 (a stable but ringing step decays and is left alone)
+OSCILLATION_STEPS = 50
+_REVERSED = -0.5
+_UNDAMPED = 0.9
+#: steps below this [m or rad per period] are rounding at the fixed point, whose sign flips mean nothing
+_STEP_FLOOR = 1e-9
+
+
+def _divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True, oscillating: bool = False) -> str:
     if not finite:
         return "non-finite state"
     if not in_stroke:
         return "actuator left its stroke"
     if not finite_J:
         return "non-finite J_inv from the schema"
+    if oscillating:
+        return (f"oscillating (the pose step reversed every period for {OSCILLATION_STEPS} periods without decaying: "
+                "J_inv along the path is too far from the machine's, or dt too large for the gains)")  # fmt: skip
     return "error growing without bound"
 
 
@@ -835,6 +850,8 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
     if safety is not None:
         margins = safety.margins(T).to(T.dtype)
         kappa, v_max = _field_settings(plan, T)
+    prev, prev_n = torch.zeros_like(T), torch.zeros(B, dtype=T.dtype, device=T.device)  # the oscillation guard
+    flips, amp0 = torch.zeros(B, dtype=torch.long, device=T.device), torch.zeros_like(prev_n)
     t_start = time.perf_counter()
     for k in range(steps):
         e = q_ref[k] - q
@@ -860,11 +877,18 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
             J_new = schema.J_inv(T_new)
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
         J_ok = _finite_rows(J_new)
+        norm = torch.linalg.vector_norm(dT, dim=-1)
+        flip = ((dT * prev).sum(-1) < _REVERSED * norm * prev_n) & (norm * cfg.dt > _STEP_FLOOR)
+        amp0 = torch.where(flip & (flips == 0), prev_n, amp0)
+        flips = torch.where(flip, flips + 1, 0)
+        oscillating = (flips >= OSCILLATION_STEPS) & (norm >= _UNDAMPED * amp0)
+        prev, prev_n = dT, norm
         good = (
             torch.isfinite(T_new).all(-1)
             & ((q_new >= lo) & (q_new <= hi)).all(-1)
             & ((q_target - q_new).abs().amax(-1) <= bound)
             & J_ok
+            & ~oscillating
         )
         bad = alive & ~good
         any_bad = bool(bad.any())
@@ -872,7 +896,7 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
             finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
             in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
             for i in torch.nonzero(bad).flatten().tolist():
-                reason = _divergence_reason(bool(finite[i]), bool(in_stroke[i]), bool(J_ok[i]))
+                reason = _divergence_reason(bool(finite[i]), bool(in_stroke[i]), bool(J_ok[i]), bool(oscillating[i]))
                 status[i] = f"diverged: {reason} at step {k + 1}"
                 valid[i] = k
             alive = alive & ~bad
@@ -1123,6 +1147,7 @@ def _loop_one_robot(plan: PMPPlan, kernel: PoseKernel) -> LoopOutput:
         kappa, v_max = _field_settings(plan, margins)
         v_np = None if v_max is None else v_max.numpy()
         activation, alive = safety.activation, torch.ones(1, dtype=torch.bool)
+    prev, prev_n, flips, amp0 = np.zeros(n_pose), 0.0, 0, 0.0  # the oscillation guard
     t_start = time.perf_counter()
     for k in range(steps):
         F = (K if gain is None else K * gain[k]) * (q_ref[k] - q)
@@ -1158,9 +1183,18 @@ def _loop_one_robot(plan: PMPPlan, kernel: PoseKernel) -> LoopOutput:
         finite = bool(np.isfinite(T_new).all())
         in_stroke = bool((q_new >= lo).all() and (q_new <= hi).all())
         finite_J = math.isfinite(J_new.sum())  # one reduction: NaN or inf anywhere makes the sum non-finite
-        if not (finite and in_stroke and finite_J and np.abs(q_target - q_new).max() <= bound):
+        norm = math.sqrt(float(dT @ dT))
+        if float(dT @ prev) < _REVERSED * norm * prev_n and norm * dt > _STEP_FLOOR:
+            amp0 = prev_n if flips == 0 else amp0
+            flips += 1
+        else:
+            flips = 0
+        oscillating = flips >= OSCILLATION_STEPS and norm >= _UNDAMPED * amp0
+        prev, prev_n = dT, norm
+        if not (finite and in_stroke and finite_J and np.abs(q_target - q_new).max() <= bound) or oscillating:
             finite = finite and bool(np.isfinite(q_new).all())
-            status, valid = f"diverged: {_divergence_reason(finite, in_stroke, finite_J)} at step {k + 1}", k
+            reason = _divergence_reason(finite, in_stroke, finite_J, oscillating)
+            status, valid = f"diverged: {reason} at step {k + 1}", k
             pose[k + 1 :], qs[k + 1 :] = T, q  # the trajectory holds its last valid state
             force[k:], rate[k:] = 0.0, 0.0
             steps_run = k + 1

@@ -6,8 +6,8 @@ A study file is YAML::
     task: pmp                   # what one cell does: pmp, paper, train, calibrate, workspace
     fixed:                      # parameters every cell shares (the task's defaults fill the rest)
       robot: stewart_sim
-    grid:                       # every combination of these values (a Cartesian product)
-      K: [20, 100, 300]
+    grid:                       # every combination of these values (a Cartesian product); a list of such
+      K: [20, 100, 300]         # mappings is the union of their products
       D: [0, 2]
     sample:                     # and/or seeded random values, combined with every grid cell
       n: 4
@@ -117,14 +117,19 @@ def study_from_dict(data: object, source: str = "study", folder: Path | None = N
         raise ConfigError(f"{_where(source, 'task')} must be one of {', '.join(TASKS)}; got {task_name!r}")
     task = TASKS[str(task_name)]
     fixed = data.get("fixed") or {}
-    grid = data.get("grid") or {}
+    raw_grid = data.get("grid") or {}
+    grids: list[Any] = raw_grid if isinstance(raw_grid, list) and raw_grid else [raw_grid]
     sample = data.get("sample")
-    for key, value in (("fixed", fixed), ("grid", grid)):
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{_where(source, key)} must be a mapping of parameter: value; got {value!r}")
-    for axis, values in grid.items():
-        if not isinstance(values, list) or not values:
-            raise ConfigError(f"{_where(source, f'grid.{axis}')} must be a non-empty list of values; got {values!r}")
+    if not isinstance(fixed, Mapping):
+        raise ConfigError(f"{_where(source, 'fixed')} must be a mapping of parameter: value; got {fixed!r}")
+    for g in grids:
+        if not isinstance(g, Mapping):
+            raise ConfigError(f"{_where(source, 'grid')} must be a mapping of parameter: [values], or a list of such "
+                              f"mappings (their union); got {g!r}")  # fmt: skip
+        for axis, values in g.items():
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"{_where(source, f'grid.{axis}')} must be a non-empty list of values; got "
+                                  f"{values!r}")  # fmt: skip
     sampled: dict[str, list[Any]] = {}
     n_sample = 1
     if sample is not None:
@@ -144,7 +149,7 @@ def study_from_dict(data: object, source: str = "study", folder: Path | None = N
     if not isinstance(batch, int) or isinstance(batch, bool) or not 1 <= batch <= 10_000:
         raise ConfigError(f"{_where(source, 'batch')} must be an integer in [1, 10000] (cells per engine task); "
                           f"got {batch!r}")  # fmt: skip
-    names = [str(a) for a in grid] + list(sampled)
+    names = list(dict.fromkeys(str(a) for g in grids for a in g)) + list(sampled)
     repeated = [a for a in names if names.count(a) > 1] + [a for a in names if a in fixed]
     if repeated:
         raise ConfigError(f"{source}: parameter {repeated[0]!r} is given twice (fixed, grid and sample must not "
@@ -155,9 +160,10 @@ def study_from_dict(data: object, source: str = "study", folder: Path | None = N
                               f"{', '.join(task.parameters)}")  # fmt: skip
     folder = folder or Path.cwd()
     cells = []
-    for combo in itertools.product(*grid.values()):
+    combos = [dict(zip(map(str, g), combo)) for g in grids for combo in itertools.product(*g.values())]
+    for combo in combos:
         for i in range(n_sample):
-            values = {**task.defaults(), **fixed, **dict(zip(map(str, grid), combo))}
+            values = {**task.defaults(), **fixed, **combo}
             values.update({a: v[i] for a, v in sampled.items()})
             cells.append(task.check(values, folder, source))
     description = data.get("description", "")

@@ -297,15 +297,45 @@ _PAPER = {
 # ---------------------------------------------------------------- train
 
 
+def _table2(robot: Any, schema: Any) -> Metrics:
+    """The paper's Table II with one learned schema (its loop: learned ``J_inv``, real leg lengths), and its
+    ``q_a`` / ``J_inv`` errors at the five targets outside the training workspace (3-7)."""
+    from pkpmp import paper
+
+    rows = paper.table2(robot, {"learned": schema})
+    outside = paper.outside_errors(robot, schema)
+    ok = [r for r in rows if r.status == "ok"]
+    out: Metrics = {
+        "ood_rmse": outside.rmse,
+        "ood_max": outside.max,
+        "ood_J_rel": outside.J_rel_error,
+        "table2_stable": len(ok),
+        "table2_final_mae_max": max(float(r.metrics.final_mae[0]) for r in ok) if ok else math.nan,
+        "table2_tracking_mae_mean": float(np.mean([r.metrics.tracking_mae[0] for r in ok])) if ok else math.nan,
+    }
+    for r in rows:
+        out[f"target{r.target}"] = "ok" if r.status == "ok" else r.status.split(":")[0]
+        out[f"target{r.target}_tracking_mae"] = float(r.metrics.tracking_mae[0])
+    return out
+
+
 def _run_train(params: dict[str, Any]) -> tuple[Metrics, Files]:
     from pkpmp.learn import RECIPES, build_model, evaluate_schema, save_schema, train_schema
 
     robot = _load(params)
-    overrides = {k: params[k] for k in ("epochs", "n_samples", "jac_weight", "lr", "batch_size", "weight_decay")}
+    overrides = {k: params[k] for k in ("epochs", "n_samples", "jac_weight", "lr", "batch_size", "weight_decay",
+                                        "jac_fraction")}  # fmt: skip
     recipe = RECIPES[params["recipe"]].with_overrides(**overrides)
-    model = build_model(robot, params["model"], seed=params["seed"])
     t0 = time.perf_counter()
-    result = train_schema(robot, model, recipe, seed=params["seed"], progress=False)
+    if params["model"] == "pinn_geometry":  # geometry first (from the labels), then a residual network
+        from pkpmp.learn.data import self_supervised_dataset
+        from pkpmp.learn.geometry import train_geometry_schema
+
+        data = self_supervised_dataset(robot, recipe.n_samples, seed=params["seed"], within_limits=recipe.within_limits)
+        result = train_geometry_schema(robot, data, seed=params["seed"], residual_epochs=recipe.epochs)
+    else:
+        model = build_model(robot, params["model"], seed=params["seed"])
+        result = train_schema(robot, model, recipe, seed=params["seed"], progress=False)
     seconds = time.perf_counter() - t0
     inside = evaluate_schema(robot, result.model, n=params["eval_poses"], seed=params["seed"] + 1)
     outside = evaluate_schema(robot, result.model, n=params["eval_poses"], seed=params["seed"] + 1, band=params["band"])
@@ -323,12 +353,21 @@ def _run_train(params: dict[str, Any]) -> tuple[Metrics, Files]:
         "outside_max": outside.max,
         "outside_J_rel": outside.J_rel_error,
     }
+    if params["table2"]:
+        if robot.name != "sps6_prototype":
+            raise ConfigError(f"table2 runs the paper's Table II, on sps6_prototype; this is {robot.name}")
+        metrics.update(_table2(robot, result.model))
     return metrics, {"schema.pt": checkpoint}
 
 
 _TRAIN = {
     "robot": Parameter("sps6_prototype", "robot", "a bundled robot name or a description file"),
-    "model": Parameter("pinn", "choice", "the schema", choices=("ann", "pinn", "legwise")),
+    "model": Parameter(
+        "pinn",
+        "choice",
+        "the schema (ann_paper, pinn_paper: the paper's raw-input networks; pinn_geometry: learnable geometry)",
+        choices=("ann", "pinn", "legwise", "ann_paper", "pinn_paper", "pinn_geometry"),
+    ),  # fmt: skip
     "recipe": Parameter("quick", "choice", "training recipe", choices=("quick", "demo", "default", "paper")),
     "seed": Parameter(0, "integer", "training seed (data, initialisation, batches)", 0, 2**31 - 1),
     "epochs": Parameter(None, "integer", "epochs instead of the recipe's", 1, 1_000_000),
@@ -337,6 +376,10 @@ _TRAIN = {
     "lr": Parameter(None, "number", "learning rate instead of the recipe's", 1e-12, 10.0),
     "batch_size": Parameter(None, "integer", "batch size instead of the recipe's", 1, 1_000_000),
     "weight_decay": Parameter(None, "number", "weight decay instead of the recipe's", 0.0, 1.0),
+    "jac_fraction": Parameter(
+        None, "number", "share of each batch the J_inv term sees instead of the recipe's", 1e-6, 1.0
+    ),  # fmt: skip
+    "table2": Parameter(False, "flag", "also run the paper's Table II with the schema (sps6_prototype)"),
     "eval_poses": Parameter(2000, "integer", "poses of each evaluation (in, and outside the workspace)", 1, 10**7),
     "band": Parameter(0.1, "number", "the outside band, as a fraction of the workspace's half-range", 1e-6, 10.0),
 }
