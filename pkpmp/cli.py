@@ -109,6 +109,23 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export_c(args: argparse.Namespace) -> int:
+    from pkpmp.codegen import build_export, export_c
+    from pkpmp.pmp import PMPConfig
+
+    cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau)
+    robot = _load(args)
+    export_c(robot, cfg, args.out, force=args.force)
+    print(f"wrote {args.out}: {robot.name} (geometry {robot.geometry_hash}) as C99 + libm: pkpmp_gen.c (CasADi: "
+          f"kinematics, PMP step), pkpmp_loop.c (the loop, pkpmp's guard), pkpmp_robot.h, example.c, Makefile, "
+          f"README.md; dt {cfg.dt:g} s, {cfg.steps} steps, K {cfg.K:g}")  # fmt: skip
+    if args.build:
+        print(f"built {build_export(args.out, 'example')} and {build_export(args.out)}")
+    else:
+        print(f"build: make -C {args.out}")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -279,6 +296,11 @@ def _cmd_move(args: argparse.Namespace) -> int:
         if not fk.ok:
             raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
     schema = _schema_from_arg(robot, args.schema)
+    if args.backend == "c" and (not args.no_limits or args.schema != "analytic" or args.target_pose is None):
+        from pkpmp.errors import ConfigError
+
+        raise ConfigError("--backend c runs the robot's closed form without its limits (pkpmp export c does not "
+                          "carry them yet): use --schema analytic --no-limits --target-pose ...")  # fmt: skip
     safety = None
     if args.no_limits:
         print("limits: off (--no-limits): passive joints, collisions, singularities and drive limits are not checked")
@@ -294,7 +316,18 @@ def _cmd_move(args: argparse.Namespace) -> int:
                     "stops at the nearest safe pose (status limited)"
                 )
     home = torch.as_tensor(robot.home_pose)
-    if args.target_pose is not None:  # the target pose itself: a target inside every limit is reached
+    if args.backend == "c":  # the same motion by the C export of this robot and these settings
+        import tempfile
+
+        from pkpmp.codegen import export_c, load_export
+        from pkpmp.codegen.compiled import run_pmp_c
+
+        with tempfile.TemporaryDirectory() as tmp:
+            export_c(robot, cfg, tmp)
+            res = run_pmp_c(load_export(tmp, robot), T)
+        print(f"backend c: the loop ran as C generated for {robot.name} (pkpmp export c), {res.step_time * 1e6:.2f} us "
+              "per step")  # fmt: skip
+    elif args.target_pose is not None:  # the target pose itself: a target inside every limit is reached
         res = run_pmp(schema, pose0=home, cfg=cfg, target_pose=torch.as_tensor(T), safety=safety)
     else:
         res = run_pmp(schema, torch.as_tensor(q_t), home, cfg, safety=safety)
@@ -825,6 +858,13 @@ def _parser() -> argparse.ArgumentParser:
     mj.add_argument("--no-gravity", action="store_true", help="gravity off in the model's options")
     mj.add_argument("--force", action="store_true", help=_FORCE_HELP)
     mj.set_defaults(func=_cmd_export)
+    cx = exs.add_parser("c", help="the kinematics and the PMP loop as dependency-free C (docs/codegen.md)")
+    _robot_arguments(cx)
+    _pmp_gain_arguments(cx)
+    cx.add_argument("--out", required=True, help="the folder to write (C sources, header, example, Makefile)")
+    cx.add_argument("--build", action="store_true", help="also compile the example and libpkpmp.so there")
+    cx.add_argument("--force", action="store_true", help=_FORCE_HELP)
+    cx.set_defaults(func=_cmd_export_c)
 
     t = sub.add_parser(
         "train",
@@ -889,12 +929,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--target-lengths", nargs="+", type=float, metavar="Q", help="actuator coordinates [m or rad]")
     m.add_argument("--schema", default="analytic", help="'analytic' or a checkpoint path")
-    m.add_argument("--K", type=float, default=100.0, help="actuator stiffness (default 100)")
-    m.add_argument("--D", type=float, default=0.0, help="actuator damping (default 0)")
-    m.add_argument("--B-Q", dest="B_Q", type=float, default=0.02, help="pose damping (default 0.02)")
-    m.add_argument("--dt", type=float, default=0.004, help="time step [s] (default 0.004)")
-    m.add_argument("--tau", type=float, default=1.5, help="reference duration [s] (default 1.5)")
-    m.add_argument("--duration", type=float, default=6.0, help="horizon [s] (default 6)")
+    _pmp_gain_arguments(m)
+    m.add_argument("--backend", choices=["python", "c"], default="python", help="c: the loop runs as C generated "
+                   "for this robot and these settings (pkpmp export c), compiled and called here; closed-form "
+                   "robots, --schema analytic, --no-limits (default python)")  # fmt: skip
     m.add_argument("--mapping", choices=["admittance", "transpose", "dls"], default="admittance")
     m.add_argument("--bus", action="store_true", help="also stream the set-points to the fake-hardware bus")
     m.add_argument(
@@ -1049,6 +1087,15 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--force", action="store_true", help=_FORCE_HELP)
     sw.set_defaults(func=_cmd_sweep)
     return p
+
+
+def _pmp_gain_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--K", type=float, default=100.0, help="actuator stiffness (default 100)")
+    p.add_argument("--D", type=float, default=0.0, help="actuator damping (default 0)")
+    p.add_argument("--B-Q", dest="B_Q", type=float, default=0.02, help="pose damping (default 0.02)")
+    p.add_argument("--dt", type=float, default=0.004, help="time step [s] (default 0.004)")
+    p.add_argument("--tau", type=float, default=1.5, help="reference duration [s] (default 1.5)")
+    p.add_argument("--duration", type=float, default=6.0, help="horizon [s] (default 6)")
 
 
 def _engine_arguments(p: argparse.ArgumentParser) -> None:

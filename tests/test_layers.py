@@ -5,7 +5,8 @@ Layers, bottom first (docs/architecture.md): the base utilities (errors, validat
 output), ``mechanism`` (Pinocchio maths, no files, no ``Robot``), ``robot`` (formats -> descriptions),
 ``kinematics``, then ``learn`` and ``pmp`` side by side (PMP depends on the body-schema protocol, never on
 learning), ``calibration``, ``bus`` (knows nothing of learning), ``sim`` (MuJoCo), the tools above them
-(``importer``, ``viewer``, ``paper``, ``demo``), ``sweep`` (studies of the tools' tasks) and ``cli`` at the top.
+(``importer``, ``viewer``, ``paper``, ``demo``), ``sweep`` (studies of the tools' tasks), ``codegen`` (generated C)
+and ``cli`` at the top.
 A module may import its own layer and the layers this table allows; the package face ``pkpmp/__init__.py``
 imports nothing eagerly but the errors and the version.
 """
@@ -37,6 +38,7 @@ ALLOWED: dict[str, set[str]] = {
     "paper": {"mechanism", "robot", "kinematics", "pmp"},
     "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer", "sim"},
     "sweep": {"mechanism", "robot", "kinematics", "learn", "pmp", "calibration", "workspace", "paper"},
+    "codegen": {"mechanism", "robot", "kinematics", "pmp"},
     "cli": {
         "mechanism",
         "robot",
@@ -52,6 +54,7 @@ ALLOWED: dict[str, set[str]] = {
         "paper",
         "demo",
         "sweep",
+        "codegen",
     },  # fmt: skip
 }
 

@@ -63,6 +63,8 @@ __all__ = [
     "run_plan",
     "run_pmp",
     "stable_gain_limit",
+    "divergence_reason",
+    "OSCILLATION_STEPS",
     "WrenchCallback",
 ]
 
@@ -802,17 +804,18 @@ class PMPPlan:
         )
 
 
-#: a sample whose pose step reverses direction (cosine below :data:`_REVERSED`) this many periods in a row while
-#: its size stays above :data:`_UNDAMPED` of the size it had when the reversals began is oscillating: the step's
-#: eigenvalue lies at or beyond -1 (a stable but ringing step decays and is left alone)
+#: a sample whose pose step reverses direction (cosine below :data:`REVERSED_COSINE`) this many periods in a row
+#: while its size stays above :data:`UNDAMPED_RATIO` of the size it had when the reversals began is oscillating:
+#: the step's eigenvalue lies at or beyond -1 (a stable but ringing step decays and is left alone)
 OSCILLATION_STEPS = 50
-_REVERSED = -0.5
-_UNDAMPED = 0.9
-#: steps below this [m or rad per period] are rounding at the fixed point, whose sign flips mean nothing
-_STEP_FLOOR = 1e-9
+REVERSED_COSINE = -0.5
+UNDAMPED_RATIO = 0.9
+#: pose steps below this [m or rad per period] are rounding at the fixed point, whose sign flips mean nothing
+STEP_FLOOR = 1e-9
 
 
-def _divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True, oscillating: bool = False) -> str:
+def divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True, oscillating: bool = False) -> str:
+    """The guard's reason for stopping a sample, in the order it checks (the status's text after "diverged: ")."""
     if not finite:
         return "non-finite state"
     if not in_stroke:
@@ -878,10 +881,10 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
         J_ok = _finite_rows(J_new)
         norm = torch.linalg.vector_norm(dT, dim=-1)
-        flip = ((dT * prev).sum(-1) < _REVERSED * norm * prev_n) & (norm * cfg.dt > _STEP_FLOOR)
+        flip = ((dT * prev).sum(-1) < REVERSED_COSINE * norm * prev_n) & (norm * cfg.dt > STEP_FLOOR)
         amp0 = torch.where(flip & (flips == 0), prev_n, amp0)
         flips = torch.where(flip, flips + 1, 0)
-        oscillating = (flips >= OSCILLATION_STEPS) & (norm >= _UNDAMPED * amp0)
+        oscillating = (flips >= OSCILLATION_STEPS) & (norm >= UNDAMPED_RATIO * amp0)
         prev, prev_n = dT, norm
         good = (
             torch.isfinite(T_new).all(-1)
@@ -896,7 +899,7 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
             finite = torch.isfinite(T_new).all(-1) & torch.isfinite(q_new).all(-1)
             in_stroke = ((q_new >= lo) & (q_new <= hi)).all(-1)
             for i in torch.nonzero(bad).flatten().tolist():
-                reason = _divergence_reason(bool(finite[i]), bool(in_stroke[i]), bool(J_ok[i]), bool(oscillating[i]))
+                reason = divergence_reason(bool(finite[i]), bool(in_stroke[i]), bool(J_ok[i]), bool(oscillating[i]))
                 status[i] = f"diverged: {reason} at step {k + 1}"
                 valid[i] = k
             alive = alive & ~bad
@@ -1184,16 +1187,16 @@ def _loop_one_robot(plan: PMPPlan, kernel: PoseKernel) -> LoopOutput:
         in_stroke = bool((q_new >= lo).all() and (q_new <= hi).all())
         finite_J = math.isfinite(J_new.sum())  # one reduction: NaN or inf anywhere makes the sum non-finite
         norm = math.sqrt(float(dT @ dT))
-        if float(dT @ prev) < _REVERSED * norm * prev_n and norm * dt > _STEP_FLOOR:
+        if float(dT @ prev) < REVERSED_COSINE * norm * prev_n and norm * dt > STEP_FLOOR:
             amp0 = prev_n if flips == 0 else amp0
             flips += 1
         else:
             flips = 0
-        oscillating = flips >= OSCILLATION_STEPS and norm >= _UNDAMPED * amp0
+        oscillating = flips >= OSCILLATION_STEPS and norm >= UNDAMPED_RATIO * amp0
         prev, prev_n = dT, norm
         if not (finite and in_stroke and finite_J and np.abs(q_target - q_new).max() <= bound) or oscillating:
             finite = finite and bool(np.isfinite(q_new).all())
-            reason = _divergence_reason(finite, in_stroke, finite_J, oscillating)
+            reason = divergence_reason(finite, in_stroke, finite_J, oscillating)
             status, valid = f"diverged: {reason} at step {k + 1}", k
             pose[k + 1 :], qs[k + 1 :] = T, q  # the trajectory holds its last valid state
             force[k:], rate[k:] = 0.0, 0.0
