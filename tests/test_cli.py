@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 
@@ -173,8 +174,8 @@ def test_demo_runs_end_to_end(tmp_path, monkeypatch):
     assert "trained now" in text and text.count("analytic  ") == 5 and "outside" in text
     assert "learnable geometry" in text
     # the PINN's final error (through the robot's geometry) within 0.02 mm at every target it reached
-    pinn = [line.split() for line in text.splitlines() if line.startswith("PINN ") and line.split()[2] == "ok"]
-    assert len(pinn) >= 4 and all(float(r[3]) <= 0.02 for r in pinn), pinn
+    pinn = [m.groups() for m in re.finditer(r"^PINN\s+(in \d|outside)\s+(\S+)\s+(\S+)", text, re.M)]
+    assert len(pinn) == 5 and all(status == "ok" and float(err) <= 0.02 for _, status, err in pinn), pinn
     for name in ("report.md", "robot_3d.png", "robot_3d.html", "training_curve.png", "trajectory_in1_PINN.csv",
                  "motion_in1_PINN.png"):  # fmt: skip
         assert (out / name).is_file(), name

@@ -65,6 +65,7 @@ __all__ = [
     "stable_gain_limit",
     "divergence_reason",
     "OSCILLATION_STEPS",
+    "step_floor",
     "WrenchCallback",
 ]
 
@@ -810,8 +811,16 @@ class PMPPlan:
 OSCILLATION_STEPS = 50
 REVERSED_COSINE = -0.5
 UNDAMPED_RATIO = 0.9
-#: pose steps below this [m or rad per period] are rounding at the fixed point, whose sign flips mean nothing
+#: pose steps below this [m or rad per period] are rounding at the fixed point, whose sign flips mean nothing (in
+#: float64; :func:`step_floor` raises it to the rounding of a float32 run)
 STEP_FLOOR = 1e-9
+
+
+def step_floor(pose0: torch.Tensor) -> float:
+    """The oscillation guard's floor for a run in ``pose0``'s dtype: :data:`STEP_FLOOR`, or 64 roundings of the
+    largest pose coordinate where that is larger (float32: a period-2 rounding cycle at the fixed point)."""
+    eps = torch.finfo(pose0.dtype).eps
+    return max(STEP_FLOOR, 64 * eps * (1.0 + float(pose0.detach().abs().max())))
 
 
 def divergence_reason(finite: bool, in_stroke: bool, finite_J: bool = True, oscillating: bool = False) -> str:
@@ -854,6 +863,7 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
         margins = safety.margins(T).to(T.dtype)
         kappa, v_max = _field_settings(plan, T)
     prev, prev_n = torch.zeros_like(T), torch.zeros(B, dtype=T.dtype, device=T.device)  # the oscillation guard
+    floor = step_floor(T)
     flips, amp0 = torch.zeros(B, dtype=torch.long, device=T.device), torch.zeros_like(prev_n)
     t_start = time.perf_counter()
     for k in range(steps):
@@ -881,7 +891,7 @@ def _loop_batched(plan: PMPPlan) -> LoopOutput:
         # NaN fails every comparison, so the stroke test also rejects a non-finite q_new.
         J_ok = _finite_rows(J_new)
         norm = torch.linalg.vector_norm(dT, dim=-1)
-        flip = ((dT * prev).sum(-1) < REVERSED_COSINE * norm * prev_n) & (norm * cfg.dt > STEP_FLOOR)
+        flip = ((dT * prev).sum(-1) < REVERSED_COSINE * norm * prev_n) & (norm * cfg.dt > floor)
         amp0 = torch.where(flip & (flips == 0), prev_n, amp0)
         flips = torch.where(flip, flips + 1, 0)
         oscillating = (flips >= OSCILLATION_STEPS) & (norm >= UNDAMPED_RATIO * amp0)
