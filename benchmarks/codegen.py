@@ -2,15 +2,17 @@
 
     python benchmarks/codegen.py [--calls 1000000]
 
-For each closed-form robot (stewart_sim, delta_rotary) the export (pkpmp export c, K 100, dt 4 ms) is built with
-gcc -O2, then:
+For each closed-form robot (stewart_sim, delta_rotary), and a paper-size PINN (3 x 256, SiLU; its weights as the
+export's constants, CasADi's own matrix loops, no BLAS) of stewart_sim, the export (pkpmp export c, K 100, dt 4
+ms) is built with gcc -O2, then:
 
 1. **C loop**: a small C program (written here, linked with the export) calls ``pkpmp_one_step`` ``--calls`` times
    in a loop that feeds each step its own output back (a motion repeated from home), timing every call with
    ``clock_gettime(CLOCK_MONOTONIC)``: median, p99, p99.9 and max -- what a real-time controller cares about;
 2. **from Python**: ``pkpmp move --backend c``'s path (``run_pmp_c``: the whole motion in C through ctypes), wall
    time per step;
-3. **the Python engine**: ``run_pmp`` with the closed form (the one-robot numpy loop), per step, same motion.
+3. **the Python engine**: ``run_pmp`` with the same schema (the one-robot numpy loop; the PINN's network in
+   float32 as pkpmp runs it, so its trajectory differs by that rounding), per step, same motion.
 
 The ratios are against the Python engine of the same run. This 2-core VM is shared: the max includes the host's
 preemptions (the p99.9 is the figure to compare). Results: benchmarks/results/codegen.json.
@@ -33,6 +35,7 @@ from pkpmp import load_robot
 from pkpmp.codegen import export_c, load_export
 from pkpmp.codegen.compiled import run_pmp_c
 from pkpmp.kinematics import ClosedFormKinematics, sample_workspace
+from pkpmp.learn import build_model
 from pkpmp.pmp import PMPConfig, run_pmp
 
 TIMER_C = r"""
@@ -84,15 +87,18 @@ def main() -> None:
     torch.set_num_threads(1)
     cfg = PMPConfig(K=100.0, dt=0.004, duration=3.0, tau=1.0)
     results: dict = {"calls": args.calls, "cfg": "K 100, dt 4 ms, 750 steps, min-jerk 1 s, no limits"}
-    for name in ("stewart_sim", "delta_rotary"):
+    for name, kind in (("stewart_sim", None), ("delta_rotary", None), ("stewart_sim", "pinn")):
         robot = load_robot(name)
         target = sample_workspace(robot, 1, seed=3)[0]
+        schema = ClosedFormKinematics(robot) if kind is None else build_model(robot, kind, seed=0)
+        label = name if kind is None else f"{name} {kind} (3 x 256)"
+        calls = args.calls if kind is None else args.calls // 10
         with tempfile.TemporaryDirectory() as tmp:
-            export_c(robot, cfg, tmp)
+            export_c(robot, cfg, tmp, schema=None if kind is None else schema.double())
             (Path(tmp) / "timer.c").write_text(TIMER_C)
             subprocess.run(["gcc", "-O2", "-std=c99", "-o", "timer", "timer.c", "pkpmp_loop.c", "pkpmp_gen.c", "-lm"],
                            cwd=tmp, check=True)  # fmt: skip
-            out = subprocess.run([str(Path(tmp) / "timer"), str(args.calls)], capture_output=True, text=True,
+            out = subprocess.run([str(Path(tmp) / "timer"), str(calls)], capture_output=True, text=True,
                                  check=True).stdout.split()  # fmt: skip
             median, p99, p999, worst, best = (float(v) * 1e-9 for v in out[:5])
             export = load_export(tmp, robot)
@@ -101,15 +107,15 @@ def main() -> None:
                 t0 = time.perf_counter()
                 res_c = run_pmp_c(export, target)
                 c_runs.append((time.perf_counter() - t0) / cfg.steps)
-        cf = ClosedFormKinematics(robot)
         py_runs = []
-        for _ in range(5):
+        for _ in range(5):  # the learned schema as pkpmp runs it (float32 network), the closed form in float64
             t0 = time.perf_counter()
-            res_py = run_pmp(cf, pose0=torch.as_tensor(robot.home_pose), cfg=cfg, target_pose=torch.as_tensor(target))
+            res_py = run_pmp(schema.float() if kind else schema, pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
+                             target_pose=torch.as_tensor(target))  # fmt: skip
             py_runs.append((time.perf_counter() - t0) / cfg.steps)
         same = float(np.abs(res_c.pose.numpy() - res_py.pose.numpy()).max())
         py, from_python = statistics.median(py_runs), statistics.median(c_runs)
-        results[name] = {
+        results[label] = {
             "c_loop_step_s": {"median": median, "p99": p99, "p99_9": p999, "max": worst, "min": best},
             "c_from_python_per_step_s": from_python,
             "c_loop_inside_run_per_step_s": res_c.step_time,
@@ -117,11 +123,12 @@ def main() -> None:
             "speedup_c_loop_vs_python": py / median,
             "speedup_c_from_python_vs_python": py / from_python,
             "max_pose_difference_m": same,
+            "calls": calls,
         }
-        print(f"{name:13s} C step in a C loop: median {median * 1e6:.2f} us, p99 {p99 * 1e6:.2f}, p99.9 "
-              f"{p999 * 1e6:.2f}, max {worst * 1e6:.1f} us over {args.calls} calls; the whole motion from Python "
+        print(f"{label:13s} C step in a C loop: median {median * 1e6:.2f} us, p99 {p99 * 1e6:.2f}, p99.9 "
+              f"{p999 * 1e6:.2f}, max {worst * 1e6:.1f} us over {calls} calls; the whole motion from Python "
               f"{from_python * 1e6:.2f} us/step; Python engine {py * 1e6:.1f} us/step ({py / median:.0f}x the C "
-              f"step); trajectories equal to {same:.1e} m")  # fmt: skip
+              f"step); trajectories equal to {same:.1e} m (a float32 network in Python: its rounding)")  # fmt: skip
     write_results("codegen", results)
 
 

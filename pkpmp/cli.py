@@ -115,7 +115,8 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
 
     cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau)
     robot = _load(args)
-    export_c(robot, cfg, args.out, force=args.force)
+    schema = None if args.schema == "analytic" else _schema_from_arg(robot, args.schema)
+    export_c(robot, cfg, args.out, force=args.force, schema=schema)
     print(f"wrote {args.out}: {robot.name} (geometry {robot.geometry_hash}) as C99 + libm: pkpmp_gen.c (CasADi: "
           f"kinematics, PMP step), pkpmp_loop.c (the loop, pkpmp's guard), pkpmp_robot.h, example.c, Makefile, "
           f"README.md; dt {cfg.dt:g} s, {cfg.steps} steps, K {cfg.K:g}")  # fmt: skip
@@ -296,11 +297,11 @@ def _cmd_move(args: argparse.Namespace) -> int:
         if not fk.ok:
             raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
     schema = _schema_from_arg(robot, args.schema)
-    if args.backend == "c" and (not args.no_limits or args.schema != "analytic" or args.target_pose is None):
+    if args.backend == "c" and (not args.no_limits or args.target_pose is None):
         from pkpmp.errors import ConfigError
 
-        raise ConfigError("--backend c runs the robot's closed form without its limits (pkpmp export c does not "
-                          "carry them yet): use --schema analytic --no-limits --target-pose ...")  # fmt: skip
+        raise ConfigError("--backend c runs without the robot's limits (pkpmp export c does not carry them yet): "
+                          "use --no-limits --target-pose ...")  # fmt: skip
     safety = None
     if args.no_limits:
         print("limits: off (--no-limits): passive joints, collisions, singularities and drive limits are not checked")
@@ -323,7 +324,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
         from pkpmp.codegen.compiled import run_pmp_c
 
         with tempfile.TemporaryDirectory() as tmp:
-            export_c(robot, cfg, tmp)
+            export_c(robot, cfg, tmp, schema=None if args.schema == "analytic" else schema)
             res = run_pmp_c(load_export(tmp, robot), T)
         print(f"backend c: the loop ran as C generated for {robot.name} (pkpmp export c), {res.step_time * 1e6:.2f} us "
               "per step")  # fmt: skip
@@ -861,6 +862,8 @@ def _parser() -> argparse.ArgumentParser:
     cx = exs.add_parser("c", help="the kinematics and the PMP loop as dependency-free C (docs/codegen.md)")
     _robot_arguments(cx)
     _pmp_gain_arguments(cx)
+    cx.add_argument("--schema", default="analytic", help="'analytic' (the closed form) or a checkpoint of an ann "
+                    "or pinn schema (its layers and weights, computed in float64)")  # fmt: skip
     cx.add_argument("--out", required=True, help="the folder to write (C sources, header, example, Makefile)")
     cx.add_argument("--build", action="store_true", help="also compile the example and libpkpmp.so there")
     cx.add_argument("--force", action="store_true", help=_FORCE_HELP)
@@ -932,7 +935,7 @@ def _parser() -> argparse.ArgumentParser:
     _pmp_gain_arguments(m)
     m.add_argument("--backend", choices=["python", "c"], default="python", help="c: the loop runs as C generated "
                    "for this robot and these settings (pkpmp export c), compiled and called here; closed-form "
-                   "robots, --schema analytic, --no-limits (default python)")  # fmt: skip
+                   "robots, --schema analytic or an ann/pinn checkpoint, --no-limits (default python)")  # fmt: skip
     m.add_argument("--mapping", choices=["admittance", "transpose", "dls"], default="admittance")
     m.add_argument("--bus", action="store_true", help="also stream the set-points to the fake-hardware bus")
     m.add_argument(

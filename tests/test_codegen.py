@@ -61,6 +61,34 @@ def test_the_c_loop_gives_the_python_engines_trajectory(name, tmp_path):
 
 
 @needs_cc
+@pytest.mark.parametrize("name, kind", [
+    ("stewart_sim", "pinn"),
+    pytest.param("delta_rotary", "ann", marks=pytest.mark.slow),
+    pytest.param("sps6_prototype", "pinn", marks=pytest.mark.slow),
+])  # fmt: skip
+def test_a_learned_schema_in_c_gives_the_python_engines_trajectory(name, kind, tmp_path):
+    """The network's own layers and weights in C (float64 arithmetic on its float32 weights) against the Python
+    engine with the same model in float64: a trained PINN or ANN, its transform layer's chain included."""
+    from pkpmp.codegen import export_c, load_export
+    from pkpmp.codegen.compiled import run_pmp_c
+    from pkpmp.learn import RECIPES, build_model, train_schema
+
+    robot = load_robot(name)
+    recipe = RECIPES["quick"].with_overrides(n_samples=4000, epochs=3, batch_size=256)
+    model = train_schema(robot, build_model(robot, kind), recipe, seed=0, progress=False).model.double()
+    cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=2.0, tau=1.0)
+    export_c(robot, cfg, tmp_path, schema=model)
+    c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
+    py = run_pmp(model, pose0=torch.as_tensor(robot.home_pose), cfg=cfg, target_pose=torch.as_tensor(_target(robot)))
+    assert c.status == py.status and (c.valid_steps == py.valid_steps).all()  # a barely trained one may diverge
+    # a diverging run multiplies rounding differences every period in its last steps: compared before them
+    end = len(c.time) if c.status == ("ok",) else int(c.valid_steps[0]) - 30
+    for field in ("pose", "q_a"):
+        np.testing.assert_allclose(getattr(c, field)[:end].numpy(), getattr(py, field)[:end].numpy(), atol=1e-12,
+                                   rtol=0)  # fmt: skip
+
+
+@needs_cc
 def test_the_example_program_prints_what_pkpmp_move_writes(tmp_path):
     """pkpmp export c stewart_sim, make, ./example X Y Z R P Y: its %.17g trajectory against pkpmp move's
     trajectory.npz with the same target and gains (--no-limits: the export does not carry the limits)."""
@@ -119,7 +147,7 @@ def test_what_the_export_cannot_carry_is_refused_in_one_line(tmp_path, capsys):
     from pkpmp.cli import main
     from pkpmp.codegen import export_c, load_export
 
-    with pytest.raises(KinematicsError, match="no closed form for five_bar"):
+    with pytest.raises(KinematicsError, match="no closed form for five_bar.*Newton iterations are not exported yet"):
         export_c(load_robot("five_bar"), PMPConfig(), tmp_path / "a")
     with pytest.raises(ConfigError, match="does not carry mapping 'transpose'"):
         export_c(load_robot("stewart_sim"), PMPConfig(mapping="transpose"), tmp_path / "b")
@@ -129,7 +157,16 @@ def test_what_the_export_cannot_carry_is_refused_in_one_line(tmp_path, capsys):
     move = ["move", "stewart_sim", "--target-pose", "0", "0", "0.47", "0", "0", "0", "--backend", "c", "--out",
             str(tmp_path / "m")]  # fmt: skip
     assert main(move) == 2
-    assert "use --schema analytic --no-limits" in capsys.readouterr().err
+    assert "use --no-limits --target-pose" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="carries the closed form and the ann and pinn schemas; not legwise"):
+        from pkpmp.learn import build_model
+
+        export_c(
+            load_robot("stewart_sim"),
+            PMPConfig(),
+            tmp_path / "d",
+            schema=build_model(load_robot("stewart_sim"), "legwise"),
+        )
 
 
 def test_export_c_is_a_command():

@@ -38,7 +38,7 @@ ALLOWED: dict[str, set[str]] = {
     "paper": {"mechanism", "robot", "kinematics", "pmp"},
     "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer", "sim"},
     "sweep": {"mechanism", "robot", "kinematics", "learn", "pmp", "calibration", "workspace", "paper"},
-    "codegen": {"mechanism", "robot", "kinematics", "pmp"},
+    "codegen": {"mechanism", "robot", "kinematics", "learn", "pmp"},
     "cli": {
         "mechanism",
         "robot",

@@ -25,6 +25,7 @@ import subprocess
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +61,7 @@ class CExport:
     divergence_factor: float
     check_stability: bool
     pkpmp: str
+    schema: str = "analytic"
 
 
 def _c_array(name: str, values: np.ndarray) -> str:
@@ -343,8 +345,9 @@ B_Q {cfg.B_Q}, C {cfg.C}, admittance with the metric updated every step (pkpmp's
 """
 
 
-def export_c(robot: Robot, cfg: PMPConfig, out: str | Path, force: bool = False) -> CExport:
-    """Write the C export of ``robot`` with the PMP settings ``cfg`` into the folder ``out`` (module docstring).
+def export_c(robot: Robot, cfg: PMPConfig, out: str | Path, force: bool = False, schema: Any = None) -> CExport:
+    """Write the C export of ``robot`` with the PMP settings ``cfg`` into the folder ``out`` (module docstring):
+    its closed form, or ``schema`` (a learned ``ann`` or ``pinn``: its layers and weights) as the kinematics.
 
     Raises:
         ConfigError: a setting the export does not carry (:func:`~pkpmp.codegen.expressions.step_function`).
@@ -355,13 +358,13 @@ def export_c(robot: Robot, cfg: PMPConfig, out: str | Path, force: bool = False)
 
     out = Path(out)
     check_writable([out / name for name in EXPORT_FILES], force=force)
-    step = step_function(robot, cfg)
-    kin = kinematics_function(robot)
+    step = step_function(robot, cfg, schema)
+    kin = kinematics_function(robot, schema)
     K = _vec(cfg.K, robot.n_act)
     meta = CExport(robot.name, robot.geometry_hash, robot.n_act, robot.n_pose, tuple(robot.pose_names), cfg.dt,
                    cfg.duration, cfg.tau, tuple(K), tuple(_vec(cfg.D, robot.n_act)),
                    tuple(_vec(cfg.B_Q, robot.n_pose)), tuple(_vec(cfg.C, robot.n_pose)), cfg.divergence_factor,
-                   cfg.check_stability, __version__)  # fmt: skip
+                   cfg.check_stability, __version__, "analytic" if schema is None else schema.kind)  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator("pkpmp_gen.c", {"with_header": True, "casadi_real": "double"})
         gen.add(kin)

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from pkpmp.errors import ConfigError
+from pkpmp.errors import ConfigError, KinematicsError
 from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.pmp.engine import PMPConfig
 from pkpmp.robot.description import Robot
@@ -40,19 +40,95 @@ def _rotation(rpy: Any) -> Any:
     return Rz @ Ry @ Rx
 
 
-def kinematics_function(robot: Robot) -> Any:
-    """``casadi.Function("pkpmp_kinematics", [T], [q_a, J_inv])`` of a robot whose legs have a closed form.
+def _mlp(params: list[tuple[Any, Any]], x: Any) -> Any:
+    """pkpmp's MLP (:func:`pkpmp.learn.models.mlp`): linear layers with SiLU between them, the weights as constants."""
+    import casadi as ca
+
+    for i, (W, b) in enumerate(params):
+        x = ca.DM(W.detach().double().numpy()) @ x + ca.DM(b.detach().double().numpy())
+        if i < len(params) - 1:
+            x = x / (1 + ca.exp(-x))  # SiLU: x sigmoid(x)
+    return x
+
+
+def _softplus(z: Any) -> Any:
+    """torch's Softplus (beta 1, threshold 20): ``log1p(exp(z))``, ``z`` itself above 20."""
+    import casadi as ca
+
+    return ca.if_else(z > 20, z, ca.log1p(ca.exp(z)))
+
+
+def _transform_layer(layer: Any, T: Any) -> Any:
+    """The PINN's transform layer (:class:`pkpmp.learn.transform.TransformLayer`): its serial chain composed as
+    :meth:`~pkpmp.learn.transform.TransformLayer.forward` composes it; the anchors ``(n, 3)`` rows."""
+    import casadi as ca
+
+    if not layer.task_is_pose_chain:
+        raise ConfigError("the C export of a PINN needs the robot's own pose chain (a platform with 6 pose joints)")
+    steps, anchors = layer.chain_constants()
+    R: Any = None
+    t: Any = ca.DM.zeros(3, 1)
+    for kind, axis, (K, K2), oR, ot, idx in steps:
+        if ot is not None:
+            t = t + (ca.DM(ot.numpy()) if R is None else R @ ca.DM(ot.numpy()))
+        if oR is not None:
+            R = ca.DM(oR.numpy()) if R is None else R @ ca.DM(oR.numpy())
+        if kind == "revolute":
+            Rj = ca.DM.eye(3) + ca.sin(T[idx]) * ca.DM(K.numpy()) + (1 - ca.cos(T[idx])) * ca.DM(K2.numpy())
+            R = Rj if R is None else R @ Rj
+        elif kind == "prismatic":
+            world = ca.DM(axis.numpy()) if R is None else R @ ca.DM(axis.numpy())
+            t = t + world * T[idx]
+    R = ca.DM.eye(3) if R is None else R
+    return [t + R @ ca.DM(a) for a in anchors.numpy()]
+
+
+def _learned(schema: Any, T: Any) -> Any:
+    """``q_a(T)`` of a learned schema, its own layers and weights (float64 arithmetic on its float32 weights)."""
+    import casadi as ca
+
+    from pkpmp.learn.models import ANNSchema, PINNSchema, mlp_params
+
+    def buf(name: str) -> Any:
+        return ca.DM(getattr(schema, name).detach().double().numpy())
+
+    params = mlp_params(schema.net)
+    if type(schema) is ANNSchema:  # the paper's variants (raw inputs) differ: refused below
+        x = 2 * (T - buf("pose_lo")) / buf("pose_span") - 1
+        return buf("q_lo") + buf("q_span") * (0.5 + 0.5 * _mlp(params, x))
+    if type(schema) is PINNSchema:
+        P = ca.vertcat(*_transform_layer(schema.transform, T))
+        z = _mlp(params, (P - buf("p_mean")) / buf("p_std"))
+        return buf("q_base") + buf("q_span") * _softplus(z)
+    raise ConfigError(f"pkpmp export c carries the closed form and the ann and pinn schemas; not {schema.kind}")
+
+
+def kinematics_function(robot: Robot, schema: Any = None) -> Any:
+    """``casadi.Function("pkpmp_kinematics", [T], [q_a, J_inv])``: the robot's closed form, or a learned schema
+    (``ann``, ``pinn``) with its own layers and weights; ``J_inv`` by CasADi's differentiation in both.
 
     Raises:
         KinematicsError: a leg without a closed form (the generic path is not exported yet).
-        ConfigError: a task that is not ``x, y, z[, roll, pitch, yaw]``.
+        ConfigError: a task that is not ``x, y, z[, roll, pitch, yaw]``, a schema kind the export does not carry.
     """
     import casadi as ca
 
-    cf = ClosedFormKinematics(robot)
+    learned = schema is not None and not isinstance(schema, ClosedFormKinematics) and hasattr(schema, "net")
+    if not learned:
+        try:
+            cf = ClosedFormKinematics(robot)
+        except KinematicsError as e:
+            raise KinematicsError(f"pkpmp export c: {e} (the generic path's Newton iterations are not exported "
+                                  "yet)") from None  # fmt: skip
     if robot.n_pose not in (3, 6):
         raise ConfigError(f"the C export needs a task x, y, z[, roll, pitch, yaw]; {robot.name} has "
                           f"{list(robot.pose_names)}")  # fmt: skip
+    if learned:
+        # MX, not SX: the layers stay matrix products (CasADi's own loops over the weight arrays in the generated
+        # code), where SX would expand every multiply-add of a 256 x 256 layer into its own expression
+        X = ca.MX.sym("T", robot.n_pose)
+        q_x = _learned(schema, X)
+        return ca.Function("pkpmp_kinematics", [X], [q_x, ca.jacobian(q_x, X)], ["T"], ["q_a", "J_inv"])
     T = ca.SX.sym("T", robot.n_pose)
     R = _rotation(T[3:6]) if robot.n_pose == 6 else ca.SX.eye(3)
     q = []
@@ -72,7 +148,7 @@ def kinematics_function(robot: Robot) -> Any:
     return ca.Function("pkpmp_kinematics", [T], [q_a, ca.jacobian(q_a, T)], ["T"], ["q_a", "J_inv"])
 
 
-def step_function(robot: Robot, cfg: PMPConfig) -> Any:
+def step_function(robot: Robot, cfg: PMPConfig, schema: Any = None) -> Any:
     """``casadi.Function("pkpmp_step", [T, q, J, q_ref, dq_ref], [T', q', J', F, dT])``: one PMP step with
     ``cfg``'s gains baked in (model feedback: ``q'`` and ``J'`` are the kinematics at ``T'``).
 
@@ -93,21 +169,22 @@ def step_function(robot: Robot, cfg: PMPConfig) -> Any:
     for bad, what in unsupported:
         if bad:
             raise ConfigError(f"pkpmp export c does not carry {what}")
-    kin = kinematics_function(robot)
+    kin = kinematics_function(robot, schema)
 
     def vec(value: Any, n: int) -> np.ndarray:
         return np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
 
     K, D = vec(cfg.K, n_act), vec(cfg.D, n_act)
     S = (1 - vec(cfg.B_Q, n_pose)) * vec(cfg.C, n_pose)
-    T, q, q_ref, dq_ref = (ca.SX.sym(s, n) for s, n in (("T", n_pose), ("q", n_act), ("q_ref", n_act),
+    # MX symbols: the step calls the kinematics function (SX for a closed form, MX for a network) as one node
+    T, q, q_ref, dq_ref = (ca.MX.sym(s, n) for s, n in (("T", n_pose), ("q", n_act), ("q_ref", n_act),
                                                           ("dq_ref", n_act)))  # fmt: skip
-    J = ca.SX.sym("J", n_act, n_pose)
+    J = ca.MX.sym("J", n_act, n_pose)
     F = ca.DM(K) * (q_ref - q)
     if D.any():
         F = F + ca.DM(D) * dq_ref
         G = ca.diag(ca.DM(S)) @ ca.inv(J)
-        dT = ca.solve(ca.SX.eye(n_pose) + G @ ca.diag(ca.DM(D)) @ J, G @ F)
+        dT = ca.solve(ca.MX.eye(n_pose) + G @ ca.diag(ca.DM(D)) @ J, G @ F)
         F = F - ca.DM(D) * (J @ dT)
     else:
         dT = ca.DM(S) * ca.solve(J, F)

@@ -295,6 +295,17 @@ class TransformLayer(torch.nn.Module):
             self._cast_cache[key] = (cast, anchors.to(device, dtype))
         return self._cast_cache[key]
 
+    def chain_constants(self) -> tuple[list[_CastStep], torch.Tensor]:
+        """The direct chain in float64 on the CPU: per step ``(kind, axis, (K, K^2), origin rotation or None,
+        origin translation or None, pose index)`` and the anchors ``(n, 3)`` in the platform frame -- what
+        :meth:`forward` composes (``pkpmp.codegen`` writes the same composition as C)."""
+        return self._cast(torch.float64, torch.device("cpu"))
+
+    @property
+    def task_is_pose_chain(self) -> bool:
+        """The pose vector drives the chain directly (the robot's own pose chain), not through a held output pose."""
+        return self._task_index is None
+
     def _platform_transform(
         self, pose: torch.Tensor, with_axes: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor, dict[int, tuple[str, torch.Tensor]]]:
