@@ -2,9 +2,9 @@
 
     python benchmarks/codegen.py [--calls 1000000]
 
-For each closed-form robot (stewart_sim, delta_rotary), and a paper-size PINN (3 x 256, SiLU; its weights as the
-export's constants, CasADi's own matrix loops, no BLAS) of stewart_sim, the export (pkpmp export c, K 100, dt 4
-ms) is built with gcc -O2, then:
+For each closed-form robot (stewart_sim, delta_rotary), and a paper-size PINN (3 x 256, SiLU: ``pkpmp demo``'s,
+demo recipe, seed 0; its weights as the export's constants, CasADi's own matrix loops, no BLAS) of stewart_sim,
+the export (pkpmp export c, K 100, dt 4 ms) is built with gcc -O2, then:
 
 1. **C loop**: a small C program (written here, linked with the export) calls ``pkpmp_one_step`` ``--calls`` times
    in a loop that feeds each step its own output back (a motion repeated from home), timing every call with
@@ -35,7 +35,7 @@ from pkpmp import load_robot
 from pkpmp.codegen import export_c, load_export
 from pkpmp.codegen.compiled import run_pmp_c
 from pkpmp.kinematics import ClosedFormKinematics, sample_workspace
-from pkpmp.learn import build_model
+from pkpmp.learn.cache import cached_schema
 from pkpmp.pmp import PMPConfig, run_pmp
 
 TIMER_C = r"""
@@ -90,7 +90,8 @@ def main() -> None:
     for name, kind in (("stewart_sim", None), ("delta_rotary", None), ("stewart_sim", "pinn")):
         robot = load_robot(name)
         target = sample_workspace(robot, 1, seed=3)[0]
-        schema = ClosedFormKinematics(robot) if kind is None else build_model(robot, kind, seed=0)
+        # the learned schema: pkpmp demo's PINN (demo recipe, seed 0), from the cache or trained now
+        schema = ClosedFormKinematics(robot) if kind is None else cached_schema(robot, kind, "demo", progress=False)[0]
         label = name if kind is None else f"{name} {kind} (3 x 256)"
         calls = args.calls if kind is None else args.calls // 10
         with tempfile.TemporaryDirectory() as tmp:
