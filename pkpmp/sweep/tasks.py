@@ -313,8 +313,9 @@ def _table2(robot: Any, schema: Any) -> Metrics:
         "table2_final_mae_max": max(float(r.metrics.final_mae[0]) for r in ok) if ok else math.nan,
         "table2_tracking_mae_mean": float(np.mean([r.metrics.tracking_mae[0] for r in ok])) if ok else math.nan,
     }
-    for r in rows:
-        out[f"target{r.target}"] = "ok" if r.status == "ok" else r.status.split(":")[0]
+    for r in rows:  # the status without its explanation and step ("diverged: oscillating", "refused: ...")
+        out[f"target{r.target}"] = r.status.split(" (")[0].split(" at step")[0][:60]
+        out[f"target{r.target}_final_mae"] = float(r.metrics.final_mae[0])
         out[f"target{r.target}_tracking_mae"] = float(r.metrics.tracking_mae[0])
     return out
 
