@@ -24,7 +24,6 @@ from pkpmp.errors import ConfigError, PkpmpError
 
 if TYPE_CHECKING:  # annotations only: the commands import what they need when they run
     from pkpmp.bus.streamer import StreamLog
-    from pkpmp.kinematics.schema import BodySchema
     from pkpmp.robot.description import Robot
 
 __all__ = ["main"]
@@ -115,7 +114,9 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
 
     cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau)
     robot = _load(args)
-    schema = None if args.schema == "analytic" else _schema_from_arg(robot, args.schema)
+    from pkpmp.schemas import load_body_schema
+
+    schema = None if args.schema == "analytic" else load_body_schema(robot, args.schema)
     export_c(robot, cfg, args.out, force=args.force, schema=schema)
     print(f"wrote {args.out}: {robot.name} (geometry {robot.geometry_hash}) as C99 + libm: pkpmp_gen.c (CasADi: "
           f"kinematics, PMP step), pkpmp_loop.c (the loop, pkpmp's guard), pkpmp_robot.h, example.c, Makefile, "
@@ -230,20 +231,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _schema_from_arg(robot: Robot, spec: str) -> BodySchema:
-    """``analytic`` or a checkpoint path."""
-    from pkpmp.kinematics.geometric import geometric_schema
-    from pkpmp.learn import load_schema
-
-    if spec == "analytic":
-        return geometric_schema(robot)
-    if str(spec).lower().endswith(".npz"):  # a residual model from pkpmp calibrate --residual-net
-        from pkpmp.calibration.residual import load_residual
-
-        return load_residual(spec, robot)
-    return load_schema(spec, robot)
-
-
 def _cmd_move(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -296,7 +283,9 @@ def _cmd_move(args: argparse.Namespace) -> int:
         fk = solve_fk(robot, q_t)
         if not fk.ok:
             raise LimitError(f"target actuator coordinates have no working-mode assembly ({fk.status})")
-    schema = _schema_from_arg(robot, args.schema)
+    from pkpmp.schemas import load_body_schema
+
+    schema = load_body_schema(robot, args.schema)
     if args.backend == "c" and (not args.no_limits or args.target_pose is None):
         from pkpmp.errors import ConfigError
 
@@ -565,8 +554,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     robot = load_robot("sps6_prototype")
     print("limits: off (the paper's settings: its runs know no passive-joint, collision or drive limits)")
     checkpoints = {"ANN": args.ann, "PINN": args.pinn}
+    from pkpmp.schemas import load_body_schema
+
     for ckpt in filter(None, checkpoints.values()):  # a file that is no checkpoint of this robot: refused here
-        _schema_from_arg(robot, ckpt)
+        load_body_schema(robot, ckpt)
     study = paper_study(args.table, args.recipe, args.seed, checkpoints, args.analytic_only)
     if not args.analytic_only:  # trained here, once, into pkpmp's cache, where every cell then finds them
         from pkpmp.learn.cache import cached_schema
@@ -598,12 +589,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from pkpmp.sweep import load_study, run_study, shipped_studies
 
     if args.list:
-        import yaml
-
         for name, path in shipped_studies().items():
-            data = yaml.safe_load(path.read_text())
             study = load_study(path)
-            about = " ".join(str(data.get("description", "")).split())
+            about = " ".join(study.description.split())
             print(f"{name:18s} {study.task:9s} {len(study.cells):3d} cells  {about[:110]}")
         return 0
     if not args.study or not args.out:

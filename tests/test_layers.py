@@ -37,7 +37,8 @@ ALLOWED: dict[str, set[str]] = {
     "viewer": {"mechanism", "robot", "kinematics", "pmp"},
     "paper": {"mechanism", "robot", "kinematics", "pmp"},
     "demo": {"mechanism", "robot", "kinematics", "learn", "pmp", "bus", "viewer", "sim"},
-    "sweep": {"mechanism", "robot", "kinematics", "learn", "pmp", "calibration", "workspace", "paper"},
+    "schemas": {"mechanism", "robot", "kinematics", "learn", "calibration"},
+    "sweep": {"mechanism", "robot", "kinematics", "learn", "pmp", "calibration", "workspace", "paper", "schemas"},
     "codegen": {"mechanism", "robot", "kinematics", "learn", "pmp"},
     "cli": {
         "mechanism",
@@ -55,6 +56,7 @@ ALLOWED: dict[str, set[str]] = {
         "demo",
         "sweep",
         "codegen",
+        "schemas",
     },  # fmt: skip
 }
 

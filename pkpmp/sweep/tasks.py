@@ -32,8 +32,9 @@ from typing import Any
 import numpy as np
 
 from pkpmp.errors import ConfigError
+from pkpmp.schemas import load_body_schema
 
-__all__ = ["Parameter", "Task", "TASKS", "input_digests"]
+__all__ = ["Parameter", "Task", "TASKS", "input_digests", "table2_metrics"]
 
 Metrics = dict[str, Any]
 Files = dict[str, bytes]
@@ -95,8 +96,6 @@ class Parameter:
                 hint = " (or a bundled robot name: pkpmp check --list)" if self.kind == "robot" else ""
                 raise ConfigError(f"{where}: no file {path}{hint}")
             return str(path.resolve())
-        if self.choices and value not in self.choices:
-            raise ConfigError(f"{where} must be one of {', '.join(map(str, self.choices))}; got {value!r}")
         return value
 
 
@@ -138,20 +137,6 @@ def _load(params: dict[str, Any]) -> Any:
     return load_robot(params["robot"])
 
 
-def _schema(robot: Any, spec: str | None) -> Any:
-    from pkpmp.kinematics.geometric import geometric_schema
-
-    if spec in (None, "analytic"):
-        return geometric_schema(robot)
-    if str(spec).lower().endswith(".npz"):
-        from pkpmp.calibration.residual import load_residual
-
-        return load_residual(spec, robot)
-    from pkpmp.learn import load_schema
-
-    return load_schema(str(spec), robot)
-
-
 def _npz(**arrays: Any) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -181,7 +166,7 @@ def _run_pmp(params: dict[str, Any]) -> tuple[Metrics, Files]:
     else:
         T = sample_workspace(robot, params["targets"], seed=params["target_seed"])
     analytic = geometric_schema(robot)
-    schema = _schema(robot, params["schema"])
+    schema = load_body_schema(robot, params["schema"])
     safety = None
     if params["limits"]:
         from pkpmp.kinematics.safety import safety_model
@@ -244,7 +229,7 @@ def _run_paper(params: dict[str, Any]) -> tuple[Metrics, Files]:
     schema: Any = ClosedFormKinematics(robot)
     if name != "analytic":
         if params[f"{name.lower()}_checkpoint"]:
-            schema = _schema(robot, params[f"{name.lower()}_checkpoint"])
+            schema = load_body_schema(robot, params[f"{name.lower()}_checkpoint"])
         else:
             from pkpmp.learn.cache import cached_schema
             from pkpmp.learn.train import RECIPES
@@ -297,7 +282,7 @@ _PAPER = {
 # ---------------------------------------------------------------- train
 
 
-def _table2(robot: Any, schema: Any) -> Metrics:
+def table2_metrics(robot: Any, schema: Any) -> Metrics:
     """The paper's Table II with one learned schema (its loop: learned ``J_inv``, real leg lengths), and its
     ``q_a`` / ``J_inv`` errors at the five targets outside the training workspace (3-7)."""
     from pkpmp import paper
@@ -357,7 +342,7 @@ def _run_train(params: dict[str, Any]) -> tuple[Metrics, Files]:
     if params["table2"]:
         if robot.name != "sps6_prototype":
             raise ConfigError(f"table2 runs the paper's Table II, on sps6_prototype; this is {robot.name}")
-        metrics.update(_table2(robot, result.model))
+        metrics.update(table2_metrics(robot, result.model))
     return metrics, {"schema.pt": checkpoint}
 
 
