@@ -35,6 +35,7 @@ from pkpmp.kinematics import ClosedFormKinematics
 from pkpmp.learn import load_schema
 from pkpmp.robot.loader import load_robot
 from pkpmp.sweep import load_study, run_study
+from pkpmp.sweep.tasks import table2_metrics
 
 LABELS = {
     "ann_paper": ("ANN", "raw (mm, deg)", "fixed"),
@@ -47,26 +48,22 @@ LABELS = {
 
 def _table2(robot, path) -> dict:
     """Table II with the cell's checkpoint, on this engine (the record's own Table II ran on the engine of its day:
-    rerunning it from the checkpoint keeps the table current when the engine's guard improves)."""
+    rerunning it from the checkpoint keeps the table current when the engine's guard improves), by the study task's
+    own scoring (:func:`pkpmp.sweep.tasks.table2_metrics`), plus the loop's real gain at each target."""
     schema = load_schema(path, robot)
-    rows = paper.table2(robot, {"schema": schema})
-    ood = paper.outside_errors(robot, schema)
-    # the loop's real gain at each target: with the metric admittance the step is dq = dt K J_true J_learned^-1 e,
-    # explicit Euler's limit is dt K lambda < 2, i.e. lambda < 1.67 at K = 300, dt = 4 ms
+    m = table2_metrics(robot, schema)
+    # with the metric admittance the step is dq = dt K J_true J_learned^-1 e: explicit Euler's limit is
+    # dt K lambda < 2, i.e. lambda < 1.67 at K = 300, dt = 4 ms
     T = torch.as_tensor(paper.TABLE2_TARGETS, dtype=torch.float64)
     J_true = ClosedFormKinematics(robot).J_inv(T)
     gain = torch.linalg.eigvals(J_true @ torch.linalg.inv(schema.J_inv(T).double())).real.amax(-1)
-    out = {"ood_rmse": ood.rmse, "ood_max": ood.max, "ood_J_rel": ood.J_rel_error, "targets": {},
-           "loop_gain": gain.tolist()}  # fmt: skip
-    for r in rows:
-        out["targets"][r.target] = {"status": r.status, "final_mae": float(r.metrics.final_mae[0]),
-                                    "tracking_mae": float(r.metrics.tracking_mae[0]),
-                                    "settling_time": float(r.metrics.settling_time[0])}  # fmt: skip
-    ok = [t for t in out["targets"].values() if t["status"] == "ok"]
-    out["stable"] = len(ok)
-    out["final_mae_max_ok"] = max(t["final_mae"] for t in ok) if ok else float("nan")
-    out["unstable_targets"] = [k for k, t in out["targets"].items() if t["status"] != "ok"]
-    return out
+    targets = {k: {"status": m[f"target{k}"], "final_mae": m[f"target{k}_final_mae"],
+                   "tracking_mae": m[f"target{k}_tracking_mae"]} for k in range(1, len(T) + 1)}  # fmt: skip
+    ok = [t for t in targets.values() if t["status"] == "ok"]
+    return {"ood_rmse": m["ood_rmse"], "ood_max": m["ood_max"], "ood_J_rel": m["ood_J_rel"], "targets": targets,
+            "loop_gain": gain.tolist(), "stable": m["table2_stable"],
+            "final_mae_max_ok": max(t["final_mae"] for t in ok) if ok else float("nan"),
+            "unstable_targets": [k for k, t in targets.items() if t["status"] != "ok"]}  # fmt: skip
 
 
 def main() -> None:

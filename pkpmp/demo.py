@@ -86,13 +86,9 @@ def _check_device(device: str) -> None:
 def _pinn_kind(robot: Robot) -> str:
     """The PINN the demo trains: with learnable geometry (the physics of each leg in the model, so its leg lengths
     are the geometry's, not a network's approximation) where the robot has length legs, else the paper's PINN."""
-    from pkpmp.learn.models import build_model
+    from pkpmp.learn.models import GeometryPINNSchema
 
-    try:
-        build_model(robot, "pinn_geometry")
-    except PkpmpError:
-        return "pinn"
-    return "pinn_geometry"
+    return "pinn" if GeometryPINNSchema.unsupported(robot) else "pinn_geometry"
 
 
 def demo_targets(robot: Robot, seed: int) -> list[tuple[str, np.ndarray]]:

@@ -25,7 +25,13 @@ from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.pmp.engine import PMPConfig
 from pkpmp.robot.description import Robot
 
-__all__ = ["kinematics_function", "step_function"]
+__all__ = ["kinematics_function", "per_axis", "step_function"]
+
+
+def per_axis(value: Any, n: int) -> np.ndarray:
+    """A gain given as a scalar or per actuator / coordinate (as :class:`~pkpmp.pmp.engine.PMPConfig` takes it), as
+    ``(n,)`` floats."""
+    return np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
 
 
 def _rotation(rpy: Any) -> Any:
@@ -171,11 +177,8 @@ def step_function(robot: Robot, cfg: PMPConfig, schema: Any = None) -> Any:
             raise ConfigError(f"pkpmp export c does not carry {what}")
     kin = kinematics_function(robot, schema)
 
-    def vec(value: Any, n: int) -> np.ndarray:
-        return np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
-
-    K, D = vec(cfg.K, n_act), vec(cfg.D, n_act)
-    S = (1 - vec(cfg.B_Q, n_pose)) * vec(cfg.C, n_pose)
+    K, D = per_axis(cfg.K, n_act), per_axis(cfg.D, n_act)
+    S = (1 - per_axis(cfg.B_Q, n_pose)) * per_axis(cfg.C, n_pose)
     # MX symbols: the step calls the kinematics function (SX for a closed form, MX for a network) as one node
     T, q, q_ref, dq_ref = (ca.MX.sym(s, n) for s, n in (("T", n_pose), ("q", n_act), ("q_ref", n_act),
                                                           ("dq_ref", n_act)))  # fmt: skip

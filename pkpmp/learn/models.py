@@ -343,8 +343,8 @@ class PaperANNSchema(ANNSchema):
     """The paper's ANN as the paper describes it: the pose in the authors' units (mm, degrees) fed to the MLP as it
     is -- no normalisation -- and a linear output in mm (or degrees), trained on the reconstruction loss in those
     units (:meth:`loss_residual`). The paper gives no width: 3 x 256 SiLU, as its PINN. One choice of ours: the
-    output bias starts at the mid-stroke value (from the description), without which Adam at 1e-3 needs about a
-    million steps only to reach lengths of a metre."""
+    output bias starts at the mid-stroke value (from the description): Adam moves a bias by about its learning rate
+    per step, so from 0 to a length of 1000 mm at 1e-3 is of the order of a million steps."""
 
     kind = "ann_paper"
     pose_unit: torch.Tensor
@@ -544,20 +544,29 @@ class GeometryPINNSchema(LearnedSchema):
     leg_id: torch.Tensor
     unit_weight: torch.Tensor
 
-    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (32, 32)):
+    @staticmethod
+    def unsupported(robot: Robot) -> str | None:
+        """Why ``robot`` cannot have learnable geometry (``None``: it can, as far as its legs tell)."""
         from pkpmp.errors import KinematicsError
         from pkpmp.kinematics.closed_form import ClosedFormKinematics
 
         try:
             geometry = ClosedFormKinematics(robot).geometry
         except KinematicsError as e:
-            raise PkpmpError(f"learnable geometry needs the closed form's leg geometry; {robot.name}: {e}") from None
+            return f"learnable geometry needs the closed form's leg geometry; {robot.name}: {e}"
         if any(g.kind != "length" for g in geometry):
-            raise PkpmpError(
-                f"learnable geometry is implemented for length legs (Stewart / SPS platforms: q_a from |P - B|); "
-                f"{robot.name}'s legs are {sorted({g.kind for g in geometry})}: train 'pinn' without it, or calibrate "
-                "the geometry (pkpmp calibrate)"
-            )
+            return (f"learnable geometry is implemented for length legs (Stewart / SPS platforms: q_a from |P - B|); "
+                    f"{robot.name}'s legs are {sorted({g.kind for g in geometry})}: train 'pinn' without it, or "
+                    "calibrate the geometry (pkpmp calibrate)")  # fmt: skip
+        return None
+
+    def __init__(self, robot: Robot, hidden: tuple[int, ...] = (32, 32)):
+        from pkpmp.kinematics.closed_form import ClosedFormKinematics
+
+        reason = self.unsupported(robot)
+        if reason is not None:
+            raise PkpmpError(reason)
+        geometry = ClosedFormKinematics(robot).geometry
         super().__init__(robot, hidden)
         self.transform = TransformLayer(robot, "direct")
         if not self.transform.prismatic_first:  # forward_with_jacobian's chain rule assumes it

@@ -108,6 +108,7 @@ def _ray(batches: list[list[Cell]], workers: int, address: str | None) -> Iterat
             ray.init(address=address, logging_level=logging.ERROR, log_to_driver=False)
         else:  # a local Ray for this run only, no dashboard, its logs kept out of the study's output
             ray.init(num_cpus=workers, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
+    pending: dict = {}
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(run_batch)
         pending = {task.remote(b): i for i, b in enumerate(batches)}
@@ -115,8 +116,8 @@ def _ray(batches: list[list[Cell]], workers: int, address: str | None) -> Iterat
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 yield pending.pop(ref), ray.get(ref)
-    finally:
-        for ref in list(locals().get("pending", {})):
+    finally:  # Ctrl-C or a failure: what has not finished is cancelled
+        for ref in pending:
             ray.cancel(ref, force=True)
         if started:
             ray.shutdown()
