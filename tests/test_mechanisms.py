@@ -214,7 +214,7 @@ def test_cad_closed_form_is_detected_on_the_cad_hexapod_as_it_is():
     T = torch.as_tensor(pkpmp.sample_workspace(robot, 50, seed=4))
     q_c, J_c = cf.q_a_and_J_inv(T)
     q_p, J_p = PinocchioKinematics(robot).q_a_and_J_inv(T)
-    torch.testing.assert_close(q_c, q_p, atol=1e-10, rtol=0)  # the Pinocchio schema solves to 1e-10 (SCHEMA_TOL)
+    torch.testing.assert_close(q_c, q_p, atol=1e-10, rtol=0)  # the Pinocchio schema solves to 1e-11 m (SCHEMA_TOL)
     torch.testing.assert_close(J_c, J_p, atol=1e-9, rtol=0)
 
 

@@ -1,12 +1,8 @@
 """Forward kinematics (actuator coordinates -> pose) with CasADi, for any mechanism pkpmp loads.
 
-The CasADi expression is built from the **Pinocchio model's own joint placements, joint axes and
-frame placements** (no second, hand-written geometry). Parameters are the actuated joint values
-(``q_a - offset``); unknowns the other moving joints; equations the closures:
-
-- a 3-D closure: ``R_a^T (p_b - p_a)`` (``b``'s origin in frame ``a``, as on the Pinocchio path);
-- a 6-D closure: ``R_a^T (p_b - p_a)`` and ``vee(R_a^T R_b - R_b^T R_a) / 2`` -- Pinocchio's
-  ``log6(aMb)`` to first order, so the rank analysis of the Pinocchio path applies to it.
+The equations are :class:`pkpmp.kinematics.symbolic.SymbolicMechanism`'s (the Pinocchio model's own joint
+placements, joint axes and frame placements; the closure gaps). Parameters are the actuated joint values
+(``q_a - offset``); unknowns the other moving joints; equations the closures.
 
 A platform robot's system is square (pose + passive leg joints: 6 + 12 = 18 for a Stewart
 platform). For any other mechanism the square part is chosen at home from the rank structure of the
@@ -33,7 +29,7 @@ import torch
 from pkpmp.errors import KinematicsError, LimitError
 from pkpmp.kinematics.limits import check_stroke
 from pkpmp.kinematics.pinocchio_backend import PinocchioKinematics
-from pkpmp.mechanism.joints import joint_axis_local, joint_kind
+from pkpmp.kinematics.symbolic import SymbolicMechanism
 from pkpmp.robot.description import Robot
 
 __all__ = ["FKResult", "CasadiFK", "solve_fk"]
@@ -72,21 +68,6 @@ class FKResult:
         return s
 
 
-def _exp3(w: ca.SX) -> ca.SX:
-    """Rotation matrix of a rotation vector (symbolic), smooth through 0: ``sin(t)/t`` and
-    ``(1 - cos t)/t^2 = sinc(t/2)^2 / 2`` with ``t = sqrt(w.w + 1e-200)``."""
-    t = ca.sqrt(ca.dot(w, w) + 1e-200)
-    K = ca.vertcat(ca.horzcat(0, -w[2], w[1]), ca.horzcat(w[2], 0, -w[0]), ca.horzcat(-w[1], w[0], 0))
-    half = ca.sin(t / 2) / (t / 2)
-    return ca.DM.eye(3) + (ca.sin(t) / t) * K + 0.5 * half**2 * (K @ K)
-
-
-def _rot(axis: np.ndarray, angle: ca.SX | float) -> ca.SX:
-    """Rodrigues rotation about a unit axis (numeric) by a symbolic angle."""
-    K = ca.DM([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return ca.DM.eye(3) + ca.sin(angle) * K + (1 - ca.cos(angle)) * (K @ K)
-
-
 class CasadiFK:
     """Reusable FK solver for one robot: build it once, solve many times (``benchmarks/kinematics.py``).
 
@@ -104,16 +85,6 @@ class CasadiFK:
         self._home_q = robot.home_q.copy()
         act = set(robot.actuator_joint_ids)
         held = set(robot.held_joint_ids)
-        moving = [j for j in range(1, m.njoints) if m.joints[j].nv > 0]
-        kinds = {j: joint_kind(m, j) for j in moving}
-        for j, kind in kinds.items():
-            if kind not in ("revolute", "continuous", "prismatic", "spherical"):
-                raise KinematicsError(
-                    f"CasADi FK: joint {m.names[j]!r} is {m.joints[j].shortname()}; it builds revolute, continuous, "
-                    "prismatic and spherical joints only"
-                )
-        # a continuous joint's configuration is (cos, sin) (Pinocchio's JointModelRUB*); its unknown is the angle
-        self._continuous = {j for j, kind in kinds.items() if kind == "continuous"}
         if robot.legs:  # platform on a pose chain: the square system of pose + passive leg joints
             unknown_v = [m.joints[j].idx_v for j in list(robot.pose_joint_ids) + list(robot.passive_joint_ids)]
             rows = np.arange(mech.n_closure_rows)
@@ -129,57 +100,20 @@ class CasadiFK:
         # the joint of each unknown and its index among that joint's velocity coordinates
         owner = {m.joints[j].idx_v + i: (j, i) for j in range(1, m.njoints) for i in range(m.joints[j].nv)}
         self._unknown_owner = [owner[v] for v in unknown_v]
-        self._spherical = [j for j, kind in kinds.items() if kind == "spherical"]
-        # a spherical joint turns by exp(w) from its home rotation; w's components are unknowns (or 0: idle)
-        self._R_home = {j: pin.Quaternion(self._home_q[m.joints[j].idx_q : m.joints[j].idx_q + 4]).matrix()
-                        for j in self._spherical}  # fmt: skip
         x = ca.SX.sym("x", len(unknown_v))
         p = ca.SX.sym("p", robot.n_act)
-        slot = {v: k for k, v in enumerate(unknown_v)}
-        act_k = {j: k for k, j in enumerate(robot.actuator_joint_ids)}
-        placements: dict[int, tuple] = {0: (ca.DM.eye(3), ca.DM.zeros(3))}
-
-        def joint_value(j: int) -> ca.SX | float:
-            v = m.joints[j].idx_v
-            if v in slot:
-                return x[slot[v]]
-            if j in act_k:
-                return p[act_k[j]]
-            return self._angle_or_value(self._home_q[None], j)[0]  # held, or idle and out of the square system
-
-        def oMi(j: int) -> tuple[ca.SX, ca.SX]:
-            if j in placements:
-                return placements[j]
-            R0, t0 = oMi(m.parents[j])
-            M = m.jointPlacements[j]
-            R, t = R0 @ ca.DM(M.rotation), R0 @ ca.DM(M.translation) + t0
-            if j in self._R_home:
-                v = m.joints[j].idx_v
-                w = ca.vertcat(*[x[slot[v + i]] if v + i in slot else 0.0 for i in range(3)])
-                R = R @ ca.DM(self._R_home[j]) @ _exp3(w)
-            elif m.joints[j].nv:
-                axis = joint_axis_local(m, j)
-                if kinds[j] != "prismatic":
-                    R = R @ _rot(axis, joint_value(j))
-                else:
-                    t = t + R @ (ca.DM(axis) * joint_value(j))
-            placements[j] = (R, t)
-            return placements[j]
-
-        def oMf(fid: int) -> tuple[ca.SX, ca.SX]:
-            f = m.frames[fid]
-            R, t = oMi(f.parentJoint)
-            return R @ ca.DM(f.placement.rotation), R @ ca.DM(f.placement.translation) + t
-
-        gaps = []
-        for c in mech.closures:
-            (Ra, pa), (Rb, pb) = oMf(c.frame_a), oMf(c.frame_b)
-            gap = Ra.T @ (pb - pa)
-            if c.kind == "6d":
-                S = Ra.T @ Rb
-                gap = ca.vertcat(gap, 0.5 * ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]))
-            gaps += [gap[i] for i in (c.keep or range(c.all_rows))]
-        g_all = ca.vertcat(*gaps)
+        values = {v: x[k] for k, v in enumerate(unknown_v)}
+        values.update({m.joints[j].idx_v: p[k] for k, j in enumerate(robot.actuator_joint_ids)})
+        try:
+            sym = SymbolicMechanism(mech, values, self._home_q)
+        except KinematicsError as e:
+            raise KinematicsError(f"CasADi FK: {e}") from None
+        # a continuous joint's configuration is (cos, sin) (Pinocchio's JointModelRUB*); its unknown is the angle
+        self._continuous = {j for j, kind in sym.kinds.items() if kind == "continuous"}
+        # a spherical joint turns by exp(w) from its home rotation; w's components are unknowns (or 0: idle)
+        self._spherical = list(sym.R_ref)
+        self._R_home = sym.R_ref
+        g_all = sym.closure_gaps()
         g = ca.vertcat(*[g_all[int(i)] for i in rows])
         if g.shape[0] != x.shape[0]:
             raise KinematicsError(f"FK system is not square: {g.shape[0]} closure equations, {x.shape[0]} unknowns")
@@ -192,18 +126,7 @@ class CasadiFK:
         self._fk_jacobian = ca.Function("fk_jacobian", [x, p], [ca.jacobian(g, x)])
         # The task coordinates of a solution: the pose joints of a platform's pose chain, else the output
         # frame in the reference frame, [x y z] and R = Rz(yaw) Ry(pitch) Rx(roll) (pin.rpy's convention).
-        if robot.pose_joint_ids:  # the pose joints come first among the unknowns
-            task = x[: robot.n_pose]
-        else:
-            parts = []
-            for o in mech.outputs:
-                (Rr, pr), (Ro, po) = oMf(o.reference), oMf(o.frame)
-                R, t = Rr.T @ Ro, Rr.T @ (po - pr)
-                rpy = [ca.atan2(R[2, 1], R[2, 2]), ca.atan2(-R[2, 0], ca.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2)),
-                       ca.atan2(R[1, 0], R[0, 0])]  # fmt: skip
-                full = ca.vertcat(t, *rpy)
-                parts += [full[i] for i in o.coordinates]
-            task = ca.vertcat(*parts)
+        task = sym.task()
         self._task = ca.Function("task", [x, p], [task])
         self._task_maps: dict[int, tuple[ca.Function, ca.Function]] = {}
         p_home = self._home_q[robot.actuator_idx_q]

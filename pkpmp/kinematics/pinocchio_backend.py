@@ -39,10 +39,11 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 #: largest closure and task residual of an assembled configuration [m, rad]
 ASSEMBLED = 1e-10
-#: Newton tolerance of the body-schema evaluations [m, rad]: ``q_a`` within about 1e-10 of the exact
-#: assembly (a tenth of a nanometre), which a warm-started chord step reaches in one iteration along a
-#: PMP trajectory
-SCHEMA_TOL = 1e-10
+#: Newton tolerance of the body-schema evaluations [m, rad]: the residual is a length, and a joint turns by about
+#: residual / lever, so 1e-11 m leaves ``q_a`` within about 1e-10 of the exact assembly on links of 0.1 m (1e-10
+#: m left 1.1e-9 rad on the five-bar: ``tests/test_codegen.py`` compares against the generated C, which solves to
+#: rounding); a warm-started chord step reaches it in one or two iterations along a PMP trajectory
+SCHEMA_TOL = 1e-11
 
 
 @dataclass(frozen=True)
