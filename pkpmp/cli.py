@@ -117,10 +117,21 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     from pkpmp.schemas import load_body_schema
 
     schema = None if args.schema == "analytic" else load_body_schema(robot, args.schema)
-    export_c(robot, cfg, args.out, force=args.force, schema=schema)
+    meta = export_c(
+        robot, cfg, args.out, force=args.force, schema=schema, newton_iterations=args.newton_iterations, blas=args.blas
+    )
+    kinematics = (
+        f"the closure equations by {meta.newton_iterations} Newton iterations per step"
+        if meta.newton_iterations
+        else "closed form"
+        if schema is None
+        else f"the {meta.schema} network"
+    )
     print(f"wrote {args.out}: {robot.name} (geometry {robot.geometry_hash}) as C99 + libm: pkpmp_gen.c (CasADi: "
-          f"kinematics, PMP step), pkpmp_loop.c (the loop, pkpmp's guard), pkpmp_robot.h, example.c, Makefile, "
-          f"README.md; dt {cfg.dt:g} s, {cfg.steps} steps, K {cfg.K:g}")  # fmt: skip
+          f"kinematics ({kinematics}), PMP step), pkpmp_loop.c (the loop, pkpmp's guard), pkpmp_robot.h, example.c, "
+          f"Makefile, README.md; dt {cfg.dt:g} s, {cfg.steps} steps, K {cfg.K:g}")  # fmt: skip
+    print("limits: not carried (pkpmp export c): the loop checks strokes, divergence and oscillation, not passive "
+          "joints, collisions, singularities or drive limits")  # fmt: skip
     if args.build:
         print(f"built {build_export(args.out, 'example')} and {build_export(args.out)}")
     else:
@@ -852,6 +863,11 @@ def _parser() -> argparse.ArgumentParser:
     _pmp_gain_arguments(cx)
     cx.add_argument("--schema", default="analytic", help="'analytic' (the closed form) or a checkpoint of an ann "
                     "or pinn schema (its layers and weights, computed in float64)")  # fmt: skip
+    cx.add_argument("--newton-iterations", type=int, default=3, metavar="N",  # codegen.export.NEWTON_ITERATIONS
+                    help="a mechanism without a closed form: Newton iterations on its closure equations per step, "
+                    "from the last solution (default 3)")  # fmt: skip
+    cx.add_argument("--blas", choices=["blasfeo"], help="a learned schema's matrix products by this BLAS (CasADi's "
+                    "libblasfeo, linked by the Makefile) instead of CasADi's own loops")  # fmt: skip
     cx.add_argument("--out", required=True, help="the folder to write (C sources, header, example, Makefile)")
     cx.add_argument("--build", action="store_true", help="also compile the example and libpkpmp.so there")
     cx.add_argument("--force", action="store_true", help=_FORCE_HELP)

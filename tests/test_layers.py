@@ -30,7 +30,7 @@ ALLOWED: dict[str, set[str]] = {
     "learn": {"mechanism", "robot", "kinematics"},
     "pmp": {"mechanism", "robot", "kinematics"},
     "calibration": {"mechanism", "robot", "kinematics", "learn"},
-    "bus": {"mechanism", "robot", "kinematics", "pmp", "sim"},
+    "bus": {"mechanism", "robot", "kinematics", "pmp", "sim", "codegen"},  # the closed loop can run a C export
     "importer": {"mechanism", "robot", "kinematics"},
     "workspace": {"mechanism", "robot", "kinematics"},
     "sim": {"mechanism", "robot", "kinematics"},

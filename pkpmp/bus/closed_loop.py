@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -31,7 +31,71 @@ from pkpmp.pmp.engine import PMPConfig, PMPResult, WrenchCallback, run_pmp
 from pkpmp.robot.description import Robot
 from pkpmp.validation import integer, vector
 
-__all__ = ["run_pmp_on_bus", "collect_calibration"]
+if TYPE_CHECKING:
+    from pkpmp.codegen.compiled import CompiledExport
+
+__all__ = ["run_pmp_on_bus", "run_compiled_on_bus", "collect_calibration"]
+
+
+class _BusLoop:
+    """What the closed loop does on the bus around the PMP step, whichever computes it: the drives enabled at the
+    run's period, a checked approach where the model's first set-point is not where the drives are, then each
+    period a set-point checked before it is sent, one :meth:`~pkpmp.bus.streamer.Streamer.cycle`, the reply."""
+
+    def __init__(self, robot: Robot, streamer: Streamer, dt: float, steps: int, first: np.ndarray):
+        n = robot.n_act
+        self.robot, self.streamer, self.dt = robot, streamer, dt
+        start = streamer.enable(dt)
+        self.vmax = min(lim.velocity for lim in streamer.axis_limits)  # what the drives were told (0x607F)
+        self.approached = 0
+        if np.max(np.abs(first - start)) > self.vmax * dt:
+            # The schema's first set-point is where it believes pose0 is, not where the drives are (a model that is
+            # not the machine): get there with a checked approach instead of a jump the drives would refuse.
+            path = approach_path(robot, start, first, dt, self.vmax)
+            approach_log = streamer.stream(np.concatenate([path, first[None]]), dt, enable=False)
+            if approach_log.stopped_at is not None:
+                raise LimitError(f"the approach to the closed loop's start stopped: {approach_log.events[-1][1]}")
+            start, self.approached = streamer.actual.copy(), len(path) + 1
+        self.start = start
+        self.log = StreamLog(np.arange(steps) * dt, np.full((steps, n), np.nan), np.full((steps, n), np.nan),
+                             np.full((steps, n), -1), np.full((steps, n), NOT_SENT))  # fmt: skip
+        self.last_q, self.last_k = start.copy(), -1
+
+    def _stop(self, k: int, reason: str) -> np.ndarray:
+        self.log.events.append((k, f"quick stop: {reason}"))
+        self.log.stopped_at = k
+        self.streamer.quick_stop()
+        return np.full(self.robot.n_act, np.nan)
+
+    def exchange(self, k: int, q_cmd: np.ndarray) -> np.ndarray:
+        """Send step ``k``'s set-point (never one that is non-finite, out of stroke or too fast) and return the
+        drives' reply; NaN, and the drives quick-stopped, where either fails."""
+        try:
+            validate_trajectory(self.robot, np.stack([self.last_q, q_cmd]), self.dt, self.vmax)
+        except LimitError as e:
+            return self._stop(k, f"refused to send the set-point: {e}")
+        self.log.commanded[k] = q_cmd
+        self.last_k = k
+        cycle = self.streamer.cycle(q_cmd, reference=self.last_q if k > 0 else None)
+        account(self.log, k, cycle)
+        if cycle.stop_reason is not None or not np.all(np.isfinite(cycle.actual)):
+            return self._stop(k, cycle.stop_reason or "a reply is missing")
+        self.last_q = q_cmd
+        return cycle.actual
+
+    def interrupted(self, e: BaseException) -> None:
+        """Ctrl-C or an error mid-run: the drives are stopped before anything else."""
+        self.streamer.stop_after(self.log, max(self.last_k, 0), len(self.streamer.frames),
+                                 interrupted=isinstance(e, KeyboardInterrupt))  # fmt: skip
+        if isinstance(e, KeyboardInterrupt):
+            raise StreamInterrupted(self.log) from None
+
+    def finish(self) -> StreamLog:
+        self.log.frames, self.log.pdo_layouts = list(self.streamer.frames), dict(self.streamer.master.layouts)
+        if self.approached:
+            self.log.events.insert(0, (0, f"approach: {self.approached} steps from the drives' positions to the "
+                                          "schema's first set-point before the closed loop"))  # fmt: skip
+        return self.log
 
 
 def run_pmp_on_bus(
@@ -52,72 +116,88 @@ def run_pmp_on_bus(
     motion (at the drives' velocity limit) from the drives' positions -- a model that is not the machine --, a
     checked approach (:func:`~pkpmp.bus.approach.approach_path`) gets there first, and the log's first event says so.
     ``wrench``: the measured external wrench (e.g. the MuJoCo plant's ``task_wrench`` through a lambda) in the
-    admittance law (:func:`~pkpmp.pmp.run_pmp`).
+    admittance law (:func:`~pkpmp.pmp.run_pmp`). :func:`run_compiled_on_bus` runs the same loop with the step of a
+    C export (``pkpmp export c``).
     """
     robot = schema.robot
     n = robot.n_act
-    start = streamer.enable(cfg.dt)
-    vmax = min(lim.velocity for lim in streamer.axis_limits)  # what the drives were told (0x607F)
     with torch.no_grad():
         first = schema.q_a(torch.as_tensor(pose0).reshape(1, -1)).reshape(-1, n)[0].double().numpy()
-    approached = 0
-    if np.max(np.abs(first - start)) > vmax * cfg.dt:
-        # The schema's first set-point is where it believes pose0 is, not where the drives are (a model that is
-        # not the machine): get there with a checked approach instead of a jump the drives would refuse.
-        path = approach_path(robot, start, first, cfg.dt, vmax)
-        approach_log = streamer.stream(np.concatenate([path, first[None]]), cfg.dt, enable=False)
-        if approach_log.stopped_at is not None:
-            raise LimitError(f"the approach to the closed loop's start stopped: {approach_log.events[-1][1]}")
-        start, approached = streamer.actual.copy(), len(path) + 1
-    steps = cfg.steps
-    log = StreamLog(
-        np.arange(steps) * cfg.dt,
-        np.full((steps, n), np.nan),
-        np.full((steps, n), np.nan),
-        np.full((steps, n), -1),
-        np.full((steps, n), NOT_SENT),
-    )
-    last = {"q": start.copy(), "k": -1}
-
-    def stop(k: int, reason: str) -> torch.Tensor:
-        log.events.append((k, f"quick stop: {reason}"))
-        log.stopped_at = k
-        streamer.quick_stop()
-        return torch.full((1, n), float("nan"), dtype=torch.float64)
+    bus = _BusLoop(robot, streamer, cfg.dt, cfg.steps, first)
 
     def measure(k: int, pose: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             q_cmd = schema.q_a(pose).reshape(-1, n)[0].double().numpy()
-        try:
-            validate_trajectory(robot, np.stack([last["q"], q_cmd]), cfg.dt, vmax)
-        except LimitError as e:
-            return stop(k, f"refused to send the set-point: {e}")
-        log.commanded[k] = q_cmd
-        last["k"] = k
-        cycle = streamer.cycle(q_cmd, reference=last["q"] if k > 0 else None)
-        account(log, k, cycle)
-        if cycle.stop_reason is not None or not np.all(np.isfinite(cycle.actual)):
-            return stop(k, cycle.stop_reason or "a reply is missing")
-        last["q"] = q_cmd
-        return torch.as_tensor(cycle.actual)[None]
+        return torch.as_tensor(bus.exchange(k, q_cmd))[None]
 
     cfg = replace(cfg, feedback="measured")
     try:
         safety = safety_model(robot) if streamer.check_limits else None
         res = run_pmp(
-            schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(start), safety=safety, wrench=wrench
+            schema, q_target, pose0, cfg, measure=measure, q0=torch.as_tensor(bus.start), safety=safety, wrench=wrench
         )
-    except BaseException as e:  # Ctrl-C or an error mid-run: the drives are stopped before anything else
-        k = max(last["k"], 0)
-        streamer.stop_after(log, k, len(streamer.frames), interrupted=isinstance(e, KeyboardInterrupt))
-        if isinstance(e, KeyboardInterrupt):
-            raise StreamInterrupted(log) from None
+    except BaseException as e:
+        bus.interrupted(e)
         raise
-    log.frames, log.pdo_layouts = list(streamer.frames), dict(streamer.master.layouts)
-    if approached:
-        log.events.insert(0, (0, f"approach: {approached} steps from the drives' positions to the schema's first "
-                                 "set-point before the closed loop"))  # fmt: skip
-    return res, log
+    return res, bus.finish()
+
+
+def run_compiled_on_bus(
+    export: CompiledExport, q_target: np.ndarray, streamer: Streamer, pose0: np.ndarray | None = None
+) -> tuple[PMPResult, StreamLog]:
+    """:func:`run_pmp_on_bus` with the PMP step of a compiled C export (:func:`pkpmp.codegen.load_export`) each
+    period instead of Python's: per period ``pkpmp_loop_setpoint`` (the step, its set-point), the bus exchange
+    (python-canopen, the same checks), ``pkpmp_loop_feedback`` (the drives' positions close the spring; pkpmp's
+    guard). The gains and period are the export's.
+
+    Raises:
+        ConfigError: a streamer that checks the robot's limits (the export does not carry them: build it with
+            ``check_limits=False``), or an export of another robot.
+    """
+    from pkpmp.codegen.compiled import C_STATUS, CompiledKinematics, export_config
+    from pkpmp.pmp.engine import divergence_reason, plan_pmp
+
+    robot = export.robot
+    if streamer.robot.geometry_hash != robot.geometry_hash:
+        raise ConfigError(f"the export was made for {robot.name}; the streamer drives {streamer.robot.name}")
+    if streamer.check_limits:
+        raise ConfigError("the C export does not carry the robot's limits (passive joints, collisions, singularities)"
+                          ": build the streamer with check_limits=False to close the loop in C")  # fmt: skip
+    cfg = export_config(export.meta)
+    pose0 = robot.home_pose if pose0 is None else np.asarray(pose0, dtype=float)
+    q_target = vector("q_target", q_target, robot.n_act, lo=-1e3, hi=1e3)
+    first = export.kinematics(pose0)[0]
+    bus = _BusLoop(robot, streamer, cfg.dt, cfg.steps, first)
+    # the reference and targets as the Python engine plans them (from the drives' start)
+    plan = plan_pmp(CompiledKinematics(export), torch.as_tensor(q_target)[None], torch.as_tensor(pose0), cfg,
+                    q0=torch.as_tensor(bus.start))  # fmt: skip
+    steps = cfg.steps
+    pose, qs = np.empty((steps + 1, robot.n_pose)), np.empty((steps + 1, robot.n_act))
+    force, rate = np.zeros((steps + 1, robot.n_act)), np.zeros((steps + 1, robot.n_pose))
+    loop = export.loop(q_target, pose0, bus.start)
+    pose[0], qs[0] = loop.state()[:2]
+    status, valid = "ok", steps
+    try:
+        for k in range(steps):
+            actual = bus.exchange(k, loop.setpoint())
+            code = loop.feedback(actual)
+            T, q, F, dT = loop.state()
+            if code != 0:
+                status, valid = f"diverged: {divergence_reason(*C_STATUS[code])} at step {k + 1}", k
+                pose[k + 1 :], qs[k + 1 :] = T, q  # the trajectory holds its last valid state
+                break
+            pose[k + 1], qs[k + 1], force[k], rate[k] = T, q, F, dT
+    except BaseException as e:
+        bus.interrupted(e)
+        raise
+    force[steps], rate[steps] = force[steps - 1], rate[steps - 1]
+
+    def batch(x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(x)[:, None]
+
+    res = PMPResult(plan.time, batch(pose), batch(qs), plan.q_ref, batch(force), batch(rate), plan.q_target,
+                    (status,), np.array([valid]), float("nan"), plan.schema)  # fmt: skip
+    return res, bus.finish()
 
 
 def collect_calibration(

@@ -23,7 +23,7 @@ from pkpmp.kinematics.schema import PoseKernel
 from pkpmp.pmp.engine import PMPConfig, PMPResult, divergence_reason, plan_pmp
 from pkpmp.robot.description import Robot
 
-__all__ = ["C_STATUS", "CompiledExport", "CompiledKinematics", "load_export", "run_pmp_c"]
+__all__ = ["C_STATUS", "CLoop", "CompiledExport", "CompiledKinematics", "export_config", "load_export", "run_pmp_c"]
 
 #: pkpmp_run's status codes as the arguments of pkpmp's guard (:func:`~pkpmp.pmp.engine.divergence_reason`)
 C_STATUS = {1: (False, True, True, False), 2: (True, False, True, False), 3: (True, True, False, False),
@@ -58,17 +58,31 @@ class CompiledExport:
         lib.pkpmp_run_full.argtypes = [_DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES,
                                        ctypes.POINTER(ctypes.c_int)]  # fmt: skip
         lib.pkpmp_run_full.restype = ctypes.c_int
-        lib.pkpmp_kin.argtypes = [_DOUBLES, _DOUBLES, _DOUBLES]
+        optional = ctypes.c_void_p  # a double* that may be NULL
+        lib.pkpmp_kin.argtypes = [_DOUBLES, optional, _DOUBLES, _DOUBLES, optional, optional]
         lib.pkpmp_kin.restype = ctypes.c_int
+        loop = ctypes.c_void_p  # a pkpmp_loop, allocated here (pkpmp_loop_size bytes)
+        lib.pkpmp_loop_init.argtypes = [loop, _DOUBLES, _DOUBLES, optional]
+        lib.pkpmp_loop_setpoint.argtypes = [loop, _DOUBLES]
+        lib.pkpmp_loop_feedback.argtypes = [loop, optional]
+        lib.pkpmp_loop_state.argtypes = [loop, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES]
+        for f in (lib.pkpmp_loop_init, lib.pkpmp_loop_setpoint, lib.pkpmp_loop_feedback):
+            f.restype = ctypes.c_int
+        lib.pkpmp_loop_state.restype = None
         self._lib = lib
         self.steps = int(round(meta.duration / meta.dt))
+        self.n_aux = ctypes.c_int.in_dll(lib, "pkpmp_n_aux").value
 
-    def kinematics(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``q_a (n_act,)`` and ``J_inv (n_act, n_pose)`` of one pose [m, rad], by the C code."""
+    def kinematics(self, T: np.ndarray, Z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``q_a (n_act,)``, ``J_inv (n_act, n_pose)`` of one pose [m, rad] and the warm start for the next call,
+        by the C code (``pkpmp_kin``) from the warm start ``Z`` (default home's); NaN where it does not assemble."""
         q = np.empty(self.meta.n_act)
         J = np.empty(self.meta.n_act * self.meta.n_pose)
-        self._lib.pkpmp_kin(np.ascontiguousarray(T, dtype=np.float64), q, J)
-        return q, J.reshape(self.meta.n_pose, self.meta.n_act).T.copy()  # CasADi's matrices are column-major
+        Z_next = np.empty(self.n_aux)
+        Z_in = None if Z is None else np.ascontiguousarray(Z, dtype=np.float64)
+        self._lib.pkpmp_kin(np.ascontiguousarray(T, dtype=np.float64), None if Z_in is None else Z_in.ctypes.data,
+                            q, J, Z_next.ctypes.data, None)  # fmt: skip
+        return q, J.reshape(self.meta.n_pose, self.meta.n_act).T.copy(), Z_next  # CasADi's matrices: column-major
 
     def run(self, q_target: np.ndarray, pose0: np.ndarray | None = None) -> CRun:
         """The whole motion in C (``pkpmp_run_full``) from ``pose0`` (default home) to the actuator target."""
@@ -84,6 +98,46 @@ class CompiledExport:
         return CRun(np.arange(n) * self.meta.dt, traj_T.reshape(n, npo), traj_q.reshape(n, na), traj_F.reshape(n, na),
                     traj_dT.reshape(n, npo), status, valid.value, seconds / self.steps)  # fmt: skip
 
+    def loop(self, q_target: np.ndarray, pose0: np.ndarray | None = None, q_drives: np.ndarray | None = None) -> CLoop:
+        """The C loop one period at a time (``pkpmp_loop_*``) from ``pose0`` (default home) towards the actuator
+        target, its reference starting at the drives' positions ``q_drives`` (default the model's at ``pose0``)."""
+        return CLoop(self, q_target, self.robot.home_pose if pose0 is None else pose0, q_drives)
+
+
+class CLoop:
+    """One motion of the C loop driven a period at a time (``pkpmp_loop_setpoint``, ``pkpmp_loop_feedback``): what a
+    controller closing the loop on its drives calls each period; :attr:`status` is pkpmp's status code."""
+
+    def __init__(self, export: CompiledExport, q_target: np.ndarray, pose0: np.ndarray, q_drives: np.ndarray | None):
+        self._lib, m = export._lib, export.meta
+        self._buffer = ctypes.create_string_buffer(ctypes.c_int.in_dll(self._lib, "pkpmp_loop_size").value)
+        self._L = ctypes.addressof(self._buffer)
+        self._q = np.empty(m.n_act)
+        self._out = (np.empty(m.n_pose), np.empty(m.n_act), np.empty(m.n_act), np.empty(m.n_pose))
+        drives = None if q_drives is None else np.ascontiguousarray(q_drives, dtype=np.float64)
+        self.status = 0
+        if self._lib.pkpmp_loop_init(self._L, np.ascontiguousarray(pose0, dtype=np.float64),
+                                     np.ascontiguousarray(q_target, dtype=np.float64),
+                                     None if drives is None else drives.ctypes.data) != 0:  # fmt: skip
+            self.status = 1  # the start pose does not assemble: "diverged: non-finite state"
+
+    def setpoint(self) -> np.ndarray:
+        """The next set-point ``(n_act,)`` (a copy; NaN where the next pose does not assemble: never send it)."""
+        self._lib.pkpmp_loop_setpoint(self._L, self._q)
+        return self._q.copy()
+
+    def feedback(self, q_meas: np.ndarray | None) -> int:
+        """Close the step with the drives' positions (``None``: model feedback); pkpmp's status code (0: go on)."""
+        meas = None if q_meas is None else np.ascontiguousarray(q_meas, dtype=np.float64)
+        self.status = self._lib.pkpmp_loop_feedback(self._L, None if meas is None else meas.ctypes.data)
+        return self.status
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the pose, actuator coordinates (the feedback's), and the last step's force and pose rate."""
+        self._lib.pkpmp_loop_state(self._L, *self._out)
+        T, q, F, dT = self._out
+        return T.copy(), q.copy(), F.copy(), dT.copy()
+
 
 class CompiledKinematics:
     """The export's C kinematics as a body schema (float64, CPU): for ``run_pmp`` and ``pkpmp move --backend c``."""
@@ -92,9 +146,19 @@ class CompiledKinematics:
         self.export, self.robot = export, export.robot
 
     def pose_kernel(self) -> PoseKernel:
-        return self.export.kinematics
+        """The C kinematics of one pose, warm-started from this kernel's previous call (the generic path)."""
+        last: dict[str, np.ndarray | None] = {"Z": None}
+
+        def kernel(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            q, J, Z = self.export.kinematics(T, last["Z"])
+            if np.isfinite(q).all():
+                last["Z"] = Z
+            return q, J
+
+        return kernel
 
     def q_a_and_J_inv(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each pose from home's warm start."""
         T = pose.detach().cpu().double().reshape(-1, self.robot.n_pose).numpy()
         out = [self.export.kinematics(t) for t in T]
         q = torch.as_tensor(np.stack([o[0] for o in out])).reshape(*pose.shape[:-1], self.robot.n_act)
@@ -132,6 +196,12 @@ def load_export(folder: str | Path, robot: Robot) -> CompiledExport:
     return CompiledExport(robot, meta, library)
 
 
+def export_config(m: CExport) -> PMPConfig:
+    """The PMP settings an export was made with."""
+    return PMPConfig(K=m.K, D=m.D, B_Q=m.B_Q, C=m.C, dt=m.dt, duration=m.duration, tau=m.tau,
+                     divergence_factor=m.divergence_factor, check_stability=m.check_stability)  # fmt: skip
+
+
 def run_pmp_c(export: CompiledExport, target_pose: np.ndarray) -> PMPResult:
     """One motion from home to ``target_pose`` [m, rad] by the C loop, as a :class:`~pkpmp.pmp.engine.PMPResult`
     (the reference, targets and checks of :func:`~pkpmp.pmp.engine.plan_pmp` with the export's settings; the
@@ -140,9 +210,7 @@ def run_pmp_c(export: CompiledExport, target_pose: np.ndarray) -> PMPResult:
     Raises:
         LimitError, ConfigError: as :func:`~pkpmp.pmp.engine.run_pmp` for the same target and settings.
     """
-    m = export.meta
-    cfg = PMPConfig(K=m.K, D=m.D, B_Q=m.B_Q, C=m.C, dt=m.dt, duration=m.duration, tau=m.tau,
-                    divergence_factor=m.divergence_factor, check_stability=m.check_stability)  # fmt: skip
+    cfg = export_config(export.meta)
     schema = CompiledKinematics(export)
     plan = plan_pmp(schema, pose0=torch.as_tensor(export.robot.home_pose), cfg=cfg,
                     target_pose=torch.as_tensor(target_pose, dtype=torch.float64))  # fmt: skip

@@ -16,6 +16,7 @@ updated every step on a square robot, where the map is ``J_inv^-1``: ``dT = S J^
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,7 @@ from pkpmp.kinematics.closed_form import ClosedFormKinematics
 from pkpmp.pmp.engine import PMPConfig
 from pkpmp.robot.description import Robot
 
-__all__ = ["kinematics_function", "per_axis", "step_function"]
+__all__ = ["BLAS", "Kinematics", "kinematics_function", "per_axis", "step_function"]
 
 
 def per_axis(value: Any, n: int) -> np.ndarray:
@@ -46,22 +47,44 @@ def _rotation(rpy: Any) -> Any:
     return Rz @ Ry @ Rx
 
 
-def _mlp(params: list[tuple[Any, Any]], x: Any) -> Any:
-    """pkpmp's MLP (:func:`pkpmp.learn.models.mlp`): linear layers with SiLU between them, the weights as constants."""
+#: the BLAS a learned schema's matrix products may call instead of CasADi's own loops (CasADi 3.8's plugins that
+#: code-generate: ``blasfeo`` emits ``blasfeo_blas_dgemm`` calls, linked with the ``libblasfeo`` CasADi ships)
+BLAS = ("blasfeo",)
+
+
+def _mlp_forward(params: list[tuple[Any, Any]], samples: list[tuple[Any, Any]], blas: str | None) -> list:
+    """pkpmp's MLP (:func:`pkpmp.learn.models.mlp`: linear layers, SiLU between them) with its Jacobian in forward
+    mode, for several inputs at once: each sample is a value row ``(1, n_in)`` and its tangent rows ``(k, n_in)``
+    (the input's derivative by the ``k`` pose coordinates, transposed). All rows go through each layer as one
+    product ``rows @ W^T`` -- activations as rows, so CasADi's dense product (``casadi_mtimes_dense``: its inner
+    loop runs down the first factor's columns) strides over the few rows, not down the 256-long columns of ``W``;
+    ``blas`` calls that BLAS for the products instead. The weights are constants (float64 of the float32 weights).
+    Returns each sample's output row and tangent rows."""
     import casadi as ca
 
     for i, (W, b) in enumerate(params):
-        x = ca.DM(W.detach().double().numpy()) @ x + ca.DM(b.detach().double().numpy())
-        if i < len(params) - 1:
-            x = x / (1 + ca.exp(-x))  # SiLU: x sigmoid(x)
-    return x
+        Wt = ca.DM(W.detach().double().numpy().T)
+        bias = ca.DM(b.detach().double().numpy()).T
+        rows = ca.vertcat(*[ca.vertcat(v, t) for v, t in samples])
+        Y = ca.mtimes(rows, Wt, blas) if blas else rows @ Wt
+        out, r = [], 0
+        for _, t in samples:
+            k = t.shape[0]
+            z, dz = Y[r, :] + bias, Y[r + 1 : r + 1 + k, :]
+            r += 1 + k
+            if i < len(params) - 1:  # SiLU: z sigmoid(z), its derivative sigmoid(z) (1 + z (1 - sigmoid(z)))
+                sig = 1 / (1 + ca.exp(-z))
+                z, dz = z * sig, dz * ca.repmat(sig * (1 + z * (1 - sig)), k, 1)
+            out.append((z, dz))
+        samples = out
+    return samples
 
 
-def _softplus(z: Any) -> Any:
-    """torch's Softplus (beta 1, threshold 20): ``log1p(exp(z))``, ``z`` itself above 20."""
+def _softplus(z: Any) -> tuple[Any, Any]:
+    """torch's Softplus (beta 1, threshold 20): ``log1p(exp(z))``, ``z`` itself above 20; and its derivative."""
     import casadi as ca
 
-    return ca.if_else(z > 20, z, ca.log1p(ca.exp(z)))
+    return ca.if_else(z > 20, z, ca.log1p(ca.exp(z))), ca.if_else(z > 20, 1, 1 / (1 + ca.exp(-z)))
 
 
 def _transform_layer(layer: Any, T: Any) -> Any:
@@ -89,53 +112,87 @@ def _transform_layer(layer: Any, T: Any) -> Any:
     return [t + R @ ca.DM(a) for a in anchors.numpy()]
 
 
-def _learned(schema: Any, T: Any) -> Any:
-    """``q_a(T)`` of a learned schema, its own layers and weights (float64 arithmetic on its float32 weights)."""
+def _learned(schema: Any, T: Any, blas: str | None) -> tuple[Any, Any]:
+    """``q_a(T)`` and ``J_inv(T)`` of a learned schema, its own layers and weights (float64 arithmetic on its
+    float32 weights), ``J_inv`` by forward mode through the layers (:func:`_mlp_forward`) and CasADi's
+    differentiation of the transform layer."""
     import casadi as ca
 
-    from pkpmp.learn.models import ANNSchema, PINNSchema, mlp_params
+    from pkpmp.learn.models import ANNSchema, LegwiseSchema, PINNSchema, mlp_params
 
     def buf(name: str) -> Any:
         return ca.DM(getattr(schema, name).detach().double().numpy())
 
     params = mlp_params(schema.net)
+    n_pose = T.shape[0]
     if type(schema) is ANNSchema:  # the paper's variants (raw inputs) differ: refused below
-        x = 2 * (T - buf("pose_lo")) / buf("pose_span") - 1
-        return buf("q_lo") + buf("q_span") * (0.5 + 0.5 * _mlp(params, x))
+        scale = 2 / buf("pose_span")
+        x = scale * (T - buf("pose_lo")) - 1
+        ((z, dz),) = _mlp_forward(params, [(x.T, ca.diag(scale))], blas)
+        half = 0.5 * buf("q_span")
+        return buf("q_lo") + half * (1 + z.T), ca.diag(half) @ dz.T
     if type(schema) is PINNSchema:
         P = ca.vertcat(*_transform_layer(schema.transform, T))
-        z = _mlp(params, (P - buf("p_mean")) / buf("p_std"))
-        return buf("q_base") + buf("q_span") * _softplus(z)
-    raise ConfigError(f"pkpmp export c carries the closed form and the ann and pinn schemas; not {schema.kind}")
+        inv_std = 1 / buf("p_std")
+        x = (P - buf("p_mean")) * inv_std
+        dx = ca.diag(inv_std) @ ca.jacobian(P, T)
+        ((z, dz),) = _mlp_forward(params, [(x.T, dx.T)], blas)
+        sp, dsp = _softplus(z.T)
+        return buf("q_base") + buf("q_span") * sp, ca.diag(buf("q_span") * dsp) @ dz.T
+    if type(schema) is LegwiseSchema:  # one network for every leg: its local anchor vector and a one-hot identity
+        anchors = _transform_layer(schema.transform, T)
+        mount_R, mount_p = (getattr(schema, n).detach().double().numpy() for n in ("mount_R", "mount_p"))
+        inv_std, mean = 1 / buf("v_std"), buf("v_mean")
+        leg_id = schema.leg_id.detach().double().numpy()
+        samples = []
+        for i, P_i in enumerate(anchors):
+            v = ca.DM(mount_R[i].T) @ (P_i - ca.DM(mount_p[i]))  # R_i^T (P_i - p_i)
+            x = ca.vertcat((v - mean) * inv_std, ca.DM(leg_id[i]))
+            dv = ca.diag(inv_std) @ ca.jacobian(v, T)
+            samples.append((x.T, ca.vertcat(dv, ca.DM.zeros(len(leg_id[i]), n_pose)).T))
+        out = _mlp_forward(params, samples, blas)
+        z = ca.vertcat(*[z_i for z_i, _ in out])
+        dz = ca.horzcat(*[dz_i for _, dz_i in out]).T  # (n, n_pose)
+        sp, dsp = _softplus(z)
+        return buf("q_base") + buf("q_span") * sp, ca.diag(buf("q_span") * dsp) @ dz
+    raise ConfigError(f"pkpmp export c carries the closed form and the ann, pinn and legwise schemas; not "
+                      f"{schema.kind}")  # fmt: skip
 
 
-def kinematics_function(robot: Robot, schema: Any = None) -> Any:
-    """``casadi.Function("pkpmp_kinematics", [T], [q_a, J_inv])``: the robot's closed form, or a learned schema
-    (``ann``, ``pinn``) with its own layers and weights; ``J_inv`` by CasADi's differentiation in both.
+@dataclass(frozen=True)
+class Kinematics:
+    """A robot's kinematics for the export: ``function`` is ``pkpmp_kinematics(T, Z) -> (q_a, J_inv, Z', residual)``.
 
-    Raises:
-        KinematicsError: a leg without a closed form (the generic path is not exported yet).
-        ConfigError: a task that is not ``x, y, z[, roll, pitch, yaw]``, a schema kind the export does not carry.
+    ``Z`` is the warm start the generic path carries from one call to the next (its unknowns ``u`` and their
+    derivative ``du/dT``, column-major), of length ``n_aux`` and ``z_home`` at home; a closed form or a network
+    ignores it (one unused entry) and returns a residual of 0. ``iterations``: the generic path's Newton
+    iterations per call (0 for the others); ``unknowns``: its unknowns, named.
     """
+
+    function: Any
+    z_home: np.ndarray
+    iterations: int = 0
+    unknowns: tuple[str, ...] = ()
+
+    @property
+    def n_aux(self) -> int:
+        return len(self.z_home)
+
+    def predict(self, Z: Any, dT: Any) -> Any:
+        """The warm start for a pose ``dT`` away (MX): ``u + du/dT dT`` for the generic path, ``Z`` otherwise."""
+        if not self.iterations:
+            return Z
+        import casadi as ca
+
+        n_u, n_pose = len(self.unknowns), dT.shape[0]
+        dudT = ca.reshape(Z[n_u:], n_u, n_pose)
+        return ca.vertcat(Z[:n_u] + dudT @ dT, Z[n_u:])
+
+
+def _closed_form(robot: Robot, cf: ClosedFormKinematics, T: Any) -> Any:
+    """``q_a(T)`` of the closed form (module docstring), in CasADi symbols."""
     import casadi as ca
 
-    learned = schema is not None and not isinstance(schema, ClosedFormKinematics) and hasattr(schema, "net")
-    if not learned:
-        try:
-            cf = ClosedFormKinematics(robot)
-        except KinematicsError as e:
-            raise KinematicsError(f"pkpmp export c: {e} (the generic path's Newton iterations are not exported "
-                                  "yet)") from None  # fmt: skip
-    if robot.n_pose not in (3, 6):
-        raise ConfigError(f"the C export needs a task x, y, z[, roll, pitch, yaw]; {robot.name} has "
-                          f"{list(robot.pose_names)}")  # fmt: skip
-    if learned:
-        # MX, not SX: the layers stay matrix products (CasADi's own loops over the weight arrays in the generated
-        # code), where SX would expand every multiply-add of a 256 x 256 layer into its own expression
-        X = ca.MX.sym("T", robot.n_pose)
-        q_x = _learned(schema, X)
-        return ca.Function("pkpmp_kinematics", [X], [q_x, ca.jacobian(q_x, X)], ["T"], ["q_a", "J_inv"])
-    T = ca.SX.sym("T", robot.n_pose)
     R = _rotation(T[3:6]) if robot.n_pose == 6 else ca.SX.eye(3)
     q = []
     for leg, offset in zip(cf.geometry, robot.actuator_offsets):
@@ -150,13 +207,135 @@ def kinematics_function(robot: Robot, schema: Any = None) -> Any:
             q.append(ca.atan2(B, A) + float(leg.branch) * ca.acos(c / ca.sqrt(A * A + B * B)) + float(offset))
         else:
             q.append(float(leg.length_base) + float(leg.length_sign) * ca.norm_2(v))
-    q_a = ca.vertcat(*q)
-    return ca.Function("pkpmp_kinematics", [T], [q_a, ca.jacobian(q_a, T)], ["T"], ["q_a", "J_inv"])
+    return ca.vertcat(*q)
 
 
-def step_function(robot: Robot, cfg: PMPConfig, schema: Any = None) -> Any:
-    """``casadi.Function("pkpmp_step", [T, q, J, q_ref, dq_ref], [T', q', J', F, dT])``: one PMP step with
-    ``cfg``'s gains baked in (model feedback: ``q'`` and ``J'`` are the kinematics at ``T'``).
+def _generic(robot: Robot, iterations: int) -> Kinematics:
+    """The closure equations and the task solved for the joints by ``iterations`` Newton iterations from the warm
+    start, unrolled (CasADi's ``rootfinder`` cannot be code-generated), and ``J_inv`` by the implicit function
+    theorem at the result.
+
+    The square system is chosen at home as the Pinocchio path chooses its (:meth:`Mechanism.set_pattern`):
+    independent rows of ``[closures; task - T]`` (the task's first) and as many independent unknowns (the
+    actuators' first); the other joints (idle spins) stay at home, which moves no actuator and no task coordinate.
+    """
+    import casadi as ca
+
+    from pkpmp.kinematics.pinocchio_backend import ASSEMBLED
+    from pkpmp.kinematics.symbolic import SymbolicMechanism
+    from pkpmp.mechanism.linalg import independent_rows
+
+    mech, m, home = robot.build_mechanism(), robot.model, robot.home_q
+    n_pose, n_closure = robot.n_pose, mech.n_closure_rows
+    owner = {m.joints[j].idx_v + i: (j, i) for j in range(1, m.njoints) for i in range(m.joints[j].nv)}
+    free_v = [int(v) for v in mech.free_v]
+    T = ca.SX.sym("T", n_pose)
+    wrap = np.asarray(robot.angular_coordinates, dtype=bool) & (not mech.task_joints)
+
+    def system(values: dict[int, Any]) -> tuple[Any, SymbolicMechanism]:
+        sym = SymbolicMechanism(mech, values, home)
+        e = sym.task() - T
+        e = ca.vertcat(*[ca.remainder(e[i], 2 * np.pi) if wrap[i] else e[i] for i in range(n_pose)])
+        return ca.vertcat(sym.closure_gaps(), e), sym
+
+    x = ca.SX.sym("x", len(free_v))
+    G_all, sym = system({v: x[k] for k, v in enumerate(free_v)})
+    x_home = np.array([0.0 if owner[v][0] in sym.R_ref else sym.reference_value(owner[v][0]) for v in free_v])
+    A_home = np.array(ca.Function("A", [x, T], [ca.jacobian(G_all, x)])(x_home, robot.home_pose))
+    act_cols = [free_v.index(int(v)) for v in mech.act_v]
+    rows = independent_rows(A_home, 1e-9, first=range(n_closure, n_closure + n_pose))
+    cols = independent_rows(A_home[rows].T, 1e-9, first=act_cols)
+    if len(rows) != len(cols) or not set(range(n_closure, n_closure + n_pose)) <= set(rows) or not set(
+            act_cols) <= set(cols):  # fmt: skip
+        raise KinematicsError(f"pkpmp export c: {robot.name} has no square system of closures and task at home "
+                              f"({len(rows)} independent equations, {len(cols)} unknowns)")  # fmt: skip
+    u = ca.SX.sym("u", len(cols))
+    G, _ = system({free_v[c]: u[k] for k, c in enumerate(cols)})
+    g = ca.vertcat(*[G[r] for r in rows])
+    Gu = ca.jacobian(g, u)
+    newton = ca.Function("newton", [u, T], [u - ca.solve(Gu, g)])
+    n_u = len(cols)
+    Z = ca.SX.sym("Z", n_u * (1 + n_pose))
+    uk = Z[:n_u]
+    for _ in range(iterations):
+        uk = newton(uk, T)
+    at = ca.Function("at", [u, T], [G, Gu])
+    G_k, Gu_k = at(uk, T)
+    residual = ca.mmax(ca.fabs(G_k))
+    rhs = np.zeros((n_u, n_pose))
+    for k, r in enumerate(rows):
+        if r >= n_closure:
+            rhs[k, r - n_closure] = 1.0
+    dudT = ca.solve(Gu_k, ca.DM(rhs))
+    act_pos = [cols.index(c) for c in act_cols]
+    offsets = robot.actuator_offsets
+    q_a = ca.vertcat(*[uk[k] + float(o) for k, o in zip(act_pos, offsets)])
+    J = ca.vertcat(*[dudT[k, :] for k in act_pos])
+    function = ca.Function("pkpmp_kinematics", [T, Z], [q_a, J, ca.vertcat(uk, ca.vec(dudT)), residual],
+                           ["T", "Z"], ["q_a", "J_inv", "Z_next", "residual"])  # fmt: skip
+    # home's warm start: the unknowns there and their derivative
+    u_home = x_home[cols]
+    dudT_home = np.array(ca.Function("d", [u, T], [ca.solve(Gu, ca.DM(rhs))])(u_home, robot.home_pose))
+    if not float(np.abs(np.array(ca.Function("r", [u, T], [G])(u_home, robot.home_pose))).max()) < ASSEMBLED:
+        raise KinematicsError(f"pkpmp export c: {robot.name}'s home configuration does not close its loops in "
+                              "the CasADi equations")  # fmt: skip
+    names = []
+    for c in cols:
+        j, i = owner[free_v[c]]
+        names.append(m.names[j] + (f"[{i}]" if m.joints[j].nv > 1 else ""))
+    return Kinematics(function, np.concatenate([u_home, dudT_home.ravel(order="F")]), iterations, tuple(names))
+
+
+def kinematics_function(
+    robot: Robot, schema: Any = None, newton_iterations: int = 3, blas: str | None = None
+) -> Kinematics:
+    """The robot's kinematics as a CasADi function (:class:`Kinematics`): its closed form where it has one, else
+    the generic path (``newton_iterations`` Newton iterations on the closure equations per call), or a learned
+    schema (``ann``, ``pinn``, ``legwise``) with its own layers and weights, its products by CasADi's own loops or
+    the named ``blas`` (:data:`BLAS`); ``J_inv`` by CasADi's differentiation (closed form), forward mode through
+    the layers (network) or the implicit function theorem (generic).
+
+    Raises:
+        KinematicsError: a mechanism whose closures and task have no square system at home.
+        ConfigError: a task that is not ``x, y, z[, roll, pitch, yaw]`` (closed form, network), a schema kind the
+            export does not carry, fewer than 1 Newton iteration.
+    """
+    import casadi as ca
+
+    learned = schema is not None and not isinstance(schema, ClosedFormKinematics) and hasattr(schema, "net")
+    if blas is not None and (blas not in BLAS or not learned):
+        raise ConfigError(f"blas {blas!r}: a learned schema's products can call {', '.join(BLAS)}" if blas not in BLAS
+                          else "a BLAS serves a learned schema's matrix products; this export has none")  # fmt: skip
+    cf = None
+    if not learned:
+        try:
+            cf = ClosedFormKinematics(robot)
+        except KinematicsError:
+            if not newton_iterations >= 1:
+                raise ConfigError(f"newton_iterations must be at least 1, got {newton_iterations}") from None
+            return _generic(robot, int(newton_iterations))
+    if robot.n_pose not in (3, 6):
+        raise ConfigError(f"the C export needs a task x, y, z[, roll, pitch, yaw]; {robot.name} has "
+                          f"{list(robot.pose_names)}")  # fmt: skip
+    # a network in MX, not SX: the layers stay matrix products (CasADi's own loops over the weight arrays in the
+    # generated code), where SX would expand every multiply-add of a 256 x 256 layer into its own expression
+    sym: Any = ca.MX if learned else ca.SX
+    X, Z = sym.sym("T", robot.n_pose), sym.sym("Z", 1)
+    if learned:
+        q_x, J_x = _learned(schema, X, blas)
+    else:
+        assert cf is not None
+        q_x = _closed_form(robot, cf, X)
+        J_x = ca.jacobian(q_x, X)
+    function = ca.Function("pkpmp_kinematics", [X, Z], [q_x, J_x, Z, 0], ["T", "Z"],
+                           ["q_a", "J_inv", "Z_next", "residual"])  # fmt: skip
+    return Kinematics(function, np.zeros(1))
+
+
+def step_function(robot: Robot, cfg: PMPConfig, kin: Kinematics) -> Any:
+    """``casadi.Function("pkpmp_step", [T, q, J, Z, q_ref, dq_ref], [T', q', J', Z', F, dT, residual])``: one PMP
+    step with ``cfg``'s gains baked in (model feedback: ``q'``, ``J'`` are the kinematics at ``T'``, from the warm
+    start ``Z`` moved to ``T'``).
 
     Raises:
         ConfigError: a setting the export does not carry (another mapping or feedback, a time base, a robot that
@@ -175,14 +354,14 @@ def step_function(robot: Robot, cfg: PMPConfig, schema: Any = None) -> Any:
     for bad, what in unsupported:
         if bad:
             raise ConfigError(f"pkpmp export c does not carry {what}")
-    kin = kinematics_function(robot, schema)
-
     K, D = per_axis(cfg.K, n_act), per_axis(cfg.D, n_act)
     S = (1 - per_axis(cfg.B_Q, n_pose)) * per_axis(cfg.C, n_pose)
-    # MX symbols: the step calls the kinematics function (SX for a closed form, MX for a network) as one node
+    # MX symbols: the step calls the kinematics function (SX for a closed form or the generic path, MX for a
+    # network) as one node
     T, q, q_ref, dq_ref = (ca.MX.sym(s, n) for s, n in (("T", n_pose), ("q", n_act), ("q_ref", n_act),
                                                           ("dq_ref", n_act)))  # fmt: skip
     J = ca.MX.sym("J", n_act, n_pose)
+    Z = ca.MX.sym("Z", kin.n_aux)
     F = ca.DM(K) * (q_ref - q)
     if D.any():
         F = F + ca.DM(D) * dq_ref
@@ -192,6 +371,7 @@ def step_function(robot: Robot, cfg: PMPConfig, schema: Any = None) -> Any:
     else:
         dT = ca.DM(S) * ca.solve(J, F)
     T_new = T + dT * cfg.dt
-    q_new, J_new = kin(T_new)
-    return ca.Function("pkpmp_step", [T, q, J, q_ref, dq_ref], [T_new, q_new, J_new, F, dT],
-                       ["T", "q", "J", "q_ref", "dq_ref"], ["T_next", "q_next", "J_next", "F", "dT"])  # fmt: skip
+    q_new, J_new, Z_new, residual = kin.function(T_new, kin.predict(Z, T_new - T))
+    return ca.Function("pkpmp_step", [T, q, J, Z, q_ref, dq_ref], [T_new, q_new, J_new, Z_new, F, dT, residual],
+                       ["T", "q", "J", "Z", "q_ref", "dq_ref"],
+                       ["T_next", "q_next", "J_next", "Z_next", "F", "dT", "residual"])  # fmt: skip
