@@ -117,21 +117,19 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     from pkpmp.schemas import load_body_schema
 
     schema = None if args.schema == "analytic" else load_body_schema(robot, args.schema)
-    meta = export_c(
-        robot, cfg, args.out, force=args.force, schema=schema, newton_iterations=args.newton_iterations, blas=args.blas
-    )
-    kinematics = (
-        f"the closure equations by {meta.newton_iterations} Newton iterations per step"
-        if meta.newton_iterations
-        else "closed form"
-        if schema is None
-        else f"the {meta.schema} network"
-    )
-    print(f"wrote {args.out}: {robot.name} (geometry {robot.geometry_hash}) as C99 + libm: pkpmp_gen.c (CasADi: "
+    meta = export_c(robot, cfg, args.out, force=args.force, schema=schema, newton_iterations=args.newton_iterations,
+                    blas=args.blas, without_limits=args.no_limits)  # fmt: skip
+    if meta.newton_iterations:
+        kinematics = f"the closure equations by {meta.newton_iterations} Newton iterations per step"
+    else:
+        kinematics = "closed form" if schema is None else f"the {meta.schema} network"
+    needs = "libm" if meta.blas is None else f"libm, {meta.blas}"
+    print(f"wrote {args.out}: {robot.name} (geometry {robot.geometry_hash}) as C99 + {needs}: pkpmp_gen.c (CasADi: "
           f"kinematics ({kinematics}), PMP step), pkpmp_loop.c (the loop, pkpmp's guard), pkpmp_robot.h, example.c, "
           f"Makefile, README.md; dt {cfg.dt:g} s, {cfg.steps} steps, K {cfg.K:g}")  # fmt: skip
-    print("limits: not carried (pkpmp export c): the loop checks strokes, divergence and oscillation, not passive "
-          "joints, collisions, singularities or drive limits")  # fmt: skip
+    if args.no_limits:
+        print("limits: off (--no-limits): the C loop checks strokes, divergence and oscillation, not passive joints, "
+              "collisions, singularities or drive limits")  # fmt: skip
     if args.build:
         print(f"built {build_export(args.out, 'example')} and {build_export(args.out)}")
     else:
@@ -324,7 +322,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
         from pkpmp.codegen.compiled import run_pmp_c
 
         with tempfile.TemporaryDirectory() as tmp:
-            export_c(robot, cfg, tmp, schema=None if args.schema == "analytic" else schema)
+            export_c(robot, cfg, tmp, schema=None if args.schema == "analytic" else schema, without_limits=True)
             res = run_pmp_c(load_export(tmp, robot), T)
         print(f"backend c: the loop ran as C generated for {robot.name} (pkpmp export c), {res.step_time * 1e6:.2f} us "
               "per step")  # fmt: skip
@@ -868,6 +866,8 @@ def _parser() -> argparse.ArgumentParser:
                     "from the last solution (default 3)")  # fmt: skip
     cx.add_argument("--blas", choices=["blasfeo"], help="a learned schema's matrix products by this BLAS (CasADi's "
                     "libblasfeo, linked by the Makefile) instead of CasADi's own loops")  # fmt: skip
+    cx.add_argument("--no-limits", action="store_true", help="export the loop without the robot's limits and their "
+                    "fields, which the export does not carry (a robot with limits is refused without it)")  # fmt: skip
     cx.add_argument("--out", required=True, help="the folder to write (C sources, header, example, Makefile)")
     cx.add_argument("--build", action="store_true", help="also compile the example and libpkpmp.so there")
     cx.add_argument("--force", action="store_true", help=_FORCE_HELP)

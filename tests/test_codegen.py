@@ -87,7 +87,7 @@ def test_the_c_loop_gives_the_python_engines_trajectory(name, tmp_path):
 
     robot = load_robot(name)
     cfg = PMPConfig(K=100.0, D=0.5, B_Q=0.02, dt=0.004, duration=2.0, tau=1.0)
-    export_c(robot, cfg, tmp_path)
+    export_c(robot, cfg, tmp_path, without_limits=True)
     c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
     py = run_pmp(ClosedFormKinematics(robot), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
                  target_pose=torch.as_tensor(_target(robot)))  # fmt: skip
@@ -109,7 +109,7 @@ def test_the_generic_c_loop_gives_the_python_engines_trajectory(name, tmp_path, 
 
     robot = load_robot(name)
     cfg = PMPConfig(K=100.0, D=0.5, B_Q=0.02, dt=0.004, duration=2.0, tau=1.0)
-    export_c(robot, cfg, tmp_path)
+    export_c(robot, cfg, tmp_path, without_limits=True)
     c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
     for tol, atol in ((pinocchio_backend.SCHEMA_TOL, 1e-9), (1e-13, 1e-11)):
         monkeypatch.setattr(pinocchio_backend, "SCHEMA_TOL", tol)
@@ -126,7 +126,7 @@ def test_a_pose_the_generic_c_cannot_assemble_gives_nan_as_pinocchio_does(tmp_pa
     from pkpmp.kinematics import PinocchioKinematics
 
     robot = load_robot("five_bar")
-    export_c(robot, PMPConfig(), tmp_path)
+    export_c(robot, PMPConfig(), tmp_path, without_limits=True)
     export = load_export(tmp_path, robot)
     far = robot.home_pose + np.array([0.0, 1.0])  # a metre beyond the links' reach
     q, J, _ = export.kinematics(far)
@@ -157,7 +157,7 @@ def test_a_learned_schema_in_c_gives_the_python_engines_trajectory(name, kind, b
     recipe = RECIPES["quick"].with_overrides(n_samples=4000, epochs=3, batch_size=256)
     model = train_schema(robot, build_model(robot, kind), recipe, seed=0, progress=False).model.double()
     cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=2.0, tau=1.0)
-    export_c(robot, cfg, tmp_path, schema=model, blas=blas)
+    export_c(robot, cfg, tmp_path, schema=model, blas=blas, without_limits=True)
     if blas:
         assert "-lblasfeo" in (tmp_path / "Makefile").read_text() and "blasfeo_blas_dgemm" in (
             tmp_path / "pkpmp_gen.c").read_text()  # fmt: skip
@@ -182,7 +182,7 @@ def test_the_example_program_prints_what_pkpmp_move_writes(name, target, atol, t
     from pkpmp.cli import main
 
     gains = ["--K", "150", "--dt", "0.004", "--duration", "3", "--tau", "1"]
-    assert main(["export", "c", name, *gains, "--out", str(tmp_path / "gen")]) == 0
+    assert main(["export", "c", name, *gains, "--no-limits", "--out", str(tmp_path / "gen")]) == 0
     if shutil.which("make"):
         subprocess.run(["make", "-s", "-C", str(tmp_path / "gen")], check=True, capture_output=True)
     else:
@@ -215,7 +215,7 @@ def test_the_c_guard_stops_where_the_python_one_does(K, tmp_path):
 
     robot = load_robot("stewart_sim")
     cfg = PMPConfig(K=K, dt=0.004, duration=2.0, tau=1.0, check_stability=False)
-    export_c(robot, cfg, tmp_path)
+    export_c(robot, cfg, tmp_path, without_limits=True)
     c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
     py = run_pmp(ClosedFormKinematics(robot), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
                  target_pose=torch.as_tensor(_target(robot)))  # fmt: skip
@@ -234,10 +234,13 @@ def test_what_the_export_cannot_carry_is_refused_in_one_line(tmp_path, capsys):
     from pkpmp.codegen import export_c, load_export
 
     with pytest.raises(ConfigError, match="newton_iterations must be at least 1, got 0"):
-        export_c(load_robot("five_bar"), PMPConfig(), tmp_path / "a", newton_iterations=0)
+        export_c(load_robot("five_bar"), PMPConfig(), tmp_path / "a", newton_iterations=0, without_limits=True)
     with pytest.raises(ConfigError, match="does not carry mapping 'transpose'"):
-        export_c(load_robot("stewart_sim"), PMPConfig(mapping="transpose"), tmp_path / "b")
-    export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "c")
+        export_c(load_robot("stewart_sim"), PMPConfig(mapping="transpose"), tmp_path / "b", without_limits=True)
+    limits = r"not carry stewart_sim's limits \(.*\d+ joint.*\) nor their fields.*--no-limits"
+    with pytest.raises(ConfigError, match=limits):
+        export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "c")
+    export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "c", without_limits=True)
     with pytest.raises(InputFileError, match=r"made for stewart_sim \(geometry .*\); this is sps6_prototype"):
         load_export(tmp_path / "c", load_robot("sps6_prototype"))
     move = ["move", "stewart_sim", "--target-pose", "0", "0", "0.47", "0", "0", "0", "--backend", "c", "--out",
@@ -248,9 +251,9 @@ def test_what_the_export_cannot_carry_is_refused_in_one_line(tmp_path, capsys):
 
     with pytest.raises(ConfigError, match="the ann, pinn and legwise schemas; not ann_paper"):
         export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "d",
-                 schema=build_model(load_robot("stewart_sim"), "ann_paper"))  # fmt: skip
+                 schema=build_model(load_robot("stewart_sim"), "ann_paper"), without_limits=True)  # fmt: skip
     with pytest.raises(ConfigError, match="a BLAS serves a learned schema's matrix products; this export has none"):
-        export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "e", blas="blasfeo")
+        export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "e", blas="blasfeo", without_limits=True)
 
 
 def test_export_c_is_a_command():
@@ -278,7 +281,7 @@ def test_the_c_step_closes_the_loop_on_the_bus_as_python_does(name, atol, tmp_pa
     schema = geometric_schema(robot)
     cfg = PMPConfig(K=50.0, duration=2.0, tau=1.0, dt=0.004)
     q_t = schema.q_a(torch.as_tensor(_target(robot))[None])[0]
-    export_c(robot, cfg, tmp_path)
+    export_c(robot, cfg, tmp_path, without_limits=True)
     export = load_export(tmp_path, robot)
     runs = {}
     for backend in ("python", "c"):

@@ -40,7 +40,7 @@ from pkpmp.pmp.engine import OSCILLATION_STEPS, REVERSED_COSINE, STEP_FLOOR, UND
 from pkpmp.robot.description import Robot
 from pkpmp.version import __version__
 
-__all__ = ["EXPORT_FILES", "NEWTON_ITERATIONS", "CExport", "export_c", "build_export"]
+__all__ = ["EXPORT_FILES", "NEWTON_ITERATIONS", "CExport", "build_export", "export_c", "link_libraries"]
 
 #: the generic path's Newton iterations per step: from the warm start (the last solution moved by du/dT), 2 reach
 #: rounding on a smooth motion (the residual squares each iteration), the third is the margin for a fast one
@@ -402,7 +402,7 @@ int main(int argc, char** argv) {
 """
 
 
-def _libraries(blas: str | None) -> list[str]:
+def link_libraries(blas: str | None) -> list[str]:
     """The link line's libraries: libm, and the named BLAS (BLASFEO from CasADi's own package folder)."""
     if blas is None:
         return ["-lm"]
@@ -419,7 +419,7 @@ def _makefile(blas: str | None) -> str:
     return f"""# pkpmp export c -- build lines (gcc or clang; {line})
 CC ?= gcc
 CFLAGS ?= -O2 -std=c99 -Wall -fPIC
-LIBS = {" ".join(_libraries(blas))}
+LIBS = {" ".join(link_libraries(blas))}
 SRC = pkpmp_loop.c pkpmp_gen.c
 
 all: example libpkpmp.so
@@ -494,7 +494,7 @@ def _readme(robot: Robot, cfg: PMPConfig, kin: Kinematics, learned: bool, blas: 
                 "trajectory by that rounding, about 1e-7")  # fmt: skip
     else:
         same = "to 1e-9: Python's Pinocchio path stops at 1e-11 m" if kin.iterations else "to 1e-12"
-    libraries = " ".join(_libraries(blas))
+    libraries = " ".join(link_libraries(blas))
     needs = "C99 and libm only" if blas is None else f"C99, libm and BLASFEO (`{libraries}`)"
     return f"""# pkpmp export c: {robot.name}
 
@@ -529,6 +529,7 @@ def export_c(
     schema: Any = None,
     newton_iterations: int = NEWTON_ITERATIONS,
     blas: str | None = None,
+    without_limits: bool = False,
 ) -> CExport:
     """Write the C export of ``robot`` with the PMP settings ``cfg`` into the folder ``out`` (module docstring):
     its closed form, or the generic path (the closure equations by ``newton_iterations`` warm-started Newton
@@ -536,14 +537,31 @@ def export_c(
     as the kinematics; ``blas`` (``"blasfeo"``): a learned schema's matrix products call that BLAS (the Makefile
     links it) instead of CasADi's own loops.
 
+    The export does not carry the robot's limits (passive joints, ball cones, collisions, singularities, drive
+    efforts) nor their force fields: a robot that has some is refused unless ``without_limits`` says to export the
+    loop without them -- it then runs as ``pkpmp move --no-limits`` does (strokes, divergence and oscillation are
+    checked every step), never a loop that silently differs from Python's where a field would act.
+
     Raises:
-        ConfigError: a setting the export does not carry (:func:`~pkpmp.codegen.expressions.step_function`).
+        ConfigError: a robot with limits and not ``without_limits``; a setting the export does not carry
+            (:func:`~pkpmp.codegen.expressions.step_function`).
         KinematicsError: a mechanism without a square system of closures and task at home.
         OutputError: a file there that pkpmp did not write (``force`` replaces it).
     """
     import casadi as ca
 
     out = Path(out)
+    if not without_limits:
+        from collections import Counter
+
+        from pkpmp.kinematics.safety import safety_model
+
+        kinds = Counter(c.kind for c in safety_model(robot).constraints)
+        if kinds:
+            listed = ", ".join(f"{n} {kind}" for kind, n in sorted(kinds.items()))
+            raise ConfigError(f"pkpmp export c does not carry {robot.name}'s limits ({listed}) nor their fields: the C "
+                              "loop checks strokes, divergence and oscillation only; export it with --no-limits "
+                              "(without_limits=True) to run it as pkpmp move --no-limits does")  # fmt: skip
     check_writable([out / name for name in EXPORT_FILES], force=force)
     kin = kinematics_function(robot, schema, newton_iterations, blas)
     step = step_function(robot, cfg, kin)
@@ -585,7 +603,7 @@ def build_export(folder: str | Path, target: str = "libpkpmp.so") -> Path:
         blas = None
     sources = ["pkpmp_loop.c", "pkpmp_gen.c"]
     flags = ["-O2", "-std=c99", "-fPIC"]
-    libraries = _libraries(blas)
+    libraries = link_libraries(blas)
     cmd = [cc, *flags, "-shared", "-o", target, *sources, *libraries] if target.endswith(".so") else [
         cc, *flags, "-o", target, "example.c", *sources, *libraries]  # fmt: skip
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
