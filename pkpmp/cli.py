@@ -938,8 +938,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--schema", default="analytic", help="'analytic' or a checkpoint path")
     _pmp_gain_arguments(m)
     m.add_argument("--backend", choices=["python", "c"], default="python", help="c: the loop runs as C generated "
-                   "for this robot and these settings (pkpmp export c), compiled and called here; closed-form "
-                   "robots, --schema analytic or an ann/pinn checkpoint, --no-limits (default python)")  # fmt: skip
+                   "for this robot and these settings (pkpmp export c), compiled and called here; --schema "
+                   "analytic or an ann/pinn/legwise checkpoint, --no-limits, --target-pose")  # fmt: skip
     m.add_argument("--mapping", choices=["admittance", "transpose", "dls"], default="admittance")
     m.add_argument("--bus", action="store_true", help="also stream the set-points to the fake-hardware bus")
     m.add_argument(

@@ -304,3 +304,38 @@ def test_the_c_step_closes_the_loop_on_the_bus_as_python_does(name, atol, tmp_pa
     streamer = Streamer(robot, channel=f"codegen-{name}-limits", drives=drives)
     with drives, streamer, pytest.raises(ConfigError, match="does not carry the robot's limits.*check_limits=False"):
         run_compiled_on_bus(export, q_t.numpy(), streamer)
+
+
+@needs_cc
+@pytest.mark.slow  # trains pkpmp demo's PINN on a clean machine (the schema cache keeps it afterwards)
+def test_a_pinn_checkpoint_exported_prints_what_pkpmp_move_writes(tmp_path):
+    """The done-when for a learned schema: pkpmp export c --schema CKPT (the paper-size PINN, demo recipe, seed 0),
+    make, ./example: its trajectory equals pkpmp move --schema CKPT --backend c's NPZ and the Python engine with the
+    same network in float64 to 1e-12; pkpmp move --schema CKPT runs the network in float32, which moves the
+    trajectory by that rounding only."""
+    from pkpmp.cli import main
+    from pkpmp.learn import load_schema
+    from pkpmp.learn.cache import cached_schema
+
+    robot = load_robot("stewart_sim")
+    _, checkpoint, _ = cached_schema(robot, "pinn", "demo", seed=0, progress=False)
+    target = ["0.01", "0.02", "0.47", "3", "-2", "5"]
+    gains = ["--K", "150", "--dt", "0.004", "--duration", "3", "--tau", "1", "--schema", str(checkpoint)]
+    assert main(["export", "c", "stewart_sim", *gains, "--no-limits", "--out", str(tmp_path / "gen"), "--build"]) == 0
+    done = subprocess.run([str(tmp_path / "gen" / "example"), *target], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    rows = np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines() if line[0] != "#"])
+    move = ["move", "stewart_sim", "--target-pose", *target, *gains, "--no-limits", "--out"]
+    assert main([*move, str(tmp_path / "c"), "--backend", "c"]) == 0
+    assert main([*move, str(tmp_path / "py")]) == 0
+    zc, zp = np.load(tmp_path / "c" / "trajectory.npz"), np.load(tmp_path / "py" / "trajectory.npz")
+    np.testing.assert_allclose(rows[:, 1:7], zc["q_a"][:, 0], atol=1e-12, rtol=0)
+    np.testing.assert_allclose(rows[:, 7:], zc["pose"][:, 0], atol=1e-12, rtol=0)
+    T = torch.tensor([float(v) for v in target], dtype=torch.float64)
+    T[3:] = torch.deg2rad(T[3:])
+    cfg = PMPConfig(K=150.0, B_Q=0.02, dt=0.004, duration=3.0, tau=1.0)  # pkpmp move's B_Q
+    py64 = run_pmp(load_schema(checkpoint, robot).double(), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
+                   target_pose=T)  # fmt: skip
+    np.testing.assert_allclose(rows[:, 7:], py64.pose[:, 0].numpy(), atol=1e-12, rtol=0)
+    assert list(zc["status"]) == list(zp["status"]) == ["ok"]
+    assert 0 < np.abs(zc["pose"] - zp["pose"]).max() < 1e-5  # float32 rounding of the network, nothing more

@@ -113,6 +113,10 @@ typedef struct {
 extern const int pkpmp_n_aux;  /* PKPMP_N_AUX, for callers that load the library */
 int pkpmp_kin(const double* T, const double* Z, double* q, double* J, double* Z_next, double* residual);
 
+/* The actuator target of a target pose: the robot's own geometry (its closed form or closure equations), as
+   pkpmp move aims at -- for a learned schema's export, not the schema's q_a. Returns 0, or PKPMP_NOT_ASSEMBLED. */
+int pkpmp_target(const double* T, double* q_target);
+
 /* The state at the pose T, assembled from home's warm start. Returns 0, or PKPMP_NOT_ASSEMBLED. */
 int pkpmp_init(const double* T, pkpmp_state* s);
 
@@ -204,6 +208,30 @@ int pkpmp_kin(const double* T, const double* Z, double* q, double* J, double* Z_
 }
 
 const int pkpmp_n_aux = PKPMP_N_AUX;
+
+#if PKPMP_LEARNED
+int pkpmp_target(const double* T, double* q_target) {
+    const casadi_real* arg[pkpmp_geometry_SZ_ARG];
+    casadi_real* res[pkpmp_geometry_SZ_RES];
+    casadi_int iw[pkpmp_geometry_SZ_IW + 1];
+    casadi_real w[pkpmp_geometry_SZ_W + 1];
+    double z[2][PKPMP_GEOMETRY_N_AUX], J[NA * NP], r = INFINITY;
+    int round;
+    memcpy(z[0], PKPMP_GEOMETRY_Z_HOME, sizeof z[0]);
+    arg[0] = T; res[0] = q_target; res[1] = J; res[3] = &r;
+    for (round = 0; round < PKPMP_GEOMETRY_ROUNDS && !(r < PKPMP_ASSEMBLED); round++) {
+        arg[1] = z[round % 2];
+        res[2] = z[(round + 1) % 2];
+        pkpmp_geometry(arg, res, iw, w, 0);
+    }
+    return not_assembled(r, q_target, J);
+}
+#else
+int pkpmp_target(const double* T, double* q_target) {
+    double J[NA * NP];
+    return pkpmp_kin(T, 0, q_target, J, 0, 0);
+}
+#endif
 
 int pkpmp_init(const double* T, pkpmp_state* s) {
     memcpy(s->T, T, sizeof s->T);
@@ -375,7 +403,7 @@ int main(int argc, char** argv) {
         }
         if (PKPMP_ANGULAR[i]) target[i] *= 3.14159265358979323846 / 180.0;
     }
-    if (pkpmp_kin(target, 0, q_target, J, 0, 0) != 0) {
+    if (pkpmp_target(target, q_target) != 0) {
         fprintf(stderr, "target pose cannot be assembled (the kinematics' residual stays above %g)\\n",
                 PKPMP_ASSEMBLED);
         return 2;
@@ -437,7 +465,7 @@ clean:
 """
 
 
-def _robot_header(robot: Robot, cfg: PMPConfig, K: np.ndarray, kin: Kinematics) -> str:
+def _robot_header(robot: Robot, cfg: PMPConfig, K: np.ndarray, kin: Kinematics, geometry: Kinematics | None) -> str:
     units = ",".join(a.unit for a in robot.actuators)
     angular = np.asarray(robot.angular_coordinates, dtype=int)
     lines = [
@@ -469,6 +497,16 @@ def _robot_header(robot: Robot, cfg: PMPConfig, K: np.ndarray, kin: Kinematics) 
         f"#define PKPMP_KIN_ROUNDS {KIN_ROUNDS if kin.iterations else 1}",
         f"#define PKPMP_ASSEMBLED {ASSEMBLED!r}",
         _c_array("PKPMP_Z_HOME", kin.z_home),
+        f"#define PKPMP_LEARNED {int(geometry is not None)}",
+        *(
+            ()
+            if geometry is None
+            else (
+                f"#define PKPMP_GEOMETRY_N_AUX {geometry.n_aux}",
+                f"#define PKPMP_GEOMETRY_ROUNDS {KIN_ROUNDS if geometry.iterations else 1}",
+                _c_array("PKPMP_GEOMETRY_Z_HOME", geometry.z_home),
+            )
+        ),  # fmt: skip
         _c_array("PKPMP_STROKE_LOWER", robot.stroke_lower),
         _c_array("PKPMP_STROKE_UPPER", robot.stroke_upper),
         _c_array("PKPMP_HOME", robot.home_pose),
@@ -564,6 +602,8 @@ def export_c(
                               "(without_limits=True) to run it as pkpmp move --no-limits does")  # fmt: skip
     check_writable([out / name for name in EXPORT_FILES], force=force)
     kin = kinematics_function(robot, schema, newton_iterations, blas)
+    # a learned schema's export aims at the robot's own geometry, as pkpmp move does (pkpmp_target)
+    geometry = None if schema is None else kinematics_function(robot, None, newton_iterations, name="pkpmp_geometry")
     step = step_function(robot, cfg, kin)
     K = per_axis(cfg.K, robot.n_act)
     meta = CExport(robot.name, robot.geometry_hash, robot.n_act, robot.n_pose, tuple(robot.pose_names), cfg.dt,
@@ -574,11 +614,14 @@ def export_c(
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator("pkpmp_gen.c", {"with_header": True, "casadi_real": "double"})
         gen.add(kin.function)
+        if geometry is not None:
+            gen.add(geometry.function)
         gen.add(step)
         gen.generate(str(tmp) + "/")
         generated = {name: (Path(tmp) / name).read_text() for name in ("pkpmp_gen.c", "pkpmp_gen.h")}
     files = {**generated, "pkpmp_loop.c": _LOOP_C, "pkpmp_loop.h": _LOOP_H,
-             "pkpmp_robot.h": _robot_header(robot, cfg, K, kin), "example.c": _EXAMPLE_C, "Makefile": _makefile(blas),
+             "pkpmp_robot.h": _robot_header(robot, cfg, K, kin, geometry), "example.c": _EXAMPLE_C,
+             "Makefile": _makefile(blas),
              "README.md": _readme(robot, cfg, kin, schema is not None, blas),
              "pkpmp_export.json": json.dumps(asdict(meta), indent=1) + "\n"}  # fmt: skip
     for name in EXPORT_FILES:

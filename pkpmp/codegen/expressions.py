@@ -210,7 +210,7 @@ def _closed_form(robot: Robot, cf: ClosedFormKinematics, T: Any) -> Any:
     return ca.vertcat(*q)
 
 
-def _generic(robot: Robot, iterations: int) -> Kinematics:
+def _generic(robot: Robot, iterations: int, name: str) -> Kinematics:
     """The closure equations and the task solved for the joints by ``iterations`` Newton iterations from the warm
     start, unrolled (CasADi's ``rootfinder`` cannot be code-generated), and ``J_inv`` by the implicit function
     theorem at the result.
@@ -271,7 +271,7 @@ def _generic(robot: Robot, iterations: int) -> Kinematics:
     offsets = robot.actuator_offsets
     q_a = ca.vertcat(*[uk[k] + float(o) for k, o in zip(act_pos, offsets)])
     J = ca.vertcat(*[dudT[k, :] for k in act_pos])
-    function = ca.Function("pkpmp_kinematics", [T, Z], [q_a, J, ca.vertcat(uk, ca.vec(dudT)), residual],
+    function = ca.Function(name, [T, Z], [q_a, J, ca.vertcat(uk, ca.vec(dudT)), residual],
                            ["T", "Z"], ["q_a", "J_inv", "Z_next", "residual"])  # fmt: skip
     # home's warm start: the unknowns there and their derivative
     u_home = x_home[cols]
@@ -287,10 +287,14 @@ def _generic(robot: Robot, iterations: int) -> Kinematics:
 
 
 def kinematics_function(
-    robot: Robot, schema: Any = None, newton_iterations: int = 3, blas: str | None = None
+    robot: Robot,
+    schema: Any = None,
+    newton_iterations: int = 3,
+    blas: str | None = None,
+    name: str = "pkpmp_kinematics",
 ) -> Kinematics:
-    """The robot's kinematics as a CasADi function (:class:`Kinematics`): its closed form where it has one, else
-    the generic path (``newton_iterations`` Newton iterations on the closure equations per call), or a learned
+    """The robot's kinematics as the CasADi function ``name`` (:class:`Kinematics`): its closed form where it has
+    one, else the generic path (``newton_iterations`` Newton iterations on the closure equations per call), or a learned
     schema (``ann``, ``pinn``, ``legwise``) with its own layers and weights, its products by CasADi's own loops or
     the named ``blas`` (:data:`BLAS`); ``J_inv`` by CasADi's differentiation (closed form), forward mode through
     the layers (network) or the implicit function theorem (generic).
@@ -313,7 +317,7 @@ def kinematics_function(
         except KinematicsError:
             if not newton_iterations >= 1:
                 raise ConfigError(f"newton_iterations must be at least 1, got {newton_iterations}") from None
-            return _generic(robot, int(newton_iterations))
+            return _generic(robot, int(newton_iterations), name)
     if robot.n_pose not in (3, 6):
         raise ConfigError(f"the C export needs a task x, y, z[, roll, pitch, yaw]; {robot.name} has "
                           f"{list(robot.pose_names)}")  # fmt: skip
@@ -327,7 +331,7 @@ def kinematics_function(
         assert cf is not None
         q_x = _closed_form(robot, cf, X)
         J_x = ca.jacobian(q_x, X)
-    function = ca.Function("pkpmp_kinematics", [X, Z], [q_x, J_x, Z, 0], ["T", "Z"],
+    function = ca.Function(name, [X, Z], [q_x, J_x, Z, 0], ["T", "Z"],
                            ["q_a", "J_inv", "Z_next", "residual"])  # fmt: skip
     return Kinematics(function, np.zeros(1))
 
