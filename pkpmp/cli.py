@@ -112,7 +112,8 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     from pkpmp.codegen import build_export, export_c
     from pkpmp.pmp import PMPConfig
 
-    cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau)
+    cfg = PMPConfig(K=args.K, D=args.D, B_Q=args.B_Q, dt=args.dt, duration=args.duration, tau=args.tau,
+                    mapping=args.mapping)  # fmt: skip
     robot = _load(args)
     from pkpmp.schemas import load_body_schema
 
@@ -861,6 +862,12 @@ def _parser() -> argparse.ArgumentParser:
     _pmp_gain_arguments(cx)
     cx.add_argument("--schema", default="analytic", help="'analytic' (the closed form) or a checkpoint of an ann "
                     "or pinn schema (its layers and weights, computed in float64)")  # fmt: skip
+    cx.add_argument(
+        "--mapping",
+        choices=["admittance", "transpose", "dls"],
+        default="admittance",
+        help="the map from actuator force to pose rate (default: the admittance, metric updated)",
+    )
     cx.add_argument("--newton-iterations", type=int, default=3, metavar="N",  # codegen.export.NEWTON_ITERATIONS
                     help="a mechanism without a closed form: Newton iterations on its closure equations per step, "
                     "from the last solution (default 3)")  # fmt: skip

@@ -98,6 +98,27 @@ def test_the_c_loop_gives_the_python_engines_trajectory(name, tmp_path):
 
 
 @needs_cc
+@pytest.mark.parametrize("mapping", [
+    dict(mapping="transpose", K=30.0), dict(mapping="dls", D=0.5), dict(mapping="admittance", admittance=0.8, K=30.0),
+])  # fmt: skip
+def test_every_mapping_the_c_step_carries_gives_the_python_engines_trajectory(mapping, tmp_path):
+    """J_inv^T, damped least squares and a numeric admittance (pkpmp.pmp.engine._pose_rate's non-exact branch),
+    with and without actuator damping."""
+    from pkpmp.codegen import export_c, load_export
+    from pkpmp.codegen.compiled import run_pmp_c
+
+    robot = load_robot("stewart_sim")
+    cfg = PMPConfig(**{"K": 100.0, "B_Q": 0.02, "dt": 0.004, "duration": 2.0, "tau": 1.0, **mapping})
+    export_c(robot, cfg, tmp_path, without_limits=True)
+    c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
+    py = run_pmp(ClosedFormKinematics(robot), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
+                 target_pose=torch.as_tensor(_target(robot)))  # fmt: skip
+    assert c.status == py.status == ("ok",)
+    for field in ("pose", "q_a", "q_ref"):
+        np.testing.assert_allclose(getattr(c, field).numpy(), getattr(py, field).numpy(), atol=1e-12, rtol=0)
+
+
+@needs_cc
 @pytest.mark.parametrize("name", GENERIC)
 def test_the_generic_c_loop_gives_the_python_engines_trajectory(name, tmp_path, monkeypatch):
     """Three Newton iterations per step in C against the Python engine on Pinocchio (warm-started Newton to
@@ -235,8 +256,11 @@ def test_what_the_export_cannot_carry_is_refused_in_one_line(tmp_path, capsys):
 
     with pytest.raises(ConfigError, match="newton_iterations must be at least 1, got 0"):
         export_c(load_robot("five_bar"), PMPConfig(), tmp_path / "a", newton_iterations=0, without_limits=True)
-    with pytest.raises(ConfigError, match="does not carry mapping 'transpose'"):
-        export_c(load_robot("stewart_sim"), PMPConfig(mapping="transpose"), tmp_path / "b", without_limits=True)
+    for cfg, what in ((PMPConfig(admittance="metric"), "admittance 'metric'"),
+                      (PMPConfig(reference="vtgs"), "reference 'vtgs'"),
+                      (PMPConfig(time_base="terminal_attractor"), "time base 'terminal_attractor'")):  # fmt: skip
+        with pytest.raises(ConfigError, match=f"does not carry {what}"):
+            export_c(load_robot("stewart_sim"), cfg, tmp_path / "b", without_limits=True)
     limits = r"not carry stewart_sim's limits \(.*\d+ joint.*\) nor their fields.*--no-limits"
     with pytest.raises(ConfigError, match=limits):
         export_c(load_robot("stewart_sim"), PMPConfig(), tmp_path / "c")

@@ -1,9 +1,11 @@
-"""A compiled C export back in Python (ctypes): its loop, and its kinematics as a body schema.
+"""A compiled C export back in Python (ctypes): its loop, its kinematics as a body schema.
 
 :func:`load_export` reads ``pkpmp_export.json``, refuses an export made for another geometry, builds
-``libpkpmp.so`` if it is not there and loads it; :meth:`CompiledExport.run` calls ``pkpmp_run`` (the whole motion
-in C), :class:`CompiledKinematics` is a :class:`~pkpmp.kinematics.schema.BodySchema` whose ``q_a`` and ``J_inv``
-(and one-pose kernel) are the C ``pkpmp_kin``, so ``run_pmp`` can drive Python's engine with the C kinematics.
+``libpkpmp.so`` if it is not there and loads it; :meth:`CompiledExport.run` calls ``pkpmp_run_full`` (the whole
+motion in C), :meth:`CompiledExport.loop` the loop one period at a time (``pkpmp_loop_*``, what
+:func:`pkpmp.bus.closed_loop.run_compiled_on_bus` closes on the drives); :class:`CompiledKinematics` is a
+:class:`~pkpmp.kinematics.schema.BodySchema` whose ``q_a`` and ``J_inv`` (and one-pose kernel, warm-started on the
+generic path) are the C ``pkpmp_kin``, so ``run_pmp`` can drive Python's engine with the C kinematics.
 """
 
 from __future__ import annotations
@@ -182,8 +184,10 @@ def load_export(folder: str | Path, robot: Robot) -> CompiledExport:
     folder = Path(folder)
     try:
         data = json.loads((folder / "pkpmp_export.json").read_text())
-        meta = CExport(**{**data, "pose_names": tuple(data["pose_names"]), **{k: tuple(data[k]) for k in
-                                                                               ("K", "D", "B_Q", "C")}})  # fmt: skip
+        listed = {k: tuple(data[k]) for k in ("K", "D", "B_Q", "C")}
+        if isinstance(data.get("admittance"), list):
+            listed["admittance"] = tuple(data["admittance"])
+        meta = CExport(**{**data, "pose_names": tuple(data["pose_names"]), **listed})
     except (OSError, ValueError, TypeError, KeyError) as e:
         raise InputFileError(f"{folder} is not a pkpmp C export (pkpmp_export.json: {e}); make one with pkpmp "
                              "export c ROBOT --out DIR") from None  # fmt: skip
@@ -198,8 +202,9 @@ def load_export(folder: str | Path, robot: Robot) -> CompiledExport:
 
 def export_config(m: CExport) -> PMPConfig:
     """The PMP settings an export was made with."""
-    return PMPConfig(K=m.K, D=m.D, B_Q=m.B_Q, C=m.C, dt=m.dt, duration=m.duration, tau=m.tau,
-                     divergence_factor=m.divergence_factor, check_stability=m.check_stability)  # fmt: skip
+    return PMPConfig(K=m.K, D=m.D, B_Q=m.B_Q, C=m.C, dt=m.dt, duration=m.duration, tau=m.tau, mapping=m.mapping,
+                     admittance=m.admittance, dls_lambda=m.dls_lambda, divergence_factor=m.divergence_factor,
+                     check_stability=m.check_stability)  # fmt: skip
 
 
 def run_pmp_c(export: CompiledExport, target_pose: np.ndarray) -> PMPResult:

@@ -28,7 +28,7 @@ import subprocess
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -74,6 +74,9 @@ class CExport:
     schema: str = "analytic"
     newton_iterations: int = 0
     blas: str | None = None
+    mapping: Literal["admittance", "transpose", "dls"] = "admittance"
+    admittance: str | float | tuple[float, ...] = "metric_updated"
+    dls_lambda: float = 1e-3
 
 
 def _c_array(name: str, values: np.ndarray) -> str:
@@ -473,7 +476,7 @@ def _robot_header(robot: Robot, cfg: PMPConfig, K: np.ndarray, kin: Kinematics, 
         f"   Robot {robot.name}, geometry hash {robot.geometry_hash}, pkpmp {__version__}.",
         "   State: the pose T[PKPMP_N_POSE] = " + ", ".join(robot.pose_names) + " [m; rad for angles],",
         f"   actuator coordinates q[PKPMP_N_ACT] [{units}], J_inv column-major PKPMP_N_ACT x PKPMP_N_POSE.",
-        f"   PMP: dt {cfg.dt:g} s, {cfg.steps} steps, min-jerk over {cfg.tau:g} s, admittance with the updated metric,",
+        f"   PMP: dt {cfg.dt:g} s, {cfg.steps} steps, min-jerk over {cfg.tau:g} s, mapping {_mapping_text(cfg)},",
         "   gains baked into pkpmp_step (K, D, B_Q, C below for reference).",
         f"   Kinematics: {_kinematics_line(kin)}. */",
         "#ifndef PKPMP_ROBOT_H",
@@ -517,6 +520,16 @@ def _robot_header(robot: Robot, cfg: PMPConfig, K: np.ndarray, kin: Kinematics, 
     return "\n".join(lines) + "\n"
 
 
+def _mapping_text(cfg: PMPConfig) -> str:
+    if cfg.mapping == "dls":
+        return f"damped least squares (lambda {cfg.dls_lambda:g})"
+    if cfg.mapping == "transpose":
+        return "J_inv^T"
+    if cfg.admittance == "metric_updated":
+        return "the admittance with the metric updated every step (pkpmp's default)"
+    return f"the admittance {cfg.admittance} J_inv^T"
+
+
 def _kinematics_line(kin: Kinematics) -> str:
     if not kin.iterations:
         return "closed form or network, J_inv by CasADi's differentiation; Z unused"
@@ -553,7 +566,7 @@ control period at a time, closed on the drives' positions), `pkpmp_init` / `pkpm
 `pkpmp_state`), `pkpmp_kin`.
 
 Settings baked in: dt {cfg.dt:g} s, {cfg.steps} steps, min-jerk over {cfg.tau:g} s, K {cfg.K}, D {cfg.D},
-B_Q {cfg.B_Q}, C {cfg.C}, admittance with the metric updated every step (pkpmp's default). The limits of
+B_Q {cfg.B_Q}, C {cfg.C}, mapping {_mapping_text(cfg)}. The limits of
 `pkpmp move` (passive joints, collisions, singularities) are not in this export: it runs as `pkpmp move
 --no-limits` does; stroke, divergence and oscillation are checked every step.
 """
@@ -610,7 +623,7 @@ def export_c(
                    cfg.duration, cfg.tau, tuple(K), tuple(per_axis(cfg.D, robot.n_act)),
                    tuple(per_axis(cfg.B_Q, robot.n_pose)), tuple(per_axis(cfg.C, robot.n_pose)), cfg.divergence_factor,
                    cfg.check_stability, __version__, "analytic" if schema is None else schema.kind,
-                   kin.iterations, blas)  # fmt: skip
+                   kin.iterations, blas, cfg.mapping, cfg.admittance, cfg.dls_lambda)  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator("pkpmp_gen.c", {"with_header": True, "casadi_real": "double"})
         gen.add(kin.function)

@@ -349,9 +349,11 @@ def step_function(robot: Robot, cfg: PMPConfig, kin: Kinematics) -> Any:
 
     n_act, n_pose = robot.n_act, robot.n_pose
     unsupported = [
-        (cfg.mapping != "admittance" or cfg.admittance != "metric_updated", f"mapping {cfg.mapping!r} / admittance "
-         f"{cfg.admittance!r} (the export carries the admittance with the updated metric, pkpmp's default)"),
-        (cfg.feedback != "model", f"feedback {cfg.feedback!r} (the export carries feedback 'model')"),
+        (cfg.mapping == "admittance" and cfg.admittance == "metric", "admittance 'metric' (the metric of the start "
+         "pose: the export carries 'metric_updated', a numeric admittance, 'transpose' and 'dls')"),
+        (cfg.reference != "min_jerk", f"reference {cfg.reference!r} (the export carries 'min_jerk')"),
+        (cfg.feedback != "model", f"feedback {cfg.feedback!r} (the export carries feedback 'model'; the measured "
+         "feedback of the per-period loop, pkpmp_loop_feedback)"),
         (cfg.time_base != "none", f"time base {cfg.time_base!r} (the export carries 'none')"),
         (n_act != n_pose, f"{n_act} actuators for {n_pose} task coordinates (the export needs a square robot)"),
     ]  # fmt: skip
@@ -367,13 +369,27 @@ def step_function(robot: Robot, cfg: PMPConfig, kin: Kinematics) -> Any:
     J = ca.MX.sym("J", n_act, n_pose)
     Z = ca.MX.sym("Z", kin.n_aux)
     F = ca.DM(K) * (q_ref - q)
-    if D.any():
-        F = F + ca.DM(D) * dq_ref
-        G = ca.diag(ca.DM(S)) @ ca.inv(J)
-        dT = ca.solve(ca.MX.eye(n_pose) + G @ ca.diag(ca.DM(D)) @ J, G @ F)
-        F = F - ca.DM(D) * (J @ dT)
-    else:
+    # the engine's _pose_rate: dT = S M F, M the map from actuator force to pose rate (J^-1 for the updated metric
+    # on a square robot: a solve), with actuator damping (I + S M D J) dT = S M F and F - D J dT
+    exact_inverse = cfg.mapping == "admittance" and cfg.admittance == "metric_updated"
+    if exact_inverse and not D.any():
         dT = ca.DM(S) * ca.solve(J, F)
+    else:
+        if D.any():
+            F = F + ca.DM(D) * dq_ref
+        if exact_inverse:
+            M = ca.inv(J)
+        elif cfg.mapping == "transpose":
+            M = J.T
+        elif cfg.mapping == "dls":
+            M = J.T @ ca.inv(J @ J.T + cfg.dls_lambda**2 * ca.DM.eye(n_act))
+        else:  # a numeric admittance A: A J^T
+            M = ca.diag(ca.DM(per_axis(cfg.admittance, n_pose))) @ J.T
+        G = ca.diag(ca.DM(S)) @ M
+        dT = G @ F
+        if D.any():
+            dT = ca.solve(ca.MX.eye(n_pose) + G @ ca.diag(ca.DM(D)) @ J, dT)
+            F = F - ca.DM(D) * (J @ dT)
     T_new = T + dT * cfg.dt
     q_new, J_new, Z_new, residual = kin.function(T_new, kin.predict(Z, T_new - T))
     return ca.Function("pkpmp_step", [T, q, J, Z, q_ref, dq_ref], [T_new, q_new, J_new, Z_new, F, dT, residual],
