@@ -363,3 +363,28 @@ def test_a_pinn_checkpoint_exported_prints_what_pkpmp_move_writes(tmp_path):
     np.testing.assert_allclose(rows[:, 7:], py64.pose[:, 0].numpy(), atol=1e-12, rtol=0)
     assert list(zc["status"]) == list(zp["status"]) == ["ok"]
     assert 0 < np.abs(zc["pose"] - zp["pose"]).max() < 1e-5  # float32 rounding of the network, nothing more
+
+
+@needs_cc
+@pytest.mark.slow  # an 8-unknown generic export: several seconds of gcc
+def test_a_stacked_task_exports_too(tmp_path):
+    """Four five-bar legs as one robot with a stacked task (8 actuators, 4 feet x z): the generic path's square system
+    stacks every output's coordinates, as the Pinocchio path does."""
+    import probes
+
+    from pkpmp.codegen import export_c, load_export
+    from pkpmp.codegen.compiled import run_pmp_c
+    from pkpmp.kinematics import PinocchioKinematics
+
+    urdf, yaml = probes.quadruped_urdf()
+    (tmp_path / "quadruped.yaml").write_text(yaml)
+    (tmp_path / "quadruped.urdf").write_text(urdf)
+    robot = load_robot(tmp_path / "quadruped.urdf", home=probes.quadruped_home())
+    cfg = PMPConfig(K=100.0, B_Q=0.02, dt=0.004, duration=1.0, tau=0.5)
+    export_c(robot, cfg, tmp_path / "gen", without_limits=True)
+    c = run_pmp_c(load_export(tmp_path / "gen", robot), _target(robot))
+    py = run_pmp(PinocchioKinematics(robot), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
+                 target_pose=torch.as_tensor(_target(robot)))  # fmt: skip
+    assert c.status == py.status == ("ok",)
+    for field in ("pose", "q_a"):
+        np.testing.assert_allclose(getattr(c, field).numpy(), getattr(py, field).numpy(), atol=1e-9, rtol=0)
