@@ -79,21 +79,26 @@ def _target(robot, seed: int = 3) -> np.ndarray:
     return sample_workspace(robot, 1, seed=seed)[0]
 
 
-@needs_cc
-@pytest.mark.parametrize("name", CLOSED_FORM)
-def test_the_c_loop_gives_the_python_engines_trajectory(name, tmp_path):
+def _closed_form_c_and_python(robot, cfg: PMPConfig, folder):
+    """The same motion by the C export (``run_pmp_c``) and the Python engine on the closed form; both must end ok."""
     from pkpmp.codegen import export_c, load_export
     from pkpmp.codegen.compiled import run_pmp_c
 
-    robot = load_robot(name)
-    cfg = PMPConfig(K=100.0, D=0.5, B_Q=0.02, dt=0.004, duration=2.0, tau=1.0)
-    export_c(robot, cfg, tmp_path, without_limits=True)
-    c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
+    export_c(robot, cfg, folder, without_limits=True)
+    c = run_pmp_c(load_export(folder, robot), _target(robot))
     py = run_pmp(ClosedFormKinematics(robot), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
                  target_pose=torch.as_tensor(_target(robot)))  # fmt: skip
     assert c.status == py.status == ("ok",)
     for field in ("pose", "q_a", "q_ref"):
         np.testing.assert_allclose(getattr(c, field).numpy(), getattr(py, field).numpy(), atol=1e-12, rtol=0)
+    return c, py
+
+
+@needs_cc
+@pytest.mark.parametrize("name", CLOSED_FORM)
+def test_the_c_loop_gives_the_python_engines_trajectory(name, tmp_path):
+    cfg = PMPConfig(K=100.0, D=0.5, B_Q=0.02, dt=0.004, duration=2.0, tau=1.0)
+    c, py = _closed_form_c_and_python(load_robot(name), cfg, tmp_path)
     np.testing.assert_allclose(c.force.numpy(), py.force.numpy(), atol=1e-10, rtol=0)  # K e: N-scale
 
 
@@ -104,18 +109,8 @@ def test_the_c_loop_gives_the_python_engines_trajectory(name, tmp_path):
 def test_every_mapping_the_c_step_carries_gives_the_python_engines_trajectory(mapping, tmp_path):
     """J_inv^T, damped least squares and a numeric admittance (pkpmp.pmp.engine._pose_rate's non-exact branch),
     with and without actuator damping."""
-    from pkpmp.codegen import export_c, load_export
-    from pkpmp.codegen.compiled import run_pmp_c
-
-    robot = load_robot("stewart_sim")
     cfg = PMPConfig(**{"K": 100.0, "B_Q": 0.02, "dt": 0.004, "duration": 2.0, "tau": 1.0, **mapping})
-    export_c(robot, cfg, tmp_path, without_limits=True)
-    c = run_pmp_c(load_export(tmp_path, robot), _target(robot))
-    py = run_pmp(ClosedFormKinematics(robot), pose0=torch.as_tensor(robot.home_pose), cfg=cfg,
-                 target_pose=torch.as_tensor(_target(robot)))  # fmt: skip
-    assert c.status == py.status == ("ok",)
-    for field in ("pose", "q_a", "q_ref"):
-        np.testing.assert_allclose(getattr(c, field).numpy(), getattr(py, field).numpy(), atol=1e-12, rtol=0)
+    _closed_form_c_and_python(load_robot("stewart_sim"), cfg, tmp_path)
 
 
 @needs_cc
