@@ -10,8 +10,8 @@ finished cell at once (a later failure or Ctrl-C keeps it).
   torch thread pools are running, and no re-import per worker).
 - ``ray``: ``ray.remote(num_cpus=1)`` tasks, collected with ``ray.wait``; a local Ray started for the run
   (``ray.init(num_cpus=workers)``, shut down at the end) or an existing cluster (``address``, e.g.
-  ``ray://head:10001`` or ``auto``). Ray's own guidance is tasks of 100 ms or more: give cheap cells a
-  ``batch``.
+  ``ray://head:10001`` or ``auto``). A task costs Ray a fixed overhead (``benchmarks/sweep.py`` measures it
+  per cell): give cheap cells a ``batch``.
 
 Every cell runs torch on one thread (:func:`run_batch`), so one worker is one core and the same cell gives
 the same numbers under every engine.
